@@ -1,0 +1,286 @@
+"""Environments: a task spec (plus user changes) -> an edited MuJoCo model -> a stock v5 env.
+
+Bodies are edited with `mujoco.MjSpec`, in this order:
+
+1. `segment_length`: the body's capsule segment is stretched along its axis about the point of
+   the segment nearest the body's origin (its joint), so a hinge stays where it is; child bodies
+   and the body's other geoms are carried along the stretch, so the chain stays connected. A
+   geom with a density keeps it, so its mass follows its volume.
+2. `mass_scale`: every geom mass (or density) of the body times the factor.
+3. `body_mass`: the body's geoms rescaled so that the body's mass is exactly the given value.
+
+Inertias are computed by MuJoCo from the geometry and the new masses (`inertiafromgeom`).
+Gymnasium's HalfCheetah model sets `settotalmass="14"`, which would rescale any edit away; it is
+replaced by the equivalent density scale before editing, so unedited masses keep their values.
+
+The edited model is written to a cache folder as XML named by the hash of its content and passed
+to the stock v5 environment class as `xml_file`. A task with no changes uses the stock XML file
+itself, so it is step-for-step identical to the v5 environment.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from pbvi_bench.errors import PbviError
+from pbvi_bench.tasks import TaskSpec, get_task
+
+CHANGE_KINDS = ("segment_length", "mass_scale", "body_mass")
+SEGMENT_GEOM_TYPES = (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER)
+
+
+def cache_dir() -> Path:
+    """Folder of generated model files: `$PBVI_CACHE_DIR`, else a per-user temp folder."""
+    folder = os.environ.get("PBVI_CACHE_DIR") or Path(tempfile.gettempdir()) / f"pbvi-bench-{os.getuid()}"
+    path = Path(folder) / "models"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def base_xml_path(base_env: str) -> Path:
+    """Path of the stock XML file of a Gymnasium v5 MuJoCo env."""
+    env_cls = gym.envs.registration.load_env_creator(gym.spec(base_env).entry_point)
+    default = inspect.signature(env_cls.__init__).parameters["xml_file"].default
+    return Path(gym.envs.mujoco.__file__).parent / "assets" / default
+
+
+def _body_names(spec: mujoco.MjSpec) -> list[str]:
+    return [body.name for body in spec.bodies if body.name and body.name != "world" and body.geoms]
+
+
+def _segment_index(body: mujoco.MjsBody) -> int | None:
+    """Index in `body.geoms` of the body's segment: its capsule/cylinder geom named like the
+    body, else its only capsule/cylinder geom; None when there is no such single geom."""
+    candidates = [i for i, g in enumerate(body.geoms) if g.type in SEGMENT_GEOM_TYPES]
+    named = [i for i in candidates if body.geoms[i].name == body.name]
+    if named:
+        return named[0]
+    return candidates[0] if len(candidates) == 1 else None
+
+
+def _check_number(kind: str, body: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise PbviError(f"{kind}[{body!r}] must be a positive number, got {value!r} ({type(value).__name__})")
+    value = float(value)
+    if not math.isfinite(value) or value <= 0:
+        raise PbviError(f"{kind}[{body!r}] must be a positive finite number, got {value!r}")
+    return value
+
+
+def validate_changes(base_env: str, changes: Mapping[str, Any]) -> dict[str, dict[str, float]]:
+    """Check body changes against the base model before MuJoCo compiles anything.
+
+    Args:
+        base_env: a stock v5 env id, e.g. `HalfCheetah-v5`.
+        changes: `{kind: {body name: value}}` with kinds `segment_length`, `mass_scale`, `body_mass`.
+
+    Returns:
+        The same changes as plain `{kind: {body: float}}`, every kind present, bodies sorted.
+
+    Raises:
+        PbviError: an unknown kind or body name, a body without a capsule segment, or a value
+            that is not a positive finite number; the message names the value and the allowed ones.
+    """
+    spec = _base_spec(base_env)
+    bodies = _body_names(spec)
+    segments = [name for name in bodies if _segment_index(spec.body(name)) is not None]
+    clean: dict[str, dict[str, float]] = {}
+    for kind in changes:
+        if kind not in CHANGE_KINDS:
+            raise PbviError(f"unknown body change {kind!r}; allowed: {', '.join(CHANGE_KINDS)}")
+    for kind in CHANGE_KINDS:
+        given = changes.get(kind) or {}
+        if not isinstance(given, Mapping):
+            raise PbviError(f"{kind} must be a dict of body name -> number, got {given!r}")
+        allowed = segments if kind == "segment_length" else bodies
+        for body, value in given.items():
+            if body not in allowed:
+                raise PbviError(f"{kind}: unknown body {body!r} for {base_env}; allowed: {', '.join(allowed)}")
+            _check_number(kind, body, value)
+        clean[kind] = {body: float(given[body]) for body in sorted(given)}
+    return clean
+
+
+@cache
+def _base_spec_xml(base_env: str) -> str:
+    return base_xml_path(base_env).read_text()
+
+
+def _base_spec(base_env: str) -> mujoco.MjSpec:
+    return mujoco.MjSpec.from_string(_base_spec_xml(base_env))
+
+
+def _remove_settotalmass(spec: mujoco.MjSpec) -> None:
+    """Replace `settotalmass` by the density/mass scale it implies, so later edits survive."""
+    total = spec.compiler.settotalmass
+    if total <= 0:
+        return
+    spec.compiler.settotalmass = -1
+    unscaled = float(spec.compile().body_mass.sum())
+    factor = total / unscaled
+    for body in spec.bodies:
+        _scale_body(body, factor)
+
+
+def _scale_body(body: mujoco.MjsBody, factor: float) -> None:
+    for geom in body.geoms:
+        if math.isnan(geom.mass):
+            geom.density *= factor
+        else:
+            geom.mass *= factor
+    if body.explicitinertial:
+        body.mass *= factor
+        body.inertia = body.inertia * factor
+
+
+def _stretch(point: np.ndarray, fixed: np.ndarray, axis: np.ndarray, factor: float) -> np.ndarray:
+    """Stretch `point` along unit `axis` about `fixed` by `factor` (perpendicular offsets kept)."""
+    along = float(np.dot(point - fixed, axis))
+    return point + (factor - 1.0) * along * axis
+
+
+def _set_segment_length(spec: mujoco.MjSpec, body_name: str, length: float) -> None:
+    model = spec.compile()
+    body = spec.body(body_name)
+    index = _segment_index(body)
+    geom = body.geoms[index]
+    # Compiled geoms of a body keep the spec's order, starting at body_geomadr.
+    gid = int(model.body(body_name).geomadr[0]) + index
+    rotation = np.zeros(9)
+    mujoco.mju_quat2Mat(rotation, model.geom_quat[gid])
+    axis = rotation.reshape(3, 3)[:, 2]
+    center, half = model.geom_pos[gid].copy(), float(model.geom_size[gid][1])
+    ends = (center - half * axis, center + half * axis)
+    # The fixed point: the point of the segment nearest the body origin (where its joints are).
+    t = float(np.clip(np.dot(-ends[0], axis), 0.0, 2 * half))
+    fixed = ends[0] + t * axis
+    factor = length / (2 * half)
+    new_ends = [_stretch(e, fixed, axis, factor) for e in ends]
+    if math.isnan(geom.fromto[0]):  # defined by pos, orientation and half-length
+        geom.pos = (new_ends[0] + new_ends[1]) / 2
+        geom.size = [geom.size[0], length / 2, geom.size[2]]
+    else:
+        geom.fromto = np.concatenate(new_ends)
+    for i, other in enumerate(body.geoms):
+        if i != index:
+            if not math.isnan(other.fromto[0]):
+                a, b = other.fromto[:3].copy(), other.fromto[3:].copy()
+                other.fromto = np.concatenate([_stretch(a, fixed, axis, factor), _stretch(b, fixed, axis, factor)])
+            else:
+                other.pos = _stretch(np.array(other.pos), fixed, axis, factor)
+    for child in body.bodies:
+        child.pos = _stretch(np.array(child.pos), fixed, axis, factor)
+
+
+def _edited_spec(base_env: str, changes: Mapping[str, Mapping[str, float]]) -> mujoco.MjSpec:
+    spec = _base_spec(base_env)
+    _remove_settotalmass(spec)
+    for body, length in changes["segment_length"].items():
+        _set_segment_length(spec, body, length)
+    for body, factor in changes["mass_scale"].items():
+        _scale_body(spec.body(body), factor)
+    if changes["body_mass"]:
+        model = spec.compile()
+        for body, mass in changes["body_mass"].items():
+            geoms = spec.body(body).geoms
+            if len(geoms) == 1 and not spec.body(body).explicitinertial:
+                geoms[0].mass = mass  # exact, rather than a rescaled density
+            else:
+                _scale_body(spec.body(body), mass / float(model.body(body).mass[0]))
+    return spec
+
+
+def model_path(base_env: str, changes: Mapping[str, Any] | None = None) -> Path:
+    """XML file of the base model with `changes` applied (the stock file when there are none).
+
+    The file is generated once per content hash (base XML, changes, MuJoCo version) and reused.
+    """
+    clean = validate_changes(base_env, changes or {})
+    if not any(clean.values()):
+        return base_xml_path(base_env)
+    key = json.dumps({"base": _base_spec_xml(base_env), "changes": clean, "mujoco": mujoco.__version__})
+    path = cache_dir() / f"{base_env.split('-')[0].lower()}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.xml"
+    if not path.exists():
+        xml = _edited_spec(base_env, clean).to_xml()
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(xml)
+        os.replace(tmp, path)  # atomic: concurrent makers never see a half-written file
+    return path
+
+
+def merge_changes(spec: TaskSpec, **user: Mapping[str, float] | None) -> dict[str, dict[str, float]]:
+    """The task's body changes with the user's on top (user values win per body)."""
+    merged = spec.changes
+    for kind, given in user.items():
+        if given is None:
+            continue
+        if not isinstance(given, Mapping):
+            raise PbviError(f"{kind} must be a dict of body name -> number, got {given!r}")
+        merged[kind] = {**merged[kind], **given}
+    return merged
+
+
+def make_env(
+    task_id: str,
+    *,
+    body_mass: Mapping[str, float] | None = None,
+    segment_length: Mapping[str, float] | None = None,
+    mass_scale: Mapping[str, float] | None = None,
+    **env_kwargs: Any,
+) -> gym.Env:
+    """Entry point of every pbvi id: the task's stock v5 env class on the task's edited model.
+
+    Args:
+        task_id: the registered pbvi id (filled in by the registration).
+        body_mass: body name -> mass in kg, on top of the task's changes.
+        segment_length: body name -> capsule segment length, on top of the task's changes.
+        mass_scale: body name -> mass factor, on top of the task's changes.
+        **env_kwargs: other keyword arguments of the v5 env (e.g. `ctrl_cost_weight`).
+
+    Raises:
+        PbviError: bad body changes (see `validate_changes`), or `xml_file` given.
+    """
+    spec = get_task(task_id)
+    if "xml_file" in env_kwargs:
+        raise PbviError("xml_file cannot be set on a pbvi task; use body_mass, mass_scale or segment_length")
+    changes = merge_changes(spec, body_mass=body_mass, segment_length=segment_length, mass_scale=mass_scale)
+    env_cls = gym.envs.registration.load_env_creator(gym.spec(spec.base_env).entry_point)
+    return env_cls(xml_file=str(model_path(spec.base_env, changes)), **env_kwargs)
+
+
+@dataclass(frozen=True)
+class BodyReport:
+    """Compiled mass and segment length of one body (length 0.0 where it has no segment)."""
+
+    name: str
+    mass: float
+    segment_length: float
+
+
+def describe_model(model: mujoco.MjModel) -> list[BodyReport]:
+    """Masses and segment lengths of every body of a compiled model, read from the model itself."""
+    spec_lengths = {}
+    for gid in range(model.ngeom):
+        body = model.body(model.geom_bodyid[gid]).name
+        name = model.geom(gid).name
+        if int(model.geom_type[gid]) in {int(t) for t in SEGMENT_GEOM_TYPES} and (name == body or body not in spec_lengths):
+            spec_lengths[body] = 2.0 * float(model.geom_size[gid][1])
+    reports = []
+    for bid in range(1, model.nbody):
+        name = model.body(bid).name
+        reports.append(BodyReport(name, float(model.body_mass[bid]), spec_lengths.get(name, 0.0)))
+    return reports

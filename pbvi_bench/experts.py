@@ -1,0 +1,297 @@
+"""Expert demonstrators: train with stable-baselines3 PPO, save, load, and act.
+
+An expert is a folder holding `model.zip` (the SB3 PPO model), `normalization.npz` (the
+observation-normalization statistics of its `VecNormalize` wrapper, stored as plain arrays
+rather than a pickle) and `expert.json` (config, seed, training steps and evaluated returns).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from pbvi_bench.errors import PbviError, unknown_name
+from pbvi_bench.provenance import package_versions
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+EXPERTS_DIR = PACKAGE_DIR / "data" / "experts"
+EXPERT_CONFIG_DIR = PACKAGE_DIR.parent / "baselines" / "experts"
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Training recipe of one expert (one TOML file under `baselines/experts/`)."""
+
+    algorithm: str = "PPO"
+    """stable-baselines3 algorithm; only PPO is used by the shipped experts."""
+    total_timesteps: int = 1_000_000
+    """environment steps of training."""
+    seed: int = 0
+    """seed of the PPO run (networks, rollouts, environment resets)."""
+    n_envs: int = 1
+    """parallel training environments (vectorized in-process)."""
+    normalize_observations: bool = True
+    """wrap the training envs in VecNormalize (observations and rewards)."""
+    eval_every: int = 50_000
+    """environment steps between evaluations of the stochastic policy."""
+    eval_episodes: int = 10
+    """episodes per intermediate evaluation; the best checkpoint is kept."""
+    hyperparameters: dict[str, Any] = field(default_factory=dict)
+    """keyword arguments of the SB3 algorithm."""
+    policy: dict[str, Any] = field(default_factory=dict)
+    """policy options: log_std_init, ortho_init, activation ("relu"|"tanh"), net_arch."""
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ExpertConfig:
+        """Read a config file; unknown keys are an error."""
+        data = tomllib.loads(Path(path).read_text())
+        known = set(cls.__dataclass_fields__)
+        unknown = set(data) - known
+        if unknown:
+            raise PbviError(f"{path}: unknown expert config keys {sorted(unknown)!r}; allowed: {sorted(known)}")
+        return cls(**data)
+
+
+def expert_name(task_id: str) -> str:
+    """Folder name of a task's expert: `pbvi/SwimmerHeavy-v0` -> `SwimmerHeavy-v0`."""
+    return task_id.split("/", 1)[-1]
+
+
+def config_path_for(task_id: str) -> Path:
+    """The committed expert config of a task: its base family's file under `baselines/experts/`."""
+    from pbvi_bench.tasks import get_task
+
+    family = get_task(task_id).family
+    path = EXPERT_CONFIG_DIR / f"{family}.toml"
+    if not path.exists():
+        available = sorted(p.stem for p in EXPERT_CONFIG_DIR.glob("*.toml"))
+        raise unknown_name("expert config family", family, available)
+    return path
+
+
+def _policy_kwargs(policy: dict[str, Any]) -> dict[str, Any]:
+    kwargs: dict[str, Any] = {}
+    if "log_std_init" in policy:
+        kwargs["log_std_init"] = float(policy["log_std_init"])
+    if "ortho_init" in policy:
+        kwargs["ortho_init"] = bool(policy["ortho_init"])
+    if "activation" in policy:
+        activations = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}
+        if policy["activation"] not in activations:
+            raise unknown_name("activation", policy["activation"], activations)
+        kwargs["activation_fn"] = activations[policy["activation"]]
+    if "net_arch" in policy:
+        arch = list(policy["net_arch"])
+        kwargs["net_arch"] = {"pi": arch, "vf": arch}
+    return kwargs
+
+
+@dataclass(frozen=True)
+class Normalization:
+    """Observation normalization of an SB3 `VecNormalize` wrapper.
+
+    normalized = clip((obs - mean) / sqrt(var + epsilon), -clip, clip)
+    """
+
+    mean: np.ndarray
+    var: np.ndarray
+    epsilon: float
+    clip: float
+
+    def __call__(self, observations: np.ndarray) -> np.ndarray:
+        """Normalize `observations: (batch, obs_dim)`; returns float32 of the same shape."""
+        scaled = (observations - self.mean) / np.sqrt(self.var + self.epsilon)
+        return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
+
+    def save(self, path: Path) -> None:
+        np.savez(path, mean=self.mean, var=self.var, epsilon=self.epsilon, clip=self.clip)
+
+    @classmethod
+    def load(cls, path: Path) -> Normalization:
+        with np.load(path) as data:
+            return cls(data["mean"], data["var"], float(data["epsilon"]), float(data["clip"]))
+
+
+class Expert:
+    """A trained SB3 PPO expert with its observation normalization.
+
+    Args:
+        model: the SB3 PPO model.
+        normalization: its observation normalization, or None when it was trained without.
+    """
+
+    def __init__(self, model: Any, normalization: Normalization | None) -> None:
+        self.model = model
+        self.normalization = normalization
+
+    @classmethod
+    def load(cls, folder: str | Path) -> Expert:
+        """Load an expert folder (`model.zip`, optional `normalization.npz`)."""
+        from stable_baselines3 import PPO
+
+        folder = Path(folder)
+        model_path = folder / "model.zip"
+        if not model_path.exists():
+            raise PbviError(f"no expert model at {str(model_path)!r}")
+        model = PPO.load(model_path, device="cpu")
+        norm_path = folder / "normalization.npz"
+        return cls(model, Normalization.load(norm_path) if norm_path.exists() else None)
+
+    def distribution(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Gaussian action distribution at raw observations.
+
+        Args:
+            observations: (batch, obs_dim) raw environment observations.
+
+        Returns:
+            mean, std: each (batch, act_dim) float64, in the action's own units (unclipped).
+        """
+        obs = np.asarray(observations, dtype=np.float64)
+        if self.normalization is not None:
+            obs = self.normalization(obs)
+        with torch.no_grad():
+            tensor = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+            dist = self.model.policy.get_distribution(tensor).distribution
+            return dist.mean.double().numpy(), dist.stddev.double().numpy()
+
+
+def evaluate(
+    expert: Expert, env_id: str, *, num_episodes: int, seed: int, deterministic: bool
+) -> np.ndarray:
+    """Undiscounted returns of `num_episodes` seeded episodes.
+
+    Episode i resets with `seed + i`; stochastic actions come from `np.random.default_rng(seed)`.
+    Actions are clipped to the action space before stepping.
+
+    Returns:
+        returns: (num_episodes,) float64.
+    """
+    env = gym.make(env_id)
+    rng = np.random.default_rng(seed)
+    low, high = env.action_space.low, env.action_space.high
+    returns = np.zeros(num_episodes)
+    for episode in range(num_episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        done = False
+        while not done:
+            mean, std = expert.distribution(obs[None])
+            action = mean[0] if deterministic else mean[0] + std[0] * rng.standard_normal(mean.shape[1])
+            obs, reward, terminated, truncated, _ = env.step(np.clip(action, low, high).astype(np.float32))
+            returns[episode] += float(reward)
+            done = terminated or truncated
+    env.close()
+    return returns
+
+
+def _normalization_of(vec_env: Any) -> Normalization | None:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if not isinstance(vec_env, VecNormalize):
+        return None
+    rms = vec_env.obs_rms
+    return Normalization(rms.mean.copy(), rms.var.copy(), float(vec_env.epsilon), float(vec_env.clip_obs))
+
+
+def train_expert(
+    task_id: str,
+    config: ExpertConfig,
+    out_dir: str | Path,
+    *,
+    env_id: str | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Train a PPO expert, keep the best checkpoint by stochastic return, and evaluate it.
+
+    Args:
+        task_id: the pbvi task the expert is for (recorded in `expert.json`).
+        config: the training recipe.
+        out_dir: folder written with `model.zip`, `normalization.npz` and `expert.json`.
+        env_id: environment to train on; defaults to `task_id`.
+        progress: show SB3's progress bar (steps, rate, ETA).
+
+    Returns:
+        The contents of `expert.json`.
+    """
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    import pbvi_bench  # noqa: F401  (registers the pbvi ids)
+
+    if config.algorithm != "PPO":
+        raise unknown_name("expert algorithm", config.algorithm, ["PPO"])
+    env_id = env_id or task_id
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    start = time.time()
+
+    vec_env = make_vec_env(env_id, n_envs=config.n_envs, seed=config.seed)
+    if config.normalize_observations:
+        vec_env = VecNormalize(vec_env, gamma=config.hyperparameters.get("gamma", 0.99))
+    model = PPO(
+        "MlpPolicy",
+        vec_env,
+        seed=config.seed,
+        device="cpu",
+        policy_kwargs=_policy_kwargs(config.policy),
+        verbose=0,
+        **config.hyperparameters,
+    )
+    history: list[dict[str, float]] = []
+
+    class KeepBest(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.best = -np.inf
+            self.next_eval = config.eval_every
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += config.eval_every
+                candidate = Expert(self.model, _normalization_of(self.model.get_env()))
+                returns = evaluate(
+                    candidate, env_id, num_episodes=config.eval_episodes, seed=1_000_000, deterministic=False
+                )
+                history.append({"timesteps": self.num_timesteps, "return_mean": float(returns.mean())})
+                if returns.mean() > self.best:
+                    self.best = float(returns.mean())
+                    self.model.save(out_dir / "model.zip")
+                    norm = candidate.normalization
+                    if norm is not None:
+                        norm.save(out_dir / "normalization.npz")
+                    (out_dir / "best_step.txt").write_text(str(self.num_timesteps))
+            return True
+
+    model.learn(total_timesteps=config.total_timesteps, callback=KeepBest(), progress_bar=progress)
+    best_step = int((out_dir / "best_step.txt").read_text())
+    (out_dir / "best_step.txt").unlink()
+
+    expert = Expert.load(out_dir)
+    stochastic = evaluate(expert, env_id, num_episodes=20, seed=2_000_000, deterministic=False)
+    deterministic = evaluate(expert, env_id, num_episodes=20, seed=2_000_000, deterministic=True)
+    record = {
+        "task_id": task_id,
+        "env_id": env_id,
+        "config": asdict(config),
+        "best_timesteps": best_step,
+        "eval_history": history,
+        "return_stochastic_mean": float(stochastic.mean()),
+        "return_stochastic_std": float(stochastic.std()),
+        "return_deterministic_mean": float(deterministic.mean()),
+        "return_deterministic_std": float(deterministic.std()),
+        "evaluation": "20 episodes, reset seeds 2000000+i, actions clipped to the action space",
+        "train_seconds": round(time.time() - start, 1),
+        "versions": package_versions(),
+    }
+    (out_dir / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
+    return record

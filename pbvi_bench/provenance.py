@@ -1,0 +1,37 @@
+"""Versions and commit recorded with every result, so a number can be traced to its code."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+import subprocess
+from pathlib import Path
+
+RECORDED_PACKAGES = ("pbvi-bench", "gymnasium", "mujoco", "torch", "stable-baselines3", "numpy", "pandas")
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the packages that determine pbvi-bench's numbers, plus Python's."""
+    versions = {"python": platform.python_version()}
+    for name in RECORDED_PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def git_commit() -> str:
+    """The commit of the pbvi-bench checkout (with `+dirty` for local changes), or `unknown`."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root, capture_output=True, text=True, check=True, timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return commit + ("+dirty" if dirty else "")
