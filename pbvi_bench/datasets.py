@@ -1,13 +1,50 @@
-"""Expert demonstration datasets: the typed in-memory view (loading is added below)."""
+"""Expert demonstration datasets: collection from the committed experts, storage, loading.
+
+Format (version 1): one folder per task under the data folder (`pbvi_bench/data/datasets`, or
+`$PBVI_DATA_DIR`), holding `train.npz` and/or `validation.npz`, plus one `manifest.json` for all.
+Each `.npz` is a deflate zip with fixed member timestamps, so the same data
+gives the same bytes. Arrays are float32 (bool for flags, int64 for ids); per-episode arrays
+(`episode_seeds`, `episode_returns`) sit beside the per-step ones. The manifest holds a SHA-256
+per file, the dataset version, the task's spec, the expert's provenance and returns, a random
+policy's return and the package versions that made the data. `export_minari` writes the same
+data as a Minari dataset.
+"""
 
 from __future__ import annotations
 
+import builtins
+import hashlib
+import io
+import json
+import os
+import zipfile
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
-from pbvi_bench.errors import PbviError
+from pbvi_bench.errors import ChecksumError, PbviError, unknown_name
+
+FORMAT_VERSION = 1
+DATASET_VERSION = 0
+SPLITS = ("train", "validation")
+DEFAULT_DATA_DIR = Path(__file__).resolve().parent / "data" / "datasets"
+STEP_FIELDS = (
+    "observations",
+    "actions",
+    "expert_mean",
+    "expert_std",
+    "rewards",
+    "terminated",
+    "truncated",
+    "episode_ids",
+)
+SPLIT_SEEDS = {"train": 0, "validation": 100}
+"""Episode i of a split resets with seed SPLIT_SEEDS[split] + i and samples actions from
+np.random.default_rng([COLLECTION_SEED, reset seed])."""
+COLLECTION_SEED = 20190
+NUM_EPISODES = 10
 
 
 @dataclass(frozen=True, repr=False)
@@ -20,7 +57,7 @@ class Demonstrations:
             (unclipped; the environment clips it to the action space).
         expert_mean: (T, act_dim) float32, the mean of the expert's Gaussian policy.
         expert_std: (T, act_dim) float32, its standard deviation.
-        rewards: (T,) float32.
+        rewards: (T,) float64.
         terminated: (T,) bool.
         truncated: (T,) bool.
         episode_ids: (T,) int64, the episode each step belongs to (0 .. num_episodes-1).
@@ -118,3 +155,316 @@ class Demonstrations:
             episode_ids=np.repeat(np.arange(num_episodes), steps).astype(np.int64),
             metadata={"task_id": "synthetic", "split": "train", "seed": seed, "weights": weights.tolist()},
         )
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """One row of `list()`: a split of a task's demonstrations as recorded in the manifest."""
+
+    dataset_id: str
+    task_id: str
+    split: str
+    num_episodes: int
+    num_steps: int
+    return_mean: float
+    expert_return_mean: float
+    size_bytes: int
+    path: str
+
+
+def data_dir() -> Path:
+    """The data folder in use: `$PBVI_DATA_DIR` if set, else the one shipped in the package."""
+    return Path(os.environ.get("PBVI_DATA_DIR") or DEFAULT_DATA_DIR)
+
+
+def dataset_id(task_id: str) -> str:
+    """Minari-style id of a task's expert data: `pbvi/SwimmerHeavy-v0` -> `pbvi/swimmerheavy/expert-v0`."""
+    name = task_id.split("/", 1)[-1].rsplit("-v", 1)[0].lower()
+    return f"pbvi/{name}/expert-v{DATASET_VERSION}"
+
+
+def splits_for(task_id: str) -> tuple[str, ...]:
+    """Nominal tasks ship train and validation splits; the paper's shifted tasks validation only."""
+    from pbvi_bench.tasks import get_task
+
+    role = get_task(task_id).role
+    return SPLITS if role == "nominal" else ("validation",) if role == "paper-shift" else ()
+
+
+def _task_folder(task_id: str) -> str:
+    return task_id.split("/", 1)[-1]
+
+
+def read_manifest(folder: Path | None = None) -> dict[str, Any]:
+    """The manifest of a data folder (`{"format_version": 1, "datasets": {task_id: entry}}`)."""
+    path = (folder or data_dir()) / "manifest.json"
+    if not path.exists():
+        raise PbviError(
+            f"no dataset manifest at {str(path)!r}; set PBVI_DATA_DIR to a pbvi-bench data folder"
+        )
+    manifest = json.loads(path.read_text())
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise PbviError(
+            f"{path}: unsupported dataset format_version {manifest.get('format_version')!r}; "
+            f"supported: [{FORMAT_VERSION}]"
+        )
+    return manifest
+
+
+def _write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
+    tmp = folder / f"manifest.json.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, folder / "manifest.json")
+
+
+def sha256_of(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write arrays as a deflate-compressed `.npz` whose bytes depend only on the arrays."""
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=9) as archive:
+        for name in sorted(arrays):
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            archive.writestr(info, buffer.getvalue(), compresslevel=9)
+    os.replace(tmp, path)
+
+
+def verify_file(folder: Path, relative: str, expected_sha256: str) -> Path:
+    """Check one data file against its manifest checksum.
+
+    Raises:
+        ChecksumError: the file is missing or its SHA-256 differs; names the file and both sums.
+    """
+    path = folder / relative
+    if not path.exists():
+        raise ChecksumError(f"dataset file {str(path)!r} is missing (expected sha256 {expected_sha256})")
+    found = sha256_of(path)
+    if found != expected_sha256:
+        raise ChecksumError(
+            f"dataset file {str(path)!r} is corrupted or altered: expected sha256 {expected_sha256}, found {found}"
+        )
+    return path
+
+
+def _entry(task_id: str, folder: Path) -> dict[str, Any]:
+    entries = read_manifest(folder)["datasets"]
+    if task_id not in entries:
+        raise unknown_name("dataset task id", task_id, entries)
+    return entries[task_id]
+
+
+def load(task_id: str, split: Literal["train", "validation"] = "train") -> Demonstrations:
+    """Load one split of a task's shipped demonstrations, after checking its SHA-256.
+
+    Args:
+        task_id: a pbvi task id with shipped data, e.g. `pbvi/Swimmer-v0` (see `list()`).
+        split: `train` or `validation`.
+
+    Returns:
+        The split's `Demonstrations`; `metadata` is the task's manifest entry plus `split`.
+
+    Raises:
+        PbviError: unknown task or split (listing the available ones), or a missing, truncated
+            or altered file (`ChecksumError`, naming the file and both checksums).
+    """
+    if split not in SPLITS:
+        raise unknown_name("split", split, SPLITS)
+    folder = data_dir()
+    entry = _entry(task_id, folder)
+    if split not in entry["files"]:
+        raise unknown_name(f"split of {task_id}", split, entry["files"])
+    file = entry["files"][split]
+    path = verify_file(folder, file["path"], file["sha256"])
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in STEP_FIELDS}
+    metadata = {**entry, "split": split, "sha256": file["sha256"]}
+    return Demonstrations(**arrays, metadata=metadata)
+
+
+def list() -> builtins.list[DatasetInfo]:  # noqa: A001  (the documented API name)
+    """Every shipped split of every task, as recorded in the manifest (nothing is read but it)."""
+    folder = data_dir()
+    rows = []
+    for task_id, entry in sorted(read_manifest(folder)["datasets"].items()):
+        for split, file in entry["files"].items():
+            rows.append(
+                DatasetInfo(
+                    dataset_id=entry["dataset_id"],
+                    task_id=task_id,
+                    split=split,
+                    num_episodes=len(file["episode_returns"]),
+                    num_steps=file["num_steps"],
+                    return_mean=float(np.mean(file["episode_returns"])),
+                    expert_return_mean=entry["expert"]["return_stochastic_mean"],
+                    size_bytes=file["size_bytes"],
+                    path=str(folder / file["path"]),
+                )
+            )
+    return rows
+
+
+def verify() -> builtins.list[tuple[str, str]]:
+    """Check every file of the manifest; returns `(path, sha256)` pairs, raises on the first bad one."""
+    folder = data_dir()
+    checked = []
+    for entry in read_manifest(folder)["datasets"].values():
+        for file in entry["files"].values():
+            checked.append((str(verify_file(folder, file["path"], file["sha256"])), file["sha256"]))
+    return checked
+
+
+def random_policy_return(task_id: str, *, num_episodes: int = 10, seed: int = 0) -> tuple[float, float]:
+    """Mean and std of the return of uniform random actions (seeded) over `num_episodes` episodes."""
+    import gymnasium as gym
+
+    env = gym.make(task_id)
+    env.action_space.seed(seed)
+    returns = []
+    for episode in range(num_episodes):
+        env.reset(seed=seed + episode)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return float(np.mean(returns)), float(np.std(returns))
+
+
+def collect_episodes(
+    task_id: str, expert_dir: Path, *, first_seed: int, num_episodes: int, max_steps: int | None = None
+) -> dict[str, np.ndarray]:
+    """Roll out an expert's Gaussian policy and record every step.
+
+    Episode i resets with seed `first_seed + i`; its actions are sampled from
+    `np.random.default_rng([COLLECTION_SEED, first_seed + i])`, recorded unclipped and clipped to
+    the action space when stepped.
+
+    Returns:
+        The step arrays of `Demonstrations` plus `episode_seeds` and `episode_returns` (num_episodes,).
+    """
+    import gymnasium as gym
+
+    import pbvi_bench  # noqa: F401  (registers the pbvi ids)
+    from pbvi_bench.experts import Expert
+
+    expert = Expert.load(expert_dir)
+    env = gym.make(task_id, max_episode_steps=max_steps) if max_steps else gym.make(task_id)
+    low, high = env.action_space.low, env.action_space.high
+    steps: dict[str, builtins.list[Any]] = {name: [] for name in STEP_FIELDS}
+    seeds, returns = [], []
+    for episode in range(num_episodes):
+        seed = first_seed + episode
+        rng = np.random.default_rng([COLLECTION_SEED, seed])
+        obs, _ = env.reset(seed=seed)
+        done, total = False, 0.0
+        while not done:
+            mean, std = expert.distribution(obs[None])
+            action = mean[0] + std[0] * rng.standard_normal(mean.shape[1])
+            next_obs, reward, terminated, truncated, _ = env.step(
+                np.clip(action, low, high).astype(np.float32)
+            )
+            for name, value in zip(
+                STEP_FIELDS,
+                (obs, action, mean[0], std[0], reward, terminated, truncated, episode),
+                strict=True,
+            ):
+                steps[name].append(value)
+            total += float(reward)
+            obs, done = next_obs, terminated or truncated
+        seeds.append(seed)
+        returns.append(total)
+    env.close()
+    dtypes = {"rewards": np.float64, "terminated": bool, "truncated": bool, "episode_ids": np.int64}
+    arrays = {name: np.asarray(values, dtype=dtypes.get(name, np.float32)) for name, values in steps.items()}
+    arrays["episode_seeds"] = np.asarray(seeds, dtype=np.int64)
+    arrays["episode_returns"] = np.asarray(returns, dtype=np.float64)
+    return arrays
+
+
+def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None = None) -> dict[str, Any]:
+    """Collect a task's splits from its committed expert and record them in the manifest.
+
+    Files are written to `folder` (default: the data folder in use); the manifest entry of the
+    task is replaced. Returns the new manifest entry.
+    """
+    import gymnasium as gym
+
+    from pbvi_bench.experts import EXPERTS_DIR, expert_name
+    from pbvi_bench.provenance import package_versions
+    from pbvi_bench.tasks import get_task
+
+    spec = get_task(task_id)
+    splits = splits_for(task_id)
+    if not splits:
+        raise PbviError(
+            f"{task_id!r} is a ladder task: it has no expert data (only nominal and paper-shift tasks)"
+        )
+    expert_dir = expert_dir or EXPERTS_DIR / expert_name(task_id)
+    if not (expert_dir / "expert.json").exists():
+        raise PbviError(
+            f"no trained expert for {task_id!r} at {str(expert_dir)!r}; run `pbvi-bench experts train`"
+        )
+    expert = json.loads((expert_dir / "expert.json").read_text())
+    folder = folder or data_dir()
+    (folder / _task_folder(task_id)).mkdir(parents=True, exist_ok=True)
+    files = {}
+    for split in splits:
+        arrays = collect_episodes(
+            task_id, expert_dir, first_seed=SPLIT_SEEDS[split], num_episodes=NUM_EPISODES
+        )
+        relative = f"{_task_folder(task_id)}/{split}.npz"
+        write_arrays(folder / relative, arrays)
+        files[split] = {
+            "path": relative,
+            "sha256": sha256_of(folder / relative),
+            "size_bytes": (folder / relative).stat().st_size,
+            "num_steps": int(arrays["observations"].shape[0]),
+            "episode_seeds": arrays["episode_seeds"].tolist(),
+            "episode_returns": arrays["episode_returns"].tolist(),
+        }
+    random_mean, random_std = random_policy_return(task_id)
+    entry = {
+        "dataset_id": dataset_id(task_id),
+        "dataset_version": DATASET_VERSION,
+        "task_id": task_id,
+        "task_spec": json.loads(spec.to_json()),
+        "env_spec": gym.spec(task_id).to_json(),
+        "collection": {
+            "seed": COLLECTION_SEED,
+            "split_first_seeds": {s: SPLIT_SEEDS[s] for s in splits},
+            "actions": "sampled from the expert's Gaussian policy, recorded unclipped, clipped when stepped",
+        },
+        "expert": {
+            "algorithm": expert["config"]["algorithm"],
+            "hyperparameters": expert["config"]["hyperparameters"],
+            "policy": expert["config"]["policy"],
+            "total_timesteps": expert["config"]["total_timesteps"],
+            "best_timesteps": expert["best_timesteps"],
+            "seed": expert["config"]["seed"],
+            "trained_on": expert["env_id"],
+            **{k: v for k, v in expert.items() if k.startswith("return_")},
+        },
+        "random_return_mean": random_mean,
+        "random_return_std": random_std,
+        "files": files,
+        "versions": package_versions(),
+    }
+    try:
+        manifest = read_manifest(folder)
+    except PbviError:
+        manifest = {"format_version": FORMAT_VERSION, "datasets": {}}
+    manifest["datasets"][task_id] = entry
+    _write_manifest(folder, manifest)
+    return entry

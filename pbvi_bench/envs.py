@@ -109,7 +109,9 @@ def validate_changes(base_env: str, changes: Mapping[str, Any]) -> dict[str, dic
         allowed = segments if kind == "segment_length" else bodies
         for body, value in given.items():
             if body not in allowed:
-                raise PbviError(f"{kind}: unknown body {body!r} for {base_env}; allowed: {', '.join(allowed)}")
+                raise PbviError(
+                    f"{kind}: unknown body {body!r} for {base_env}; allowed: {', '.join(allowed)}"
+                )
             _check_number(kind, body, value)
         clean[kind] = {body: float(given[body]) for body in sorted(given)}
     return clean
@@ -179,7 +181,9 @@ def _set_segment_length(spec: mujoco.MjSpec, body_name: str, length: float) -> N
         if i != index:
             if not math.isnan(other.fromto[0]):
                 a, b = other.fromto[:3].copy(), other.fromto[3:].copy()
-                other.fromto = np.concatenate([_stretch(a, fixed, axis, factor), _stretch(b, fixed, axis, factor)])
+                other.fromto = np.concatenate(
+                    [_stretch(a, fixed, axis, factor), _stretch(b, fixed, axis, factor)]
+                )
             else:
                 other.pos = _stretch(np.array(other.pos), fixed, axis, factor)
     for child in body.bodies:
@@ -213,7 +217,9 @@ def model_path(base_env: str, changes: Mapping[str, Any] | None = None) -> Path:
     if not any(clean.values()):
         return base_xml_path(base_env)
     key = json.dumps({"base": _base_spec_xml(base_env), "changes": clean, "mujoco": mujoco.__version__})
-    path = cache_dir() / f"{base_env.split('-')[0].lower()}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.xml"
+    path = (
+        cache_dir() / f"{base_env.split('-')[0].lower()}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.xml"
+    )
     if not path.exists():
         xml = _edited_spec(base_env, clean).to_xml()
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
@@ -277,7 +283,9 @@ def describe_model(model: mujoco.MjModel) -> list[BodyReport]:
     for gid in range(model.ngeom):
         body = model.body(model.geom_bodyid[gid]).name
         name = model.geom(gid).name
-        if int(model.geom_type[gid]) in {int(t) for t in SEGMENT_GEOM_TYPES} and (name == body or body not in spec_lengths):
+        if int(model.geom_type[gid]) in {int(t) for t in SEGMENT_GEOM_TYPES} and (
+            name == body or body not in spec_lengths
+        ):
             spec_lengths[body] = 2.0 * float(model.geom_size[gid][1])
     reports = []
     for bid in range(1, model.nbody):

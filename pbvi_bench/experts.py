@@ -56,7 +56,9 @@ class ExpertConfig:
         known = set(cls.__dataclass_fields__)
         unknown = set(data) - known
         if unknown:
-            raise PbviError(f"{path}: unknown expert config keys {sorted(unknown)!r}; allowed: {sorted(known)}")
+            raise PbviError(
+                f"{path}: unknown expert config keys {sorted(unknown)!r}; allowed: {sorted(known)}"
+            )
         return cls(**data)
 
 
@@ -163,9 +165,7 @@ class Expert:
             return dist.mean.double().numpy(), dist.stddev.double().numpy()
 
 
-def evaluate(
-    expert: Expert, env_id: str, *, num_episodes: int, seed: int, deterministic: bool
-) -> np.ndarray:
+def evaluate(expert: Expert, env_id: str, *, num_episodes: int, seed: int, deterministic: bool) -> np.ndarray:
     """Undiscounted returns of `num_episodes` seeded episodes.
 
     Episode i resets with `seed + i`; stochastic actions come from `np.random.default_rng(seed)`.

@@ -1,0 +1,555 @@
+"""PAC-Bayes bounds: all of pbvi-bench's bound math, as pure float/array functions.
+
+The certificate (`certified_bound`) is the Maurer/Seeger PAC-Bayes-kl bound on the risk of a
+Gibbs predictor drawn from a Gaussian posterior Q over the network weights, with prior P fixed
+before seeing the data (N(0, I) here), for a loss in [0, 1] (`BoundedNLL`), with the empirical
+Gibbs risk estimated from posterior samples and that estimate's error bounded as in Pérez-Ortiz,
+Rivasplata et al. (2021), "Tighter risk certificates for neural networks", JMLR 22(227). It
+assumes the n training steps are i.i.d. draws from the data distribution; steps within an episode
+are not, and `BoundResult.assumption` says so in every result file.
+
+`paper_bound` reproduces the paper's equation 9 as its original code computed it; it is a
+heuristic, not a certificate. `test_set_bound` is the held-out bound for policies without a
+posterior (a point estimate or MC-dropout has no finite KL to the prior).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numpy as np
+import scipy.special
+from numpy.typing import ArrayLike
+
+from pbvi_bench.errors import PbviError
+from pbvi_bench.metrics import validate_predictive
+
+__all__ = [
+    "BoundResult",
+    "BoundedNLL",
+    "certified_bound",
+    "gaussian_kl",
+    "kl_bernoulli",
+    "kl_inverse",
+    "monte_carlo_risk_bound",
+    "paper_bound",
+    "seeger_bound",
+    "test_set_bound",
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# Argument checks
+
+
+def _number(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise PbviError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    value = float(value)
+    if math.isnan(value):
+        raise PbviError(f"{name} must not be NaN, got {value!r}")
+    return value
+
+
+def _probability(name: str, value: object) -> float:
+    value = _number(name, value)
+    if not 0.0 <= value <= 1.0:
+        raise PbviError(f"{name} must be in [0, 1], got {value!r}")
+    return value
+
+
+def _confidence(name: str, value: object) -> float:
+    value = _number(name, value)
+    if not 0.0 < value < 1.0:
+        raise PbviError(f"{name} must be in (0, 1), got {value!r}")
+    return value
+
+
+def _kl_value(kl: object) -> float:
+    value = _number("kl", kl)
+    if value < 0.0:
+        raise PbviError(f"kl must be >= 0 (a KL divergence), got {value!r}")
+    return value
+
+
+def _sample_size(name: str, value: object) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise PbviError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def _risks(sample_risks: ArrayLike) -> np.ndarray:
+    try:
+        risks = np.asarray(sample_risks, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise PbviError(f"sample_risks must be an array of numbers, got {sample_risks!r}") from error
+    if risks.ndim != 1 or risks.shape[0] == 0:
+        raise PbviError(f"sample_risks must be 1-D with at least one value, got shape {risks.shape}")
+    if np.any(np.isnan(risks)) or np.any(risks < 0.0) or np.any(risks > 1.0):
+        bad = risks[np.isnan(risks) | (risks < 0.0) | (risks > 1.0)][:3]
+        raise PbviError(f"sample_risks must lie in [0, 1] (a bounded loss), got values {bad.tolist()!r}")
+    return risks
+
+
+# ---------------------------------------------------------------------------------------------
+# Divergences
+
+
+def _binary_kl(q: ArrayLike, p: ArrayLike) -> np.ndarray:
+    """kl(q || p) without argument checks; xlogy gives 0 ln 0 = 0 and x ln 0 = -inf for x > 0."""
+    return (
+        scipy.special.xlogy(q, q)
+        - scipy.special.xlogy(q, p)
+        + scipy.special.xlogy(1.0 - q, 1.0 - q)
+        - scipy.special.xlogy(1.0 - q, 1.0 - p)
+    )
+
+
+def kl_bernoulli(q: ArrayLike, p: ArrayLike) -> float | np.ndarray:
+    """Binary KL divergence kl(q || p) = q ln(q/p) + (1 - q) ln((1 - q)/(1 - p)).
+
+    Uses 0 ln 0 = 0, so kl(0 || p) = -ln(1 - p) and kl(1 || p) = -ln p; it is +inf where p puts
+    zero mass on an outcome q gives mass to (p = 0 < q or p = 1 > q).
+
+    Args:
+        q: float or array of floats in [0, 1], the first Bernoulli parameter.
+        p: float or array of floats in [0, 1], broadcast against `q`.
+
+    Returns:
+        A float for scalar inputs, else a float64 array of the broadcast shape, in nats, >= 0.
+
+    Raises:
+        PbviError: when `q` or `p` holds NaN or values outside [0, 1].
+    """
+    arrays = []
+    for name, value in (("q", q), ("p", p)):
+        array = np.asarray(value, dtype=np.float64)
+        if np.any(np.isnan(array)) or np.any(array < 0.0) or np.any(array > 1.0):
+            raise PbviError(f"{name} must lie in [0, 1], got {value!r}")
+        arrays.append(array)
+    divergence = np.maximum(_binary_kl(arrays[0], arrays[1]), 0.0)
+    return float(divergence) if divergence.ndim == 0 else divergence
+
+
+def kl_inverse(q: float, c: float, *, tol: float = 1e-12) -> float:
+    """Upper inverse of the binary kl: kl^-1(q, c) = sup{p in [q, 1] : kl(q || p) <= c}.
+
+    kl(q || p) increases in p on [q, 1], so the supremum is found by bisection; the upper end
+    of the final bracket is returned, so the result is never below the true supremum (and at
+    most `tol` above it). Special cases: q = 1 or c = inf give 1; c = 0 gives q; q = 0 has the
+    closed form 1 - e^-c, which the bisection reproduces.
+
+    Args:
+        q: the empirical risk, in [0, 1].
+        c: the kl budget, >= 0 (may be inf).
+        tol: width of the final bisection bracket, > 0.
+
+    Returns:
+        p in [q, 1].
+
+    Raises:
+        PbviError: when `q` is outside [0, 1], `c` is negative or NaN, or `tol` is not positive.
+    """
+    q = _probability("q", q)
+    c = _number("c", c)
+    if c < 0.0:
+        raise PbviError(f"c must be >= 0 (a kl budget), got {c!r}")
+    tol = _number("tol", tol)
+    if not 0.0 < tol < 1.0:
+        raise PbviError(f"tol must be in (0, 1), got {tol!r}")
+    if q == 1.0 or math.isinf(c):
+        return 1.0
+    if c == 0.0:
+        return q
+    lower, upper = q, 1.0
+    while upper - lower > tol:
+        middle = 0.5 * (lower + upper)
+        if middle in (lower, upper):  # no float left between them
+            break
+        if _binary_kl(q, middle) <= c:
+            lower = middle
+        else:
+            upper = middle
+    return float(upper)
+
+
+def gaussian_kl(mean_q: ArrayLike, std_q: ArrayLike, mean_p: ArrayLike, std_p: ArrayLike) -> float:
+    """KL(Q || P) between diagonal Gaussians Q = N(mu_q, diag(sigma_q^2)), P = N(mu_p, diag(sigma_p^2)).
+
+    KL = 1/2 sum_i [ln(sigma_p,i^2 / sigma_q,i^2) + (sigma_q,i^2 + (mu_q,i - mu_p,i)^2) / sigma_p,i^2 - 1].
+
+    Args:
+        mean_q: (D,) float64 (or any shape), the posterior's means.
+        std_q: float64, > 0, the posterior's standard deviations.
+        mean_p: float64, the prior's means.
+        std_p: float64, > 0, the prior's standard deviations. The four arrays broadcast (a
+            scalar prior, e.g. N(0, 1), applies to every coordinate).
+
+    Returns:
+        The divergence in nats, summed over the broadcast coordinates, >= 0.
+
+    Raises:
+        PbviError: on NaN/inf, non-positive standard deviations or shapes that do not broadcast.
+    """
+    arrays = {}
+    for name, value in (("mean_q", mean_q), ("std_q", std_q), ("mean_p", mean_p), ("std_p", std_p)):
+        array = np.asarray(value, dtype=np.float64)
+        if not np.all(np.isfinite(array)):
+            raise PbviError(f"{name} must be finite (no NaN or inf), got {value!r}")
+        arrays[name] = array
+    for name in ("std_q", "std_p"):
+        if arrays[name].size and float(arrays[name].min()) <= 0.0:
+            raise PbviError(f"{name} must be > 0, got a minimum of {float(arrays[name].min())!r}")
+    try:
+        mean_q, std_q, mean_p, std_p = np.broadcast_arrays(*arrays.values())
+    except ValueError as error:
+        shapes = {name: array.shape for name, array in arrays.items()}
+        raise PbviError(f"mean_q, std_q, mean_p, std_p must broadcast, got shapes {shapes}") from error
+    variance_ratio = (std_q / std_p) ** 2
+    divergence = 0.5 * np.sum(
+        -np.log(variance_ratio) + variance_ratio + ((mean_q - mean_p) / std_p) ** 2 - 1.0
+    )
+    return max(float(divergence), 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# The bounded loss
+
+
+def _half_log_two_pi_variance(variance: float | np.ndarray) -> float | np.ndarray:
+    """1/2 ln(2 pi sigma^2): the normalizing part of a Gaussian NLL."""
+    return 0.5 * np.log(2.0 * np.pi * variance)
+
+
+@dataclass(frozen=True)
+class BoundedNLL:
+    """A Gaussian NLL made bounded: the loss in [0, 1] that the certificate speaks of.
+
+    The certificate bounds the risk of this bounded loss, not of the raw NLL (which is
+    unbounded); a held-out comparison must use the same loss with the same settings. Per step,
+    with sigma~_d = clip(sigma_d, sigma_min, sigma_max),
+
+        l = sum_d [1/2 ln(2 pi sigma~_d^2) + 1/2 min(((a_d - mu_d) / sigma~_d)^2, z_max^2)],
+
+    which lies in the exact range [l_min, l_max] = [A 1/2 ln(2 pi sigma_min^2),
+    A (1/2 ln(2 pi sigma_max^2) + 1/2 z_max^2)] for A action dimensions, and is rescaled to
+    (l - l_min) / (l_max - l_min) in [0, 1]. The defaults are in action units.
+
+    Attributes:
+        sigma_min: lower clip of the predictive standard deviation, > 0.
+        sigma_max: upper clip of the predictive standard deviation, > sigma_min.
+        z_max: clamp of the absolute standardized error |a - mu| / sigma~, > 0.
+    """
+
+    sigma_min: float = 0.05
+    sigma_max: float = 2.0
+    z_max: float = 4.0
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_min", "sigma_max", "z_max"):
+            value = _number(name, getattr(self, name))
+            if not math.isfinite(value):
+                raise PbviError(f"{name} must be finite, got {value!r}")
+            object.__setattr__(self, name, value)
+        if not 0.0 < self.sigma_min < self.sigma_max:
+            raise PbviError(
+                f"need 0 < sigma_min < sigma_max, got sigma_min={self.sigma_min!r}, sigma_max={self.sigma_max!r}"
+            )
+        if self.z_max <= 0.0:
+            raise PbviError(f"z_max must be > 0, got {self.z_max!r}")
+
+    def min_nll(self, action_dim: int) -> float:
+        """l_min = A 1/2 ln(2 pi sigma_min^2), the smallest clamped NLL per step (nats)."""
+        return _sample_size("action_dim", action_dim) * float(_half_log_two_pi_variance(self.sigma_min**2))
+
+    def max_nll(self, action_dim: int) -> float:
+        """l_max = A (1/2 ln(2 pi sigma_max^2) + 1/2 z_max^2), the largest clamped NLL per step (nats)."""
+        per_dim = float(_half_log_two_pi_variance(self.sigma_max**2)) + 0.5 * self.z_max**2
+        return _sample_size("action_dim", action_dim) * per_dim
+
+    def __call__(self, means: ArrayLike, variances: ArrayLike, actions: ArrayLike) -> np.ndarray:
+        """Per-sample, per-step bounded loss.
+
+        Args:
+            means: (S, B, A) float64, mu of each of S posterior samples at each of B steps.
+            variances: (S, B, A) float64, >= 0, sigma^2 of each sample at each step.
+            actions: (B, A) float64, the demonstrator's actions.
+
+        Returns:
+            (S, B) float64 in [0, 1] (rounding is clipped away).
+
+        Raises:
+            PbviError: on bad shapes, NaN/inf or negative variances.
+        """
+        means, variances, actions = validate_predictive(means, variances, actions, allow_zero_variance=True)
+        action_dim = means.shape[2]
+        clipped_variance = np.clip(variances, self.sigma_min**2, self.sigma_max**2)
+        squared_error = np.minimum((actions - means) ** 2 / clipped_variance, self.z_max**2)
+        nll = np.sum(_half_log_two_pi_variance(clipped_variance) + 0.5 * squared_error, axis=2)
+        lowest, highest = self.min_nll(action_dim), self.max_nll(action_dim)
+        return np.clip((nll - lowest) / (highest - lowest), 0.0, 1.0)
+
+    def describe(self) -> str:
+        """One line stating the clamps and the rescaling, for result files."""
+        lowest, highest = self.min_nll(1), self.max_nll(1)
+        return (
+            f"bounded Gaussian NLL per step: sigma clipped to [{self.sigma_min:g}, {self.sigma_max:g}], "
+            f"squared standardized error clamped at z_max^2 = {self.z_max**2:g}, summed over the A action "
+            f"dims and rescaled linearly from [A*{lowest:.6g}, A*{highest:.6g}] nats to [0, 1] "
+            f"(action units)"
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Bounds
+
+
+def _pac_bayes_budget(kl: float, n: int, delta: float) -> float:
+    """(KL + ln(2 sqrt(n) / delta)) / n, the kl budget of the Maurer/Seeger bound."""
+    return (kl + math.log(2.0 * math.sqrt(n) / delta)) / n
+
+
+def _occam_budget(kl: float, n: int, delta: float) -> float:
+    """(KL + ln(1 / delta)) / n; with KL = 0, the budget of a single held-out hypothesis."""
+    return (kl + math.log(1.0 / delta)) / n
+
+
+def seeger_bound(empirical_risk: float, kl: float, n: int, delta: float) -> float:
+    """Maurer/Seeger PAC-Bayes-kl bound on the Gibbs risk of a posterior Q.
+
+    For a loss in [0, 1] and n i.i.d. samples, with probability >= 1 - delta, for all Q at once:
+    E_Q[L] <= kl^-1(E_Q[L^], (KL(Q || P) + ln(2 sqrt(n) / delta)) / n).
+
+    Args:
+        empirical_risk: E_Q[L^], the posterior's mean empirical risk, in [0, 1].
+        kl: KL(Q || P) in nats, >= 0.
+        n: number of i.i.d. training samples, >= 1.
+        delta: confidence parameter, in (0, 1).
+
+    Returns:
+        The bound on E_Q[L], in [empirical_risk, 1].
+
+    Raises:
+        PbviError: on arguments outside those ranges.
+    """
+    empirical_risk = _probability("empirical_risk", empirical_risk)
+    kl = _kl_value(kl)
+    n = _sample_size("n", n)
+    delta = _confidence("delta", delta)
+    return kl_inverse(empirical_risk, _pac_bayes_budget(kl, n, delta))
+
+
+def monte_carlo_risk_bound(sample_risks: ArrayLike, delta: float) -> float:
+    """Upper bound on E_Q[L^] from m posterior samples (Pérez-Ortiz, Rivasplata et al. 2021).
+
+    With q^_m the mean of the m sampled risks, with probability >= 1 - delta over the draws of
+    the samples: E_Q[L^] <= kl^-1(q^_m, ln(2 / delta) / m).
+
+    Args:
+        sample_risks: (m,) float64 in [0, 1], the empirical risk of each of m i.i.d. samples of Q
+            (each on the whole training set).
+        delta: confidence parameter, in (0, 1).
+
+    Returns:
+        The bound, in [q^_m, 1].
+
+    Raises:
+        PbviError: on an empty or non-1-D `sample_risks`, values outside [0, 1] or a bad `delta`.
+    """
+    risks = _risks(sample_risks)
+    delta = _confidence("delta", delta)
+    return kl_inverse(float(risks.mean()), math.log(2.0 / delta) / risks.shape[0])
+
+
+def test_set_bound(risk: float, n: int, delta: float) -> float:
+    """Held-out bound for a fixed predictor (no posterior, e.g. a point estimate or MC-dropout).
+
+    For a loss in [0, 1], n i.i.d. held-out samples not used in training and a predictor fixed
+    before seeing them, with probability >= 1 - delta: L <= kl^-1(L^, ln(1 / delta) / n).
+
+    Args:
+        risk: L^, the mean held-out loss, in [0, 1].
+        n: number of held-out samples, >= 1.
+        delta: confidence parameter, in (0, 1).
+
+    Returns:
+        The bound on the true risk L, in [risk, 1].
+
+    Raises:
+        PbviError: on arguments outside those ranges.
+    """
+    risk = _probability("risk", risk)
+    n = _sample_size("n", n)
+    delta = _confidence("delta", delta)
+    return kl_inverse(risk, _occam_budget(0.0, n, delta))
+
+
+@dataclass(frozen=True)
+class BoundResult:
+    """A PAC-Bayes certificate and what it rests on (JSON round-trippable).
+
+    With probability >= 1 - delta over the training set and the posterior samples,
+    E_Q[L] <= bound, where the Monte Carlo step used delta_monte_carlo of delta.
+
+    Attributes:
+        bound: kl^-1(risk_upper, (kl + ln(2 sqrt(n) / (delta - delta_monte_carlo))) / n), in [0, 1].
+        empirical_risk: q^_m, the mean bounded loss over the posterior samples, in [0, 1].
+        risk_upper: kl^-1(q^_m, ln(2 / delta_monte_carlo) / num_samples) >= empirical_risk.
+        kl: KL(Q || P) in nats.
+        n: number of training samples (steps).
+        delta: total confidence parameter, in (0, 1).
+        delta_monte_carlo: the part of delta spent on the Monte Carlo step, in (0, delta).
+        num_samples: m, the number of posterior samples.
+        assumption: what the bound assumes, in words (sampling and the loss).
+    """
+
+    bound: float
+    empirical_risk: float
+    risk_upper: float
+    kl: float
+    n: int
+    delta: float
+    delta_monte_carlo: float
+    num_samples: int
+    assumption: str
+
+    def __post_init__(self) -> None:
+        for name in ("bound", "empirical_risk", "risk_upper"):
+            object.__setattr__(self, name, _probability(name, getattr(self, name)))
+        object.__setattr__(self, "kl", _kl_value(self.kl))
+        object.__setattr__(self, "n", _sample_size("n", self.n))
+        object.__setattr__(self, "num_samples", _sample_size("num_samples", self.num_samples))
+        object.__setattr__(self, "delta", _confidence("delta", self.delta))
+        delta_monte_carlo = _confidence("delta_monte_carlo", self.delta_monte_carlo)
+        if delta_monte_carlo >= self.delta:
+            raise PbviError(f"delta_monte_carlo must be < delta = {self.delta!r}, got {delta_monte_carlo!r}")
+        object.__setattr__(self, "delta_monte_carlo", delta_monte_carlo)
+        if not isinstance(self.assumption, str):
+            raise PbviError(f"assumption must be a string, got {self.assumption!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a JSON-serializable dict."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> BoundResult:
+        """Rebuild from `to_dict()` output; unknown or missing keys raise `PbviError`."""
+        allowed = [field.name for field in fields(cls)]
+        unknown = sorted(set(data) - set(allowed))
+        missing = [name for name in allowed if name not in data]
+        if unknown or missing:
+            raise PbviError(
+                f"BoundResult dict has unknown keys {unknown!r} and missing keys {missing!r}; "
+                f"expected exactly {allowed!r}"
+            )
+        return cls(**data)
+
+
+def certified_bound(
+    sample_risks: ArrayLike,
+    kl: float,
+    n: int,
+    *,
+    delta: float = 0.05,
+    monte_carlo_share: float = 0.5,
+    loss_description: str = "",
+) -> BoundResult:
+    """PAC-Bayes certificate from posterior samples: Monte Carlo step plus Maurer/Seeger, by a union bound.
+
+    With delta' = monte_carlo_share * delta and q^_m the mean of the m sampled risks:
+    risk_upper = kl^-1(q^_m, ln(2 / delta') / m) (holds with prob. >= 1 - delta'), and
+    bound = kl^-1(risk_upper, (KL + ln(2 sqrt(n) / (delta - delta'))) / n) (holds with prob.
+    >= 1 - (delta - delta') given the first); together E_Q[L] <= bound with probability >= 1 - delta.
+
+    Args:
+        sample_risks: (m,) float64 in [0, 1], the mean bounded loss over the n training samples
+            of each of m i.i.d. samples of the posterior Q.
+        kl: KL(Q || P) in nats, >= 0, P fixed before seeing the data.
+        n: number of training samples, >= 1.
+        delta: total confidence parameter, in (0, 1).
+        monte_carlo_share: the share of delta spent on the Monte Carlo step, in (0, 1).
+        loss_description: the loss, e.g. `BoundedNLL.describe()`, recorded in `assumption`.
+
+    Returns:
+        The `BoundResult`; bound >= risk_upper >= empirical_risk.
+
+    Raises:
+        PbviError: on arguments outside those ranges.
+    """
+    risks = _risks(sample_risks)
+    delta = _confidence("delta", delta)
+    share = _confidence("monte_carlo_share", monte_carlo_share)
+    if not isinstance(loss_description, str):
+        raise PbviError(f"loss_description must be a string, got {loss_description!r}")
+    kl = _kl_value(kl)
+    n = _sample_size("n", n)
+    delta_monte_carlo = share * delta
+    risk_upper = monte_carlo_risk_bound(risks, delta_monte_carlo)
+    bound = seeger_bound(risk_upper, kl, n, delta - delta_monte_carlo)
+    loss = loss_description or "a loss with values in [0, 1]"
+    assumption = (
+        f"the {n} training steps are i.i.d. draws from the data distribution (steps within an "
+        f"episode are not independent); the prior was fixed before seeing them; the "
+        f"{risks.shape[0]} posterior samples are i.i.d. draws from Q; loss = {loss}"
+    )
+    return BoundResult(
+        bound=bound,
+        empirical_risk=float(risks.mean()),
+        risk_upper=risk_upper,
+        kl=kl,
+        n=n,
+        delta=delta,
+        delta_monte_carlo=delta_monte_carlo,
+        num_samples=int(risks.shape[0]),
+        assumption=assumption,
+    )
+
+
+def paper_bound(
+    kl: float,
+    train_nll_mean: float,
+    n: int,
+    *,
+    likelihood_weight: float = 1.0,
+    likelihood_variance: float = 100.0,
+    delta: float = 0.1,
+) -> float:
+    """The paper's equation 9 as its original code computed it. A heuristic, NOT a certificate.
+
+    bound = (KL + ln(1 / delta)) / N + s^2 / 2 + lambda * train_nll_mean, with s^2 = beta + lambda,
+    where beta is the likelihood variance and lambda the likelihood weight: the code's
+    -lambda * log-lik / N, with log-lik summed over the N training points, is
+    lambda * train_nll_mean. It has the form of Germain et al. (2016), Cor. 4, which holds for an
+    s^2-sub-Gaussian loss; that constant is not computable for a neural network, and s^2 here is
+    a guess, so the value certifies nothing. With beta = 100 the s^2 / 2 term alone adds 50.
+
+    Args:
+        kl: KL(Q || P) in nats (the paper used a sampled estimate), >= 0.
+        train_nll_mean: mean per-step NLL of the training data under N(f(x), beta), in nats.
+        n: N, the number of training points, >= 1.
+        likelihood_weight: lambda (the paper's C1, C2, C3 are 1, 1e6, 1e12), > 0.
+        likelihood_variance: beta, the likelihood's variance, > 0.
+        delta: confidence parameter, in (0, 1).
+
+    Returns:
+        The value of equation 9 (unbounded above).
+
+    Raises:
+        PbviError: on arguments outside those ranges or a NaN/inf `train_nll_mean`.
+    """
+    kl = _kl_value(kl)
+    train_nll_mean = _number("train_nll_mean", train_nll_mean)
+    if not math.isfinite(train_nll_mean):
+        raise PbviError(f"train_nll_mean must be finite, got {train_nll_mean!r}")
+    n = _sample_size("n", n)
+    delta = _confidence("delta", delta)
+    for name, value in (
+        ("likelihood_weight", likelihood_weight),
+        ("likelihood_variance", likelihood_variance),
+    ):
+        if not 0.0 < _number(name, value) < math.inf:
+            raise PbviError(f"{name} must be a finite number > 0, got {value!r}")
+    sub_gaussian_guess = float(likelihood_variance) + float(likelihood_weight)
+    return _occam_budget(kl, n, delta) + sub_gaussian_guess / 2.0 + float(likelihood_weight) * train_nll_mean

@@ -1,0 +1,413 @@
+"""Evaluation metrics: pure array functions, no torch and no I/O.
+
+A stochastic policy is evaluated through `S` draws of its predictive Gaussian at `B` steps with
+`A` action dimensions: `means` and `variances` of shape (S, B, A) float64, one diagonal Gaussian
+N(mu_s, diag(sigma_s^2)) per draw `s` (a posterior sample, an ensemble member or a dropout mask),
+against `actions` of shape (B, A) float64, the demonstrator's actions at those steps. Its
+predictive distribution is the mixture (1/S) sum_s N(mu_s, sigma_s^2). NLLs are in nats per step
+(summed over action dimensions, averaged over steps) unless a name ends in `_per_dim`.
+
+Every function rejects NaN or infinite inputs and inconsistent shapes with a `PbviError`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.special
+import scipy.stats
+from numpy.typing import ArrayLike
+
+from pbvi_bench.errors import PbviError
+
+__all__ = [
+    "action_rmse",
+    "bootstrap_ci",
+    "coverage",
+    "expert_nll",
+    "gaussian_log_density",
+    "gibbs_nll",
+    "gibbs_nll_per_dim",
+    "iqm",
+    "nll_to_standardized_units",
+    "normalized_score",
+    "pearson_r",
+    "predictive_nll",
+    "predictive_nll_per_dim",
+    "validate_predictive",
+]
+
+
+def _finite_array(name: str, value: ArrayLike) -> np.ndarray:
+    """`value` as a float64 array; a `PbviError` naming `name` if it is not numeric or not finite."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise PbviError(f"{name} must be an array of numbers, got {value!r}") from error
+    if not np.all(np.isfinite(array)):
+        bad = array[~np.isfinite(array)].ravel()[:3]
+        raise PbviError(f"{name} must be finite (no NaN or inf), got values {bad.tolist()!r} in {name}")
+    return array
+
+
+def _finite_scalar(name: str, value: float) -> float:
+    array = _finite_array(name, value)
+    if array.ndim != 0:
+        raise PbviError(f"{name} must be a single number, got shape {array.shape}")
+    return float(array)
+
+
+def _unit_interval_open(name: str, value: float) -> float:
+    if not isinstance(value, int | float | np.floating | np.integer) or not 0.0 < float(value) < 1.0:
+        raise PbviError(f"{name} must be a number in (0, 1), got {value!r}")
+    return float(value)
+
+
+def _one_dimensional(name: str, value: ArrayLike, *, min_length: int = 1) -> np.ndarray:
+    array = _finite_array(name, value)
+    if array.ndim != 1 or array.shape[0] < min_length:
+        raise PbviError(f"{name} must be 1-D with at least {min_length} value(s), got shape {array.shape}")
+    return array
+
+
+def validate_predictive(
+    means: ArrayLike, variances: ArrayLike, actions: ArrayLike, *, allow_zero_variance: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Check and convert a policy's predictive Gaussians and the actions they are scored against.
+
+    Args:
+        means: (S, B, A) float, mu of each draw at each step.
+        variances: (S, B, A) float, sigma^2 of each draw at each step; > 0 (>= 0 when
+            `allow_zero_variance`).
+        actions: (B, A) float, the demonstrator's actions.
+        allow_zero_variance: accept sigma^2 = 0 (for losses that clip sigma from below).
+
+    Returns:
+        The three arrays as float64, shapes unchanged.
+
+    Raises:
+        PbviError: on wrong dimensions, mismatched shapes, NaN/inf, or non-positive variances.
+    """
+    means = _finite_array("means", means)
+    variances = _finite_array("variances", variances)
+    actions = _finite_array("actions", actions)
+    if means.ndim != 3:
+        raise PbviError(
+            f"means must have shape (S, B, A) (samples, steps, action dims), got shape {means.shape}"
+        )
+    if variances.shape != means.shape:
+        raise PbviError(f"variances must have the shape of means {means.shape}, got shape {variances.shape}")
+    if actions.shape != means.shape[1:]:
+        raise PbviError(
+            f"actions must have shape (B, A) = {means.shape[1:]} to match means {means.shape}, "
+            f"got shape {actions.shape}"
+        )
+    if 0 in means.shape:
+        raise PbviError(f"means must be non-empty in every dimension, got shape {means.shape}")
+    smallest = float(variances.min())
+    if smallest < 0.0 or (smallest == 0.0 and not allow_zero_variance):
+        allowed = ">= 0" if allow_zero_variance else "> 0"
+        raise PbviError(f"variances must be {allowed}, got a minimum of {smallest!r}")
+    return means, variances, actions
+
+
+def gaussian_log_density(means: ArrayLike, variances: ArrayLike, actions: ArrayLike) -> np.ndarray:
+    """Per-dimension Gaussian log density log N(a_d | mu_d, sigma_d^2).
+
+    log N(a | mu, sigma^2) = -1/2 ln(2 pi sigma^2) - (a - mu)^2 / (2 sigma^2).
+
+    Args:
+        means: (S, B, A) float64.
+        variances: (S, B, A) float64, > 0.
+        actions: (B, A) float64, broadcast over the S draws.
+
+    Returns:
+        (S, B, A) float64, in nats.
+
+    Raises:
+        PbviError: on bad shapes, NaN/inf or non-positive variances.
+    """
+    means, variances, actions = validate_predictive(means, variances, actions)
+    return _log_density(means, variances, actions)
+
+
+def _log_density(means: np.ndarray, variances: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    return -0.5 * np.log(2.0 * np.pi * variances) - 0.5 * (actions - means) ** 2 / variances
+
+
+def gibbs_nll(means: ArrayLike, variances: ArrayLike, actions: ArrayLike) -> float:
+    """Gibbs NLL: the expected NLL of one draw, E_s mean_b [-sum_d log N(a_bd | mu_sbd, sigma_sbd^2)].
+
+    Args:
+        means: (S, B, A) float64.
+        variances: (S, B, A) float64, > 0.
+        actions: (B, A) float64.
+
+    Returns:
+        Nats per step (summed over the A dimensions).
+
+    Raises:
+        PbviError: on bad shapes, NaN/inf or non-positive variances.
+    """
+    return float(gibbs_nll_per_dim(means, variances, actions).sum())
+
+
+def gibbs_nll_per_dim(means: ArrayLike, variances: ArrayLike, actions: ArrayLike) -> np.ndarray:
+    """Gibbs NLL of each action dimension: E_s mean_b [-log N(a_bd | mu_sbd, sigma_sbd^2)].
+
+    Args:
+        means: (S, B, A) float64.
+        variances: (S, B, A) float64, > 0.
+        actions: (B, A) float64.
+
+    Returns:
+        (A,) float64, nats per step per dimension; it sums to `gibbs_nll`.
+
+    Raises:
+        PbviError: on bad shapes, NaN/inf or non-positive variances.
+    """
+    return -gaussian_log_density(means, variances, actions).mean(axis=(0, 1))
+
+
+def _log_mixture(log_densities: np.ndarray) -> np.ndarray:
+    """log (1/S) sum_s exp(log_densities[s]) over axis 0, via logsumexp."""
+    return scipy.special.logsumexp(log_densities, axis=0) - math.log(log_densities.shape[0])
+
+
+def predictive_nll(means: ArrayLike, variances: ArrayLike, actions: ArrayLike) -> float:
+    """NLL of the predictive mixture: mean_b [-log (1/S) sum_s prod_d N(a_bd | mu_sbd, sigma_sbd^2)].
+
+    By Jensen's inequality it is at most `gibbs_nll`, with equality for S = 1.
+
+    Args:
+        means: (S, B, A) float64.
+        variances: (S, B, A) float64, > 0.
+        actions: (B, A) float64.
+
+    Returns:
+        Nats per step.
+
+    Raises:
+        PbviError: on bad shapes, NaN/inf or non-positive variances.
+    """
+    joint = gaussian_log_density(means, variances, actions).sum(axis=2)  # (S, B)
+    return float(-_log_mixture(joint).mean())
+
+
+def predictive_nll_per_dim(means: ArrayLike, variances: ArrayLike, actions: ArrayLike) -> np.ndarray:
+    """NLL of each dimension's marginal mixture: mean_b [-log (1/S) sum_s N(a_bd | mu_sbd, sigma_sbd^2)].
+
+    The marginals ignore the dependence between dimensions that the mixture induces, so the
+    entries need not sum to `predictive_nll`.
+
+    Args:
+        means: (S, B, A) float64.
+        variances: (S, B, A) float64, > 0.
+        actions: (B, A) float64.
+
+    Returns:
+        (A,) float64, nats per step per dimension.
+
+    Raises:
+        PbviError: on bad shapes, NaN/inf or non-positive variances.
+    """
+    return -_log_mixture(gaussian_log_density(means, variances, actions)).mean(axis=0)
+
+
+def expert_nll(expert_mean: ArrayLike, expert_std: ArrayLike, actions: ArrayLike) -> float:
+    """NLL of the actions under the expert's own Gaussian: the floor a learner can reach.
+
+    mean_b [-sum_d log N(a_bd | mu^E_bd, (sigma^E_bd)^2)].
+
+    Args:
+        expert_mean: (B, A) float64, the expert's mean action.
+        expert_std: (B, A) float64, > 0, the expert's standard deviation.
+        actions: (B, A) float64, actions sampled from that Gaussian.
+
+    Returns:
+        Nats per step.
+
+    Raises:
+        PbviError: on bad shapes, NaN/inf or non-positive standard deviations.
+    """
+    expert_mean = _finite_array("expert_mean", expert_mean)
+    expert_std = _finite_array("expert_std", expert_std)
+    if expert_mean.ndim != 2 or expert_std.shape != expert_mean.shape:
+        raise PbviError(
+            f"expert_mean and expert_std must have the same shape (B, A), got shapes "
+            f"{expert_mean.shape} and {expert_std.shape}"
+        )
+    if expert_std.size and float(expert_std.min()) <= 0.0:
+        raise PbviError(f"expert_std must be > 0, got a minimum of {float(expert_std.min())!r}")
+    return gibbs_nll(expert_mean[None], expert_std[None] ** 2, actions)
+
+
+def action_rmse(mean_actions: ArrayLike, expert_mean: ArrayLike) -> float:
+    """Root-mean-square error of the learner's mean action: sqrt(mean_bd (a^L_bd - mu^E_bd)^2).
+
+    Args:
+        mean_actions: (B, A) float64, the learner's mean action.
+        expert_mean: (B, A) float64, the expert's mean action at the same steps.
+
+    Returns:
+        RMSE in action units, averaged over steps and dimensions.
+
+    Raises:
+        PbviError: on mismatched or non-2-D shapes, empty input or NaN/inf.
+    """
+    mean_actions = _finite_array("mean_actions", mean_actions)
+    expert_mean = _finite_array("expert_mean", expert_mean)
+    if mean_actions.ndim != 2 or mean_actions.shape != expert_mean.shape or mean_actions.size == 0:
+        raise PbviError(
+            f"mean_actions and expert_mean must have the same non-empty shape (B, A), got shapes "
+            f"{mean_actions.shape} and {expert_mean.shape}"
+        )
+    return float(np.sqrt(np.mean((mean_actions - expert_mean) ** 2)))
+
+
+def coverage(means: ArrayLike, variances: ArrayLike, actions: ArrayLike, level: float = 0.9) -> float:
+    """Fraction of (step, dim) pairs whose action lies in the central `level` predictive interval.
+
+    The interval is that of each dimension's marginal mixture, with CDF
+    F_bd(a) = (1/S) sum_s Phi((a - mu_sbd) / sigma_sbd); the action is covered when
+    (1 - level)/2 <= F_bd(a_bd) <= (1 + level)/2. Computed exactly, without sampling. A calibrated
+    policy scores about `level`.
+
+    Args:
+        means: (S, B, A) float64.
+        variances: (S, B, A) float64, > 0.
+        actions: (B, A) float64.
+        level: nominal coverage, in (0, 1).
+
+    Returns:
+        The empirical coverage in [0, 1].
+
+    Raises:
+        PbviError: on bad shapes, NaN/inf, non-positive variances or `level` outside (0, 1).
+    """
+    level = _unit_interval_open("level", level)
+    means, variances, actions = validate_predictive(means, variances, actions)
+    cdf = scipy.special.ndtr((actions - means) / np.sqrt(variances)).mean(axis=0)  # (B, A)
+    inside = (cdf >= (1.0 - level) / 2.0) & (cdf <= (1.0 + level) / 2.0)
+    return float(inside.mean())
+
+
+def normalized_score(returns: ArrayLike, random_return: float, expert_return: float) -> float | np.ndarray:
+    """Expert-normalized score: 100 (R - R_random) / (R_expert - R_random).
+
+    Args:
+        returns: a return R, or an array of returns of any shape, float64.
+        random_return: R_random, the mean return of a uniformly random policy.
+        expert_return: R_expert, the mean return of the expert; must differ from `random_return`.
+
+    Returns:
+        A float for a scalar `returns`, else a float64 array of its shape: 0 at the random
+        policy's return, 100 at the expert's.
+
+    Raises:
+        PbviError: on NaN/inf or `expert_return == random_return`.
+    """
+    scores = _finite_array("returns", returns)
+    random_return = _finite_scalar("random_return", random_return)
+    expert_return = _finite_scalar("expert_return", expert_return)
+    if expert_return == random_return:
+        raise PbviError(f"expert_return must differ from random_return, got both equal to {expert_return!r}")
+    normalized = 100.0 * (scores - random_return) / (expert_return - random_return)
+    return float(normalized) if normalized.ndim == 0 else normalized
+
+
+def bootstrap_ci(
+    values: ArrayLike, *, level: float = 0.95, reps: int = 2000, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap confidence interval of the mean.
+
+    Draws `reps` resamples of the values with replacement from `np.random.default_rng(seed)`,
+    and returns the (1 - level)/2 and (1 + level)/2 quantiles of their means.
+
+    Args:
+        values: (N,) float64, e.g. one score per seed.
+        level: confidence level, in (0, 1).
+        reps: number of bootstrap resamples, >= 1.
+        seed: seed of the resampling generator; the same seed gives the same interval.
+
+    Returns:
+        (lower, upper); (v, v) for a single value v.
+
+    Raises:
+        PbviError: on empty or non-1-D values, NaN/inf, `level` outside (0, 1) or `reps` < 1.
+    """
+    values = _one_dimensional("values", values)
+    level = _unit_interval_open("level", level)
+    if isinstance(reps, bool) or not isinstance(reps, int | np.integer) or reps < 1:
+        raise PbviError(f"reps must be an integer >= 1, got {reps!r}")
+    if values.shape[0] == 1:
+        return float(values[0]), float(values[0])
+    rng = np.random.default_rng(seed)
+    indices = rng.integers(0, values.shape[0], size=(int(reps), values.shape[0]))
+    resampled_means = values[indices].mean(axis=1)
+    lower, upper = np.quantile(resampled_means, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return float(lower), float(upper)
+
+
+def iqm(values: ArrayLike) -> float:
+    """Interquartile mean: the mean of the middle 50% (`scipy.stats.trim_mean(values, 0.25)`).
+
+    Args:
+        values: (N,) float64.
+
+    Returns:
+        The mean after trimming 25% of the values from each end.
+
+    Raises:
+        PbviError: on empty or non-1-D values, or NaN/inf.
+    """
+    return float(scipy.stats.trim_mean(_one_dimensional("values", values), 0.25))
+
+
+def pearson_r(x: ArrayLike, y: ArrayLike) -> float:
+    """Pearson correlation sum (x - x̄)(y - ȳ) / sqrt(sum (x - x̄)^2 sum (y - ȳ)^2).
+
+    Args:
+        x: (N,) float64, N >= 2.
+        y: (N,) float64.
+
+    Returns:
+        r in [-1, 1], or nan when x or y is constant.
+
+    Raises:
+        PbviError: on mismatched or non-1-D shapes, fewer than 2 values, or NaN/inf.
+    """
+    x = _one_dimensional("x", x, min_length=2)
+    y = _one_dimensional("y", y, min_length=2)
+    if x.shape != y.shape:
+        raise PbviError(f"x and y must have the same shape (N,), got shapes {x.shape} and {y.shape}")
+    x_centered = x - x.mean()
+    y_centered = y - y.mean()
+    denominator = math.sqrt(float(np.sum(x_centered**2)) * float(np.sum(y_centered**2)))
+    if denominator == 0.0:
+        return math.nan
+    return float(np.clip(np.sum(x_centered * y_centered) / denominator, -1.0, 1.0))
+
+
+def nll_to_standardized_units(nll_per_step: float, action_std: ArrayLike) -> float:
+    """The same Gaussian's NLL when targets are z-scored, as in the paper's tables.
+
+    With a = mu_a + sigma_a z per dimension, densities change as p_z(z) = p_a(a) prod_d sigma_a,d,
+    so NLL_z = NLL_a - sum_d ln sigma_a,d.
+
+    Args:
+        nll_per_step: NLL in action units, nats per step (summed over dimensions).
+        action_std: (A,) float64, > 0, the training actions' standard deviation per dimension.
+
+    Returns:
+        NLL in standardized units, nats per step.
+
+    Raises:
+        PbviError: on NaN/inf, a non-1-D or empty `action_std`, or non-positive entries.
+    """
+    nll = _finite_scalar("nll_per_step", nll_per_step)
+    action_std = _one_dimensional("action_std", action_std)
+    if float(action_std.min()) <= 0.0:
+        raise PbviError(f"action_std must be > 0, got a minimum of {float(action_std.min())!r}")
+    return nll - float(np.sum(np.log(action_std)))

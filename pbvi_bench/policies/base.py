@@ -1,0 +1,111 @@
+"""The protocols a scored policy implements: the few methods the harness calls.
+
+Only `act` is required. A policy that also has `predictive` is scored on NLL, calibration and
+Gibbs risk; one with `fit` is trained on the training split first; one with `kl_divergence` and
+`posterior_predictive` gets a certified PAC-Bayes bound; one with `training_trace` has its
+objective curve recorded. Capabilities are discovered with `isinstance(policy, Protocol)`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol, Self, runtime_checkable
+
+import numpy as np
+
+from pbvi_bench.datasets import Demonstrations
+
+EpochCallback = Callable[[int], dict[str, float] | None]
+"""`on_epoch(epoch)` called after every epoch (from 1); a returned dict joins that epoch's trace."""
+
+
+@runtime_checkable
+class Actor(Protocol):
+    """A controller that acts: enough to be scored on reward."""
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """Actions for a batch of raw observations.
+
+        Args:
+            observations: (batch, obs_dim) float, raw environment observations.
+
+        Returns:
+            actions: (batch, act_dim) float32 in the environment's units, not clipped.
+        """
+        ...
+
+
+@runtime_checkable
+class Policy(Actor, Protocol):
+    """A controller with a Gaussian action distribution (S posterior samples, S = 1 for a point estimate)."""
+
+    def predictive(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Gaussian action distribution under each of S posterior samples.
+
+        Deterministic: repeated calls give identical arrays.
+
+        Args:
+            observations: (batch, obs_dim) float, raw environment observations.
+
+        Returns:
+            means: (S, batch, act_dim) float64 in action units.
+            variances: (S, batch, act_dim) float64 in squared action units.
+        """
+        ...
+
+
+@runtime_checkable
+class Trainable(Protocol):
+    """A policy the harness trains on the training split before scoring it."""
+
+    def fit(
+        self,
+        demonstrations: Demonstrations,
+        *,
+        on_epoch: EpochCallback | None = None,
+        progress: bool = True,
+    ) -> Self:
+        """Train on `demonstrations` (every statistic comes from them) and return self.
+
+        Args:
+            demonstrations: the training split.
+            on_epoch: called as `on_epoch(epoch)` after each epoch (from 1); a returned dict is
+                merged into that epoch's `training_trace` record.
+            progress: show a progress bar (epoch, loss, rate, ETA).
+        """
+        ...
+
+
+@runtime_checkable
+class HasPosterior(Protocol):
+    """A policy with a posterior Q over weights and a prior P: what a PAC-Bayes certificate needs."""
+
+    def kl_divergence(self) -> float:
+        """KL(Q || P) in nats over every weight and bias (closed form)."""
+        ...
+
+    def posterior_predictive(
+        self, observations: np.ndarray, num_samples: int, seed: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The Gaussian action distribution under `num_samples` networks drawn from Q.
+
+        The same `seed` draws the same networks whatever the batch, so a dataset can be
+        evaluated chunk by chunk under one set of sampled networks.
+
+        Args:
+            observations: (batch, obs_dim) float, raw environment observations.
+            num_samples: S, the number of networks drawn.
+            seed: seeds the `torch.Generator` the weights are drawn from.
+
+        Returns:
+            means: (S, batch, act_dim) float64 in action units.
+            variances: (S, batch, act_dim) float64 in squared action units.
+        """
+        ...
+
+
+@runtime_checkable
+class HasTrainingTrace(Protocol):
+    """A policy that records its training objective, one dict per epoch (at least `epoch`, `loss`)."""
+
+    training_trace: list[dict[str, float]]

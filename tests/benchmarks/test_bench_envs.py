@@ -1,0 +1,51 @@
+"""Speed of pbvi environments against Gymnasium's own v5 envs, measured in the same run."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import pbvi_bench  # noqa: F401
+
+STEPS = 1000
+
+
+def stepper(env_id: str):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (STEPS, *env.action_space.shape)).astype(np.float32)
+
+    def run() -> None:
+        env.reset(seed=0)
+        for action in actions:
+            env.step(action)
+
+    return run
+
+
+@pytest.mark.parametrize(
+    ("ours", "stock"), [("pbvi/Swimmer-v0", "Swimmer-v5"), ("pbvi/HalfCheetah-v0", "HalfCheetah-v5")]
+)
+def test_nominal_step_speed_matches_v5(speed_ratio, ours, stock):
+    ratio = speed_ratio(stepper(ours), stepper(stock), rounds=5, blocks=7)
+    assert 1.0 / ratio >= 0.97, f"{ours} runs at {1 / ratio:.3f} of {stock}'s steps per second"
+
+
+@pytest.mark.parametrize(
+    ("ours", "stock"),
+    [("pbvi/SwimmerHeavy-v0", "Swimmer-v5"), ("pbvi/HalfCheetahLight-v0", "HalfCheetah-v5")],
+)
+def test_modified_step_speed_is_reported(speed_ratio, ours, stock):
+    ratio = speed_ratio(stepper(ours), stepper(stock), rounds=5)
+    assert ratio > 0  # reported in extra_info; a modified body may legitimately cost more contacts
+
+
+@pytest.mark.parametrize(
+    ("ours", "stock"),
+    [("pbvi/SwimmerHeavy-v0", "Swimmer-v5"), ("pbvi/HalfCheetahLight-v0", "HalfCheetah-v5")],
+)
+def test_make_of_a_modified_id_costs_at_most_twice_vanilla(speed_ratio, ours, stock):
+    gym.make(ours).close()  # the first make generates the cached model file
+    ratio = speed_ratio(lambda: gym.make(ours).close(), lambda: gym.make(stock).close(), rounds=15)
+    assert ratio <= 2.0, f"gymnasium.make({ours!r}) takes {ratio:.2f}x the time of {stock!r}"
