@@ -126,8 +126,9 @@ def kl_bernoulli(q: ArrayLike, p: ArrayLike) -> float | np.ndarray:
     arrays = []
     for name, value in (("q", q), ("p", p)):
         array = np.asarray(value, dtype=np.float64)
-        if np.any(np.isnan(array)) or np.any(array < 0.0) or np.any(array > 1.0):
-            raise PbviError(f"{name} must lie in [0, 1], got {value!r}")
+        outside = np.isnan(array) | (array < 0.0) | (array > 1.0)
+        if np.any(outside):
+            raise PbviError(f"{name} must lie in [0, 1], got {array[outside].ravel()[:3].tolist()!r}")
         arrays.append(array)
     divergence = np.maximum(_binary_kl(arrays[0], arrays[1]), 0.0)
     return float(divergence) if divergence.ndim == 0 else divergence

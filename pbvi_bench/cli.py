@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -17,7 +18,7 @@ datasets_app = typer.Typer(help="Shipped expert demonstrations: list, verify, re
 experts_app = typer.Typer(help="Expert demonstrators: train and list.")
 app.add_typer(datasets_app, name="datasets")
 app.add_typer(experts_app, name="experts")
-console = Console()
+console = Console(width=None if sys.stdout.isatty() else 200)  # no wrapping when piped
 
 
 def fail(error: Exception) -> typer.Exit:
@@ -196,6 +197,116 @@ def experts_list() -> None:
     _print_table(
         "pbvi experts", ["task", "algorithm", "steps", "stochastic return", "deterministic return"], rows
     )
+
+
+def _parse_sets(values: list[str]) -> dict[str, object]:
+    """`key=value` pairs; values are parsed as JSON where they can be (numbers, booleans, lists)."""
+    parsed: dict[str, object] = {}
+    for item in values:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise PbviError(f"--set expects key=value, got {item!r}")
+        try:
+            parsed[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            parsed[key] = raw
+    return parsed
+
+
+def _parse_seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise PbviError(f"--seeds expects comma-separated integers like 0,1,2, got {text!r}") from None
+    if not seeds:
+        raise PbviError(f"--seeds expects at least one seed, got {text!r}")
+    return seeds
+
+
+SUMMARY_COLUMNS = (
+    ("env", "env"), ("seed", "seed"), ("return", "return_mean"), ("score", "normalized_score"),
+    ("NLL gibbs", "nll_gibbs"), ("NLL expert", "nll_expert"), ("cov90", "coverage90"),
+    ("paper bound", "paper_bound"), ("holds", "paper_bound_holds"), ("cert bound", "cert_bound"),
+    ("val risk", "cert_risk_val"), ("holds", "cert_bound_holds"),
+)  # fmt: skip
+
+
+def _cell(value: object) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+@app.command()
+def run(
+    task: Annotated[str, typer.Option(help="Nominal task to train on, e.g. pbvi/Swimmer-v0.")],
+    policy: Annotated[str, typer.Option(help="bvi | dnn | mcdropout | ensemble | expert | module:Class | file.py:Class | sb3:model.zip")],
+    config: Annotated[str | None, typer.Option(help="Named config (e.g. C3) or a TOML file of overrides.")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Config override key=value (repeatable).")] = None,
+    seeds: Annotated[str, typer.Option(help="Comma-separated training seeds.")] = "0",
+    episodes: Annotated[int, typer.Option(help="Reward rollouts per evaluated env.")] = 10,
+    shifts: Annotated[str, typer.Option(help="default | none | comma-separated task ids.")] = "default",
+    checkpoint: Annotated[Path | None, typer.Option(help="Evaluate a saved policy folder instead of training.")] = None,
+    out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
+    leaderboard: Annotated[Path, typer.Option(help="Leaderboard folder the rows are appended to.")] = Path("leaderboard"),
+    quick: Annotated[bool, typer.Option(help="A small real run: few epochs, few rollouts.")] = False,
+) -> None:
+    """Train a policy on a task's demonstrations, score it on the task and its shifts, record rows."""
+    from pbvi_bench.harness import RunSpec
+    from pbvi_bench.harness import run as run_harness
+
+    try:
+        spec = RunSpec(
+            task_id=task,
+            policy=policy,
+            config=config,
+            overrides=_parse_sets(set_ or []),
+            seeds=_parse_seeds(seeds),
+            episodes=episodes,
+            shifts=shifts if shifts in ("default", "none") else tuple(s for s in shifts.split(",") if s),
+            checkpoint=str(checkpoint) if checkpoint else None,
+            out_dir=str(out),
+            leaderboard_dir=str(leaderboard),
+            quick=quick,
+        )
+        results = run_harness(spec)
+    except PbviError as error:
+        raise fail(error) from None
+    rows = [[_cell(getattr(r, column)) for _, column in SUMMARY_COLUMNS] for r in results]
+    _print_table(f"{policy} on {task} (run {results[0].run_id})", [title for title, _ in SUMMARY_COLUMNS], rows)
+    console.print(f"rows appended to {leaderboard}; artefacts in {out / results[0].run_id}")
+    if results[0].cert_assumption:
+        console.print(f"certified bound assumes: {results[0].cert_assumption}", highlight=False)
+
+
+@app.command("leaderboard")
+def leaderboard_command(
+    task: Annotated[list[str] | None, typer.Option(help="Task id(s) to show (default: all).")] = None,
+    metric: Annotated[str, typer.Option(help="Column to aggregate across seeds.")] = "return_mean",
+    format_: Annotated[str, typer.Option("--format", help="table | markdown | csv")] = "table",
+    leaderboard: Annotated[Path, typer.Option(help="Leaderboard folder.")] = Path("leaderboard"),
+) -> None:
+    """Aggregate a metric across seeds: mean, 95% bootstrap CI, IQM (≥ 5 seeds) and rank."""
+    from pbvi_bench import leaderboard as board
+
+    try:
+        if format_ not in ("table", "markdown", "csv"):
+            raise PbviError(f"--format must be one of table, markdown, csv; got {format_!r}")
+        frames = [board.read(leaderboard, t) for t in task] if task else [board.read(leaderboard)]
+        import pandas as pd
+
+        summary = board.aggregate(pd.concat(frames, ignore_index=True), metric)
+    except PbviError as error:
+        raise fail(error) from None
+    if format_ == "csv":
+        typer.echo(summary.to_csv(index=False), nl=False)
+    elif format_ == "markdown":
+        typer.echo(board.markdown_table(summary))
+    else:
+        rows = [[_cell(v) for v in record] for record in summary.itertuples(index=False)]
+        _print_table(f"leaderboard: {metric}", list(summary.columns), rows)
 
 
 def main() -> None:

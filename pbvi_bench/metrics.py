@@ -47,7 +47,7 @@ def _finite_array(name: str, value: ArrayLike) -> np.ndarray:
         raise PbviError(f"{name} must be an array of numbers, got {value!r}") from error
     if not np.all(np.isfinite(array)):
         bad = array[~np.isfinite(array)].ravel()[:3]
-        raise PbviError(f"{name} must be finite (no NaN or inf), got values {bad.tolist()!r} in {name}")
+        raise PbviError(f"{name} must be finite (no NaN or inf), got {bad.tolist()!r}")
     return array
 
 

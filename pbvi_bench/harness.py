@@ -1,0 +1,542 @@
+"""The scoring harness: fit a policy on a task's training split, evaluate it, make leaderboard rows.
+
+For each seed: the policy is trained on the task's training demonstrations (or loaded from a
+checkpoint), then evaluated on the task and on each shift:
+
+- reward: `episodes` rollouts run as one vectorized env with batched policy calls; episode i
+  resets with seed `EVAL_SEED + i` (the same initial states for every policy); actions are
+  clipped to the action space; an action batch of the wrong shape, or NaN/infinite actions, ends
+  the affected episodes, which are counted in `failed_episodes`.
+- validation NLL on the env's held-out expert episodes, where it has any (`metrics`).
+- bounds (policies with a posterior): the paper's heuristic bound and the certified bound, both
+  computed on the training split (`bounds`), compared with held-out risk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from pbvi_bench import bounds, datasets, metrics
+from pbvi_bench.datasets import Demonstrations
+from pbvi_bench.errors import PbviError, UnknownNameError, unknown_name
+from pbvi_bench.leaderboard import ScoreResult, append_rows
+from pbvi_bench.provenance import git_commit, package_versions
+from pbvi_bench.tasks import TaskSpec, get_task, shifts_of
+
+EVAL_SEED = 10_000
+"""Reset seed of the first evaluation episode (episode i uses EVAL_SEED + i)."""
+CERT_SEED = 777
+"""Seed of the posterior samples drawn for the certificate (validation uses CERT_SEED + 1)."""
+QUICK = {"epochs": 30, "episodes": 2, "posterior_samples": 20, "trace_points": 10}
+"""What `--quick` changes: few epochs, few rollouts, few posterior samples."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that defines a run (one row per seed and evaluated env).
+
+    Attributes:
+        task_id: the nominal task trained on, e.g. `pbvi/Swimmer-v0`.
+        policy: a registered learner (`bvi`, `dnn`, `mcdropout`, `ensemble`), `expert` (the task's
+            committed SB3 expert) or a plug-in spec (`module:Class`, `file.py:Class`, `sb3:model.zip`).
+        config: a named config of the learner's TOML (`C3`), a TOML file of overrides, or None.
+        overrides: config keys set on top (`--set key=value`).
+        seeds: training seeds; each gives its own rows.
+        episodes: reward rollouts per evaluated env.
+        shifts: `default` (the task's paper shifts and ladder), `none`, or a list of ids.
+        checkpoint: a saved policy folder to evaluate instead of training.
+        out_dir: run artefacts go to `out_dir/<run_id>/`.
+        leaderboard_dir: leaderboard folder the rows are appended to (None: write no rows).
+        quick: a small real run (see `QUICK`).
+        delta: confidence of the certified bound (1 - delta), split between its two steps.
+        posterior_samples: posterior samples m for the certificate's Monte-Carlo risk estimate.
+        loss: the bounded NLL the certificate speaks of.
+        trace_points: how many epochs of training get a certified bound in the trace.
+        progress: show progress bars.
+    """
+
+    task_id: str
+    policy: str
+    config: str | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    seeds: tuple[int, ...] = (0,)
+    episodes: int = 10
+    shifts: str | tuple[str, ...] = "default"
+    checkpoint: str | None = None
+    out_dir: str = "runs"
+    leaderboard_dir: str | None = "leaderboard"
+    quick: bool = False
+    delta: float = 0.05
+    posterior_samples: int = 100
+    loss: bounds.BoundedNLL = field(default_factory=bounds.BoundedNLL)
+    trace_points: int = 100
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        task = get_task(self.task_id)
+        if task.role != "nominal":
+            raise PbviError(f"train on a nominal task, got {self.task_id!r}; its nominal task is {task.nominal!r}")
+        if not self.seeds:
+            raise PbviError("seeds must not be empty")
+        for name in ("episodes", "posterior_samples", "trace_points"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise PbviError(f"{name} must be a positive integer, got {value!r}")
+        if not 0 < self.delta < 1:
+            raise PbviError(f"delta must be in (0, 1), got {self.delta!r}")
+        if self.quick:
+            object.__setattr__(self, "episodes", min(self.episodes, QUICK["episodes"]))
+            object.__setattr__(self, "posterior_samples", min(self.posterior_samples, QUICK["posterior_samples"]))
+            object.__setattr__(self, "trace_points", min(self.trace_points, QUICK["trace_points"]))
+
+    def evaluated_envs(self) -> list[TaskSpec]:
+        """The task itself, then its shifts."""
+        task = get_task(self.task_id)
+        if self.shifts == "default":
+            return [task, *shifts_of(task.id)]
+        if self.shifts == "none":
+            return [task]
+        return [task, *(get_task(env_id) for env_id in self.shifts if env_id != task.id)]
+
+
+def resolve_policy(spec: RunSpec) -> tuple[str, dict[str, Any]]:
+    """The registry name or plug-in spec to build, and its full config (config file + overrides)."""
+    from pbvi_bench import policies
+    from pbvi_bench.experts import EXPERTS_DIR, expert_name
+
+    if spec.policy == "expert":
+        model = EXPERTS_DIR / expert_name(spec.task_id) / "model.zip"
+        if not model.exists():
+            raise PbviError(f"no committed expert for {spec.task_id!r} at {str(model)!r}")
+        return f"sb3:{model}", dict(spec.overrides)
+    if spec.policy in policies.available():
+        config = policies.load_config(spec.policy, spec.config, spec.overrides or None)
+        if spec.quick and "epochs" in config:
+            config["epochs"] = min(int(config["epochs"]), QUICK["epochs"])
+        return spec.policy, config
+    if ":" not in spec.policy:
+        raise unknown_name("policy", spec.policy, [*policies.available(), "expert"])
+    return spec.policy, dict(spec.overrides)
+
+
+def config_hash(policy: str, config: dict[str, Any]) -> str:
+    """Short content hash of a policy and its config, without the seed (rows of one config share it)."""
+    payload = {"policy": policy, "config": {k: v for k, v in sorted(config.items()) if k != "seed"}}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+# ---------------------------------------------------------------------------------------------
+# Reward
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """Returns of seeded evaluation episodes.
+
+    Attributes:
+        returns: (episodes,) float64 undiscounted returns (a failed episode keeps what it earned).
+        failed: (episodes,) bool, episodes ended because the policy's action was unusable.
+        lengths: (episodes,) int64 steps taken.
+    """
+
+    returns: np.ndarray
+    failed: np.ndarray
+    lengths: np.ndarray
+
+
+def rollout(act: Callable[[np.ndarray], np.ndarray], env_id: str, *, episodes: int, seed: int = EVAL_SEED) -> RolloutResult:
+    """Run `episodes` episodes of `env_id` at once with batched calls of `act`.
+
+    Args:
+        act: maps observations (episodes, obs_dim) float64 to actions (episodes, act_dim).
+        env_id: a registered env id.
+        episodes: number of episodes (and of vectorized envs).
+        seed: episode i resets with `seed + i`.
+    """
+    envs = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="sync")
+    low, high = envs.single_action_space.low, envs.single_action_space.high
+    act_shape = (episodes, *envs.single_action_space.shape)
+    obs, _ = envs.reset(seed=[seed + i for i in range(episodes)])
+    returns = np.zeros(episodes)
+    lengths = np.zeros(episodes, dtype=np.int64)
+    failed = np.zeros(episodes, dtype=bool)
+    active = np.ones(episodes, dtype=bool)
+    while active.any():
+        try:
+            actions = np.asarray(act(obs), dtype=np.float64)
+        except (TypeError, ValueError):
+            actions = np.full(act_shape, np.nan)
+        if actions.shape != act_shape:
+            actions = np.full(act_shape, np.nan)
+        bad = ~np.isfinite(actions).all(axis=1) & active
+        failed |= bad
+        active &= ~bad
+        actions = np.where(np.isfinite(actions), actions, 0.0)
+        obs, rewards, terminated, truncated, _ = envs.step(np.clip(actions, low, high).astype(np.float32))
+        returns += np.where(active, rewards, 0.0)
+        lengths += active
+        active &= ~(terminated | truncated)
+    envs.close()
+    return RolloutResult(returns, failed, lengths)
+
+
+# ---------------------------------------------------------------------------------------------
+# Validation NLL and bounds
+
+
+def nll_metrics(policy: Any, data: Demonstrations) -> dict[str, Any]:
+    """Validation metrics of a policy's predictive on the demonstrator's executed actions."""
+    means, variances = policy.predictive(data.observations)
+    actions = data.actions.astype(np.float64)
+    mean_actions = np.asarray(policy.act(data.observations), dtype=np.float64)
+    return {
+        "validation_steps": data.num_steps,
+        "nll_gibbs": metrics.gibbs_nll(means, variances, actions),
+        "nll_predictive": metrics.predictive_nll(means, variances, actions),
+        "nll_gibbs_per_dim": _per_dim(metrics.gibbs_nll_per_dim(means, variances, actions)),
+        "nll_predictive_per_dim": _per_dim(metrics.predictive_nll_per_dim(means, variances, actions)),
+        "nll_expert": metrics.expert_nll(data.expert_mean, data.expert_std, actions),
+        "action_rmse": metrics.action_rmse(mean_actions, data.expert_mean),
+        "coverage90": metrics.coverage(means, variances, actions, level=0.9),
+    }
+
+
+def _per_dim(values: np.ndarray) -> str:
+    return ";".join(f"{v:.6g}" for v in values)
+
+
+def has_posterior(policy: Any) -> bool:
+    """Whether a policy offers what a PAC-Bayes certificate needs (a KL and posterior samples)."""
+    return callable(getattr(policy, "kl_divergence", None)) and callable(getattr(policy, "posterior_predictive", None))
+
+
+def sample_risks(policy: Any, data: Demonstrations, loss: bounds.BoundedNLL, *, num_samples: int, seed: int) -> np.ndarray:
+    """(num_samples, T) bounded losses of `num_samples` posterior networks at every step of `data`."""
+    means, variances = policy.posterior_predictive(data.observations, num_samples, seed)
+    return loss(means, variances, data.actions.astype(np.float64))
+
+
+def episode_means(losses: np.ndarray, episode_ids: np.ndarray) -> np.ndarray:
+    """(m, T) step losses -> (m, num_episodes) mean loss of each episode."""
+    _, inverse, counts = np.unique(episode_ids, return_inverse=True, return_counts=True)
+    sums = np.zeros((losses.shape[0], counts.size))
+    np.add.at(sums, (slice(None), inverse), losses)
+    return sums / counts
+
+
+def certificate(policy: Any, train: Demonstrations, spec: RunSpec) -> tuple[bounds.BoundResult, bounds.BoundResult]:
+    """The certified bound with n = training steps, and with n = training episodes.
+
+    Both use the closed-form KL of the posterior to the prior and `spec.posterior_samples`
+    networks; the episode version treats each episode's mean bounded loss as one i.i.d. draw.
+    """
+    kl = float(policy.kl_divergence())
+    losses = sample_risks(policy, train, spec.loss, num_samples=spec.posterior_samples, seed=CERT_SEED)
+    description = spec.loss.describe()
+    per_step = bounds.certified_bound(
+        losses.mean(axis=1), kl, train.num_steps, delta=spec.delta, loss_description=description
+    )
+    per_episode_losses = episode_means(losses, train.episode_ids)
+    per_episode = bounds.certified_bound(
+        per_episode_losses.mean(axis=1),
+        kl,
+        train.num_episodes,
+        delta=spec.delta,
+        loss_description=description + "; unit: one episode's mean loss, episodes i.i.d.",
+    )
+    return per_step, per_episode
+
+
+def paper_terms(policy: Any, train: Demonstrations) -> dict[str, float] | None:
+    """The paper's equation 9 on the training split, or None for a policy it does not apply to.
+
+    Needs a posterior and the config's `likelihood_variance` (β) and `likelihood_weight` (λ).
+    The training NLL is the Gibbs NLL in z-scored action units (the paper's).
+    """
+    config = getattr(policy, "config", None)
+    if not has_posterior(policy) or not hasattr(config, "likelihood_variance"):
+        return None
+    means, variances = policy.predictive(train.observations)
+    action_std = train.actions.astype(np.float64).std(axis=0)
+    nll = metrics.gibbs_nll(means, variances, train.actions.astype(np.float64))
+    train_nll = metrics.nll_to_standardized_units(nll, action_std)
+    bound = bounds.paper_bound(
+        float(policy.kl_divergence()),
+        train_nll,
+        train.num_steps,
+        likelihood_weight=float(config.likelihood_weight),
+        likelihood_variance=float(config.likelihood_variance),
+    )
+    return {"bound": bound, "train_nll": train_nll, "action_std": action_std}
+
+
+# ---------------------------------------------------------------------------------------------
+# Training trace
+
+
+def trace_callback(policy: Any, train: Demonstrations, spec: RunSpec, epochs: int) -> Callable[[int], dict[str, float] | None]:
+    """An `on_epoch` hook recording a certified bound (few posterior samples) at `trace_points` epochs."""
+    every = max(1, epochs // spec.trace_points)
+    subset = _subsample(train, 2000)
+
+    def on_epoch(epoch: int) -> dict[str, float] | None:
+        if not has_posterior(policy) or (epoch % every and epoch != epochs):
+            return None
+        losses = sample_risks(policy, subset, spec.loss, num_samples=10, seed=CERT_SEED)
+        result = bounds.certified_bound(losses.mean(axis=1), float(policy.kl_divergence()), train.num_steps, delta=spec.delta)
+        return {"cert_bound": result.bound}
+
+    return on_epoch
+
+
+def _subsample(data: Demonstrations, size: int) -> Demonstrations:
+    if data.num_steps <= size:
+        return data
+    index = np.linspace(0, data.num_steps - 1, size).astype(int)
+    arrays = {f.name: getattr(data, f.name)[index] for f in dataclasses.fields(data) if f.name != "metadata"}
+    return Demonstrations(**arrays, metadata=data.metadata)
+
+
+def finish_trace(policy: Any, train: Demonstrations) -> list[dict[str, float]]:
+    """The policy's per-epoch trace with the paper's bound added where the trace has its terms."""
+    trace = [dict(record) for record in getattr(policy, "training_trace", []) or []]
+    config = getattr(policy, "config", None)
+    if not trace or not hasattr(config, "likelihood_variance"):
+        return trace
+    for record in trace:
+        if "kl" in record and "nll_train" in record:
+            record["paper_bound"] = bounds.paper_bound(
+                max(float(record["kl"]), 0.0),
+                float(record["nll_train"]),
+                train.num_steps,
+                likelihood_weight=float(config.likelihood_weight),
+                likelihood_variance=float(config.likelihood_variance),
+            )
+    return trace
+
+
+def trace_correlations(trace: Sequence[dict[str, float]]) -> dict[str, float | None]:
+    """Pearson r of the training loss (-ELBO) with each bound, over the epochs that have both."""
+    result: dict[str, float | None] = {}
+    for key, column in (("paper_bound", "trace_r_paper"), ("cert_bound", "trace_r_cert")):
+        pairs = [(-r["elbo"], r[key]) for r in trace if "elbo" in r and key in r]
+        result[column] = metrics.pearson_r(*zip(*pairs, strict=True)) if len(pairs) >= 3 else None
+    return result
+
+
+def save_trace(trace: Sequence[dict[str, float]], folder: Path) -> None:
+    """`trace.csv` and, where there is an ELBO, `trace.png` (the paper's ELBO-vs-bound figure)."""
+    import pandas as pd
+
+    if not trace:
+        return
+    frame = pd.DataFrame(trace)
+    frame.to_csv(folder / "trace.csv", index=False)
+    if "elbo" not in frame:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3 if "cert_bound" in frame else 2, figsize=(12, 3.5))
+    axes[0].plot(frame["epoch"], -frame["elbo"], color="tab:blue")
+    axes[0].set(title="-ELBO (training loss)", xlabel="epoch", yscale="symlog")
+    if "paper_bound" in frame:
+        axes[1].plot(frame["epoch"], frame["paper_bound"], color="tab:orange")
+        axes[1].set(title="paper bound (heuristic, eq. 9)", xlabel="epoch", yscale="symlog")
+    if "cert_bound" in frame:
+        points = frame.dropna(subset=["cert_bound"])
+        axes[-1].plot(points["epoch"], points["cert_bound"], "o-", color="tab:green")
+        axes[-1].set(title="certified bound (bounded NLL)", xlabel="epoch", ylim=(0, 1))
+    fig.tight_layout()
+    fig.savefig(folder / "trace.png", dpi=100)
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# A run
+
+
+def _references(env: TaskSpec) -> tuple[float, float, str] | None:
+    """(random return, expert return, reference task) for the normalized score of an env."""
+    try:
+        entries = datasets.read_manifest()["datasets"]
+    except PbviError:
+        return None
+    for task_id in (env.id, env.nominal):
+        if task_id in entries:
+            entry = entries[task_id]
+            return entry["random_return_mean"], entry["expert"]["return_stochastic_mean"], task_id
+    return None
+
+
+def _validation(env: TaskSpec) -> Demonstrations | None:
+    if "validation" not in datasets.splits_for(env.id):
+        return None
+    try:
+        return datasets.load(env.id, "validation")
+    except UnknownNameError:
+        return None
+
+
+def load_checkpoint(folder: str | Path, task_id: str) -> Any:
+    """A saved policy folder, refused when it was trained for another task."""
+    from pbvi_bench import policies
+
+    folder = Path(folder)
+    info_path = folder / "task.json"
+    if not info_path.exists():
+        raise PbviError(f"checkpoint {str(folder)!r} has no task.json (not a pbvi-bench run checkpoint)")
+    trained_on = json.loads(info_path.read_text())["task_id"]
+    if trained_on != task_id:
+        raise PbviError(f"checkpoint {str(folder)!r} was trained on {trained_on!r}, not {task_id!r}")
+    return policies.load(folder)
+
+
+def score_seed(spec: RunSpec, seed: int, run_id: str, run_dir: Path, train: Demonstrations) -> list[ScoreResult]:
+    """Train (or load) one seed's policy and evaluate it on every env of the run."""
+    from pbvi_bench import policies
+
+    start = time.time()
+    name, config = resolve_policy(spec)
+    seed_dir = run_dir / f"seed{seed}"
+    seed_dir.mkdir(parents=True, exist_ok=True)
+    if spec.checkpoint:
+        policy = load_checkpoint(spec.checkpoint, spec.task_id)
+    else:
+        policy = policies.make(name, **({**config, "seed": seed} if name in policies.available() else config))
+        if callable(getattr(policy, "fit", None)):
+            epochs = int(config.get("epochs", 1))
+            policy.fit(train, on_epoch=trace_callback(policy, train, spec, epochs), progress=spec.progress)
+        if callable(getattr(policy, "save", None)):
+            policy.save(seed_dir / "checkpoint")
+            (seed_dir / "checkpoint" / "task.json").write_text(json.dumps({"task_id": spec.task_id}) + "\n")
+
+    trace = finish_trace(policy, train)
+    save_trace(trace, seed_dir)
+    can_predict = callable(getattr(policy, "predictive", None))
+    paper = paper_terms(policy, train) if can_predict else None
+    cert = certificate(policy, train, spec) if can_predict and has_posterior(policy) else None
+    versions = package_versions()
+    common = {
+        "run_id": run_id,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "task": spec.task_id,
+        "policy": spec.policy,
+        "config": spec.config or "default",
+        "config_hash": config_hash(spec.policy, config),
+        "seed": seed,
+        "pbvi_bench_version": versions["pbvi-bench"],
+        "git_commit": git_commit(),
+        "gymnasium_version": versions["gymnasium"],
+        "mujoco_version": versions["mujoco"],
+        "torch_version": versions["torch"],
+        "dataset_sha256": train.metadata.get("sha256", ""),
+    }
+    results = []
+    for env in spec.evaluated_envs():
+        outcome = rollout(policy.act, env.id, episodes=spec.episodes)
+        references = _references(env)
+        row: dict[str, Any] = {
+            **common,
+            "env": env.id,
+            "env_role": env.role,
+            "shift_value": env.shift_value,
+            "episodes": spec.episodes,
+            "failed_episodes": int(outcome.failed.sum()),
+            "return_mean": float(outcome.returns.mean()),
+            "return_std": float(outcome.returns.std()),
+            "normalized_score": metrics.normalized_score(float(outcome.returns.mean()), references[0], references[1])
+            if references
+            else None,
+            "score_reference": references[2] if references else None,
+        }
+        validation = _validation(env) if can_predict else None
+        if validation is not None:
+            row.update(nll_metrics(policy, validation))
+            row.update(heldout_bound=_heldout_bound(policy, validation, spec))
+            if paper is not None:
+                nll_paper = metrics.nll_to_standardized_units(row["nll_gibbs"], paper["action_std"])
+                row.update(
+                    nll_paper_units=nll_paper,
+                    paper_bound=paper["bound"],
+                    paper_bound_holds=bool(nll_paper <= paper["bound"]),
+                    paper_bound_margin=paper["bound"] - nll_paper,
+                )
+            if cert is not None:
+                per_step, per_episode = cert
+                risk_val = float(
+                    sample_risks(
+                        policy, validation, spec.loss, num_samples=spec.posterior_samples, seed=CERT_SEED + 1
+                    ).mean()
+                )
+                row.update(
+                    cert_bound=per_step.bound,
+                    cert_bound_episodes=per_episode.bound,
+                    cert_risk_train=per_step.empirical_risk,
+                    cert_risk_val=risk_val,
+                    cert_bound_holds=bool(risk_val <= per_step.bound),
+                    cert_gap=per_step.bound - risk_val,
+                    cert_kl=per_step.kl,
+                    cert_assumption=per_step.assumption,
+                )
+        row.update(trace_correlations(trace))
+        row["wall_seconds"] = round(time.time() - start, 2)
+        results.append(ScoreResult(**row))
+    (seed_dir / "metrics.json").write_text(
+        json.dumps(
+            {
+                "rows": [r.to_dict() for r in results],
+                "certificate": [c.to_dict() for c in cert] if cert else None,
+                "config": config,
+                "versions": versions,
+            },
+            indent=2,
+            default=str,
+        )
+        + "\n"
+    )
+    return results
+
+
+def _heldout_bound(policy: Any, validation: Demonstrations, spec: RunSpec) -> float:
+    """kl⁻¹ test-set bound on the bounded Gibbs risk from the validation steps (any policy)."""
+    means, variances = policy.predictive(validation.observations)
+    risk = float(spec.loss(means, variances, validation.actions.astype(np.float64)).mean())
+    return bounds.test_set_bound(risk, validation.num_steps, spec.delta)
+
+
+def run(spec: RunSpec) -> list[ScoreResult]:
+    """Run every seed, then append all rows to the leaderboard at once (a failed run writes none).
+
+    Returns:
+        The rows, one per (seed, evaluated env).
+    """
+    train = datasets.load(spec.task_id, "train")
+    run_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
+    run_dir = Path(spec.out_dir) / run_id
+    run_dir.mkdir(parents=True, exist_ok=True)
+    resolve_policy(spec)  # fail on a bad policy or config before any training
+    spec.evaluated_envs()
+    (run_dir / "run.json").write_text(
+        json.dumps({"spec": dataclasses.asdict(spec), "versions": package_versions(), "git_commit": git_commit()},
+                   indent=2, default=str) + "\n"
+    )
+    results: list[ScoreResult] = []
+    for seed in spec.seeds:
+        results.extend(score_seed(spec, seed, run_id, run_dir, train))
+    if spec.leaderboard_dir is not None:
+        append_rows(spec.leaderboard_dir, spec.task_id, results)
+    return results

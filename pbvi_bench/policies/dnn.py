@@ -1,0 +1,67 @@
+"""`dnn`: the paper's deterministic network: the same MLP trained by mean-squared error, no regularization.
+
+For NLL and calibration it predicts N(f(x), σ²) with a per-dimension variance σ² fitted on its
+training residuals after training (the maximum-likelihood variance of those residuals).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+from torch import nn
+
+from pbvi_bench.policies.learner import Learner, LearnerConfig
+from pbvi_bench.policies.networks import MLP, layer_sizes
+
+MIN_VARIANCE = 1e-8
+"""Floor of a fitted variance on z-scored actions."""
+
+
+@dataclass(frozen=True)
+class DnnConfig(LearnerConfig):
+    """Config of `dnn`: only the shared keys (the paper's values)."""
+
+
+class DnnModel(nn.Module):
+    """The network and its residual variance (z-scored units)."""
+
+    def __init__(self, sizes: tuple[int, ...]) -> None:
+        super().__init__()
+        self.network = MLP(sizes)
+        self.register_buffer("residual_variance", torch.ones(sizes[-1], dtype=torch.float64))
+
+
+class DnnPolicy(Learner):
+    """A point-estimate MLP trained on the mean-squared error of z-scored actions (S = 1).
+
+    Trace records: `epoch` and `loss`, the mean over the epoch's minibatches of the MSE (mean over
+    steps and action dimensions, z-scored units).
+    """
+
+    name: ClassVar[str] = "dnn"
+    config_class: ClassVar[type[LearnerConfig]] = DnnConfig
+
+    def _build(self, obs_dim: int, act_dim: int) -> DnnModel:
+        return DnnModel(layer_sizes(obs_dim, self.config.hidden, act_dim))
+
+    def _initialize_model(self, generator: torch.Generator, num_steps: int) -> None:
+        self.model.network.initialize(generator)
+
+    def _train_step(
+        self, observations: torch.Tensor, actions: torch.Tensor, minibatch: int
+    ) -> dict[str, torch.Tensor]:
+        loss = (self.model.network(observations) - actions).square().mean()
+        self._optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self._optimizer.step()
+        return {"loss": loss.detach()}
+
+    def _finish_fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
+        residuals = (self.model.network(observations) - actions).double()
+        self.model.residual_variance.copy_(residuals.square().mean(0).clamp_min(MIN_VARIANCE))
+
+    def _predict(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        means = self.model.network(observations).unsqueeze(0)
+        return means, self.model.residual_variance.expand(means.shape)

@@ -1,0 +1,408 @@
+"""What every built-in learner shares: the config keys, data checks, the epoch loop, save and load.
+
+A learner z-scores observations and actions with training statistics, trains its network on
+`minibatches` shuffled minibatches per epoch with Adam, and predicts a Gaussian per posterior
+sample in action units. Subclasses supply the network (`_build`), one optimization step
+(`_train_step`) and the z-scored predictive distribution (`_predict`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from pbvi_bench.datasets import Demonstrations
+from pbvi_bench.errors import PbviError, unknown_name
+from pbvi_bench.policies.base import EpochCallback
+from pbvi_bench.policies.networks import Standardizer
+
+CONFIG_FILE = "config.json"
+STATE_FILE = "state.pt"
+TRACE_FILE = "training_trace.json"
+PREDICTION_SEED_OFFSET = 2**32
+"""The fixed posterior samples of `predictive` are drawn with seed `config.seed + 2**32`."""
+
+
+def check_integer(name: str, value: object, *, minimum: int) -> None:
+    """Raise a `PbviError` naming `name` unless `value` is an int ≥ `minimum` (bools refused)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
+        raise PbviError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def check_positive(name: str, value: object, *, allow_zero: bool = False) -> None:
+    """Raise a `PbviError` naming `name` unless `value` is a finite number > 0 (≥ 0 with allow_zero)."""
+    ok = isinstance(value, int | float | np.floating) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise PbviError(f"{name} must be a finite number {bound}, got {value!r}")
+
+
+def check_flag(name: str, value: object) -> None:
+    """Raise a `PbviError` naming `name` unless `value` is a bool."""
+    if not isinstance(value, bool):
+        raise PbviError(f"{name} must be true or false, got {value!r}")
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """The config keys every built-in learner has."""
+
+    seed: int = 0
+    """seeds the initial weights, the minibatch order and every sampled noise."""
+    epochs: int = 5000
+    """passes over the training set (the paper: 5000)."""
+    minibatches: int = 20
+    """minibatches per epoch, B (the paper: 20); the shuffled set is split into B near-equal parts."""
+    lr: float = 1e-3
+    """Adam learning rate (the paper: 1e-3)."""
+    hidden: tuple[int, ...] = (90, 30, 10)
+    """hidden layer widths, ReLU (the paper: 90-30-10)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.hidden, list):
+            object.__setattr__(self, "hidden", tuple(self.hidden))
+        check_integer("seed", self.seed, minimum=0)
+        check_integer("epochs", self.epochs, minimum=1)
+        check_integer("minibatches", self.minibatches, minimum=1)
+        check_positive("lr", self.lr)
+        if not isinstance(self.hidden, tuple) or not self.hidden:
+            raise PbviError(f"hidden must be a non-empty list of layer widths, got {self.hidden!r}")
+        for width in self.hidden:
+            check_integer("each hidden width", width, minimum=1)
+
+    @classmethod
+    def keys(cls) -> list[str]:
+        """The config keys, in declaration order."""
+        return [item.name for item in fields(cls)]
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], *, learner: str) -> Self:
+        """Build a config from keyword values; an unknown key is an error listing the known ones."""
+        known = cls.keys()
+        for key in values:
+            if key not in known:
+                raise unknown_name(f"{learner} config key", key, known)
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready values (tuples become lists)."""
+        return {
+            key: list(value) if isinstance(value, tuple) else value for key, value in asdict(self).items()
+        }
+
+
+def training_arrays(demonstrations: Demonstrations, minibatches: int) -> tuple[np.ndarray, np.ndarray]:
+    """Check a training set and return its observations and actions.
+
+    Args:
+        demonstrations: anything with `observations: (T, obs_dim)` and `actions: (T, act_dim)`.
+        minibatches: B; the set needs at least B steps.
+
+    Returns:
+        observations: (T, obs_dim) float64.
+        actions: (T, act_dim) float64.
+
+    Raises:
+        PbviError: on a missing attribute, a wrong shape, no steps, fewer steps than minibatches,
+            or NaN/infinite values.
+    """
+    arrays = []
+    for name in ("observations", "actions"):
+        if not hasattr(demonstrations, name):
+            raise PbviError(
+                f"training data must have `observations` and `actions`, got {type(demonstrations)!r}"
+            )
+        arrays.append(np.asarray(getattr(demonstrations, name), dtype=np.float64))
+    observations, actions = arrays
+    if observations.ndim != 2 or actions.ndim != 2:
+        raise PbviError(
+            f"observations and actions must be 2-D (T, dim), got shapes {observations.shape} and {actions.shape}"
+        )
+    if observations.shape[0] != actions.shape[0]:
+        raise PbviError(f"{observations.shape[0]} observations but {actions.shape[0]} actions")
+    if observations.shape[0] == 0 or observations.shape[1] == 0 or actions.shape[1] == 0:
+        raise PbviError(f"training data is empty: observations {observations.shape}, actions {actions.shape}")
+    if observations.shape[0] < minibatches:
+        raise PbviError(f"{observations.shape[0]} training steps are fewer than minibatches={minibatches}")
+    for name, values in (("observations", observations), ("actions", actions)):
+        if not np.all(np.isfinite(values)):
+            raise PbviError(f"training {name} contain NaN or infinite values")
+    return observations, actions
+
+
+def minibatch_indices(
+    rng: np.random.Generator, num_steps: int, num_minibatches: int, num_orders: int
+) -> list[torch.Tensor]:
+    """One epoch's minibatches: shuffle, then split into B near-equal parts (every step used once).
+
+    Args:
+        rng: the epoch order's source.
+        num_steps: T.
+        num_minibatches: B.
+        num_orders: independent shuffles (one per ensemble member); 1 for a single network.
+
+    Returns:
+        B index tensors, each (size_j,) int64, or (num_orders, size_j) when num_orders > 1.
+    """
+    if num_orders == 1:
+        order = rng.permutation(num_steps)
+        return [torch.from_numpy(part) for part in np.array_split(order, num_minibatches)]
+    orders = np.stack([rng.permutation(num_steps) for _ in range(num_orders)])
+    return [
+        torch.from_numpy(np.ascontiguousarray(part))
+        for part in np.array_split(orders, num_minibatches, axis=1)
+    ]
+
+
+class Learner:
+    """Base of the built-in learners (`bvi`, `dnn`, `mcdropout`, `ensemble`).
+
+    Attributes:
+        name: the registry name.
+        config: the frozen config.
+        training_trace: one record per epoch of the last `fit` (at least `epoch` and `loss`).
+    """
+
+    name: ClassVar[str]
+    config_class: ClassVar[type[LearnerConfig]]
+
+    def __init__(self, config: LearnerConfig | None = None) -> None:
+        config = self.config_class() if config is None else config
+        if not isinstance(config, self.config_class):
+            raise PbviError(f"{self.name} needs a {self.config_class.__name__}, got {type(config).__name__}")
+        self.config = config
+        self.training_trace: list[dict[str, float]] = []
+        self.standardizer: Standardizer | None = None
+        self.model: nn.Module | None = None
+        self._optimizer: torch.optim.Optimizer | None = None
+        self._generator: torch.Generator | None = None
+
+    def __repr__(self) -> str:
+        fitted = "fitted" if self.model is not None else "not fitted"
+        return f"{type(self).__name__}({self.config!r}, {fitted})"
+
+    @property
+    def num_orders(self) -> int:
+        """Independent minibatch orders per epoch (one per ensemble member)."""
+        return 1
+
+    # -- subclass hooks -------------------------------------------------------------------------
+
+    def _build(self, obs_dim: int, act_dim: int) -> nn.Module:
+        """A fresh (uninitialized) model holding every trained tensor."""
+        raise NotImplementedError
+
+    def _initialize_model(self, generator: torch.Generator, num_steps: int) -> None:
+        """Draw the initial parameters of `self.model` from `generator`."""
+        raise NotImplementedError
+
+    def _train_step(
+        self, observations: torch.Tensor, actions: torch.Tensor, minibatch: int
+    ) -> dict[str, torch.Tensor]:
+        """One Adam step on a z-scored minibatch; `minibatch` is j, from 1. Returns detached 0-d stats with `loss`."""
+        raise NotImplementedError
+
+    def _summarize_epoch(self, stats: dict[str, list[torch.Tensor]], num_steps: int) -> dict[str, float]:
+        """The epoch's trace record from its per-minibatch stats; by default the mean of each."""
+        return {key: float(torch.stack(values).double().mean()) for key, values in stats.items()}
+
+    def _finish_fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
+        """Fit what is estimated after training (noise variances), from the z-scored training set."""
+
+    def _predict(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """z-scored (S, batch, act_dim) means and variances at z-scored `observations: (batch, obs_dim)`."""
+        raise NotImplementedError
+
+    # -- training -------------------------------------------------------------------------------
+
+    def _initialize(self, observations: np.ndarray, actions: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fit the z-scoring, build and initialize the model and its optimizer.
+
+        Args:
+            observations: (T, obs_dim) float, training observations.
+            actions: (T, act_dim) float, training actions.
+
+        Returns:
+            The z-scored training set: (T, obs_dim) and (T, act_dim) float32.
+        """
+        generator = torch.Generator().manual_seed(self.config.seed)
+        self.standardizer = Standardizer.from_data(observations, actions)
+        self.model = self._build(observations.shape[1], actions.shape[1])
+        self._initialize_model(generator, observations.shape[0])
+        self._generator = generator
+        self._optimizer = torch.optim.Adam(self.model.parameters(), lr=self.config.lr)
+        self._forget_predictions()
+        return self.standardizer.observations(observations), self.standardizer.actions(actions)
+
+    def fit(
+        self,
+        demonstrations: Demonstrations,
+        *,
+        on_epoch: EpochCallback | None = None,
+        progress: bool = True,
+    ) -> Self:
+        """Train on `demonstrations`; every statistic (z-scoring, noise variances) comes from them.
+
+        Deterministic on CPU for a given `config.seed`: the initial weights and every sampled noise
+        come from a `torch.Generator` seeded with it, the minibatch order from a numpy Generator.
+
+        Args:
+            demonstrations: the training split (`observations: (T, obs_dim)`, `actions: (T, act_dim)`).
+            on_epoch: called as `on_epoch(epoch)` after each epoch (from 1); a returned dict is
+                merged into that epoch's trace record.
+            progress: show a tqdm bar (epoch, loss, rate, ETA).
+
+        Returns:
+            self, trained.
+
+        Raises:
+            PbviError: on empty, mis-shaped or non-finite data, or when the loss becomes non-finite.
+        """
+        observations, actions = training_arrays(demonstrations, self.config.minibatches)
+        x, y = self._initialize(observations, actions)
+        rng = np.random.default_rng(self.config.seed)
+        num_steps = x.shape[0]
+        self.training_trace = []
+        self.model.train()
+        bar = tqdm(
+            range(1, self.config.epochs + 1), desc=f"fit {self.name}", unit="epoch", disable=not progress
+        )
+        for epoch in bar:
+            stats: dict[str, list[torch.Tensor]] = {}
+            batches = minibatch_indices(rng, num_steps, self.config.minibatches, self.num_orders)
+            for minibatch, indices in enumerate(batches, start=1):
+                for key, value in self._train_step(x[indices], y[indices], minibatch).items():
+                    stats.setdefault(key, []).append(value)
+            record = {"epoch": epoch, **self._summarize_epoch(stats, num_steps)}
+            if not math.isfinite(record["loss"]):
+                raise PbviError(
+                    f"{self.name} training diverged at epoch {epoch}: loss is {record['loss']}; "
+                    f"try a lower lr (now {self.config.lr})"
+                )
+            if on_epoch is not None:
+                record.update(on_epoch(epoch) or {})
+            self.training_trace.append(record)
+            bar.set_postfix(loss=f"{record['loss']:.5g}", refresh=False)
+        bar.close()
+        self.model.eval()
+        with torch.no_grad():
+            self._finish_fit(x, y)
+        self._forget_predictions()
+        return self
+
+    # -- prediction -----------------------------------------------------------------------------
+
+    def _require_fitted(self) -> Standardizer:
+        if self.model is None or self.standardizer is None:
+            raise PbviError(f"{self.name} policy is not fitted: call fit(demonstrations) or load a saved one")
+        return self.standardizer
+
+    def _forget_predictions(self) -> None:
+        """Drop cached prediction samples (after the parameters change)."""
+
+    def _z_observations(self, observations: np.ndarray) -> torch.Tensor:
+        standardizer = self._require_fitted()
+        observations = np.asarray(observations)
+        if observations.ndim != 2 or observations.shape[1] != standardizer.obs_dim:
+            hint = " (for one observation pass observations[None])" if observations.ndim == 1 else ""
+            raise PbviError(
+                f"observations must have shape (batch, {standardizer.obs_dim}), got {observations.shape}{hint}"
+            )
+        return standardizer.observations(observations)
+
+    def predictive(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The Gaussian action distribution of each of the S fixed posterior samples.
+
+        Args:
+            observations: (batch, obs_dim) float, raw observations.
+
+        Returns:
+            means: (S, batch, act_dim) float64 in action units.
+            variances: (S, batch, act_dim) float64 in squared action units.
+        """
+        x = self._z_observations(observations)
+        self.model.eval()
+        with torch.no_grad():
+            means, variances = self._predict(x)
+        return self.standardizer.action_means(means), self.standardizer.action_variances(variances)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """The mean action over the S posterior samples.
+
+        Args:
+            observations: (batch, obs_dim) float, raw observations.
+
+        Returns:
+            (batch, act_dim) float32 in action units, not clipped.
+        """
+        means, _ = self.predictive(observations)
+        return means.mean(axis=0).astype(np.float32)
+
+    # -- persistence ----------------------------------------------------------------------------
+
+    def save(self, directory: str | Path) -> Path:
+        """Write `config.json` (name and config), `state.pt` (z-scoring and model tensors) and the trace.
+
+        Returns:
+            The directory.
+        """
+        standardizer = self._require_fitted()
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        record = {"name": self.name, "config": self.config.to_dict()}
+        (directory / CONFIG_FILE).write_text(json.dumps(record, indent=2) + "\n")
+        state = {"standardizer": standardizer.state_dict(), "model": self.model.state_dict()}
+        torch.save(state, directory / STATE_FILE)
+        (directory / TRACE_FILE).write_text(json.dumps(self.training_trace) + "\n")
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | Path) -> Self:
+        """Restore a saved policy exactly (it predicts bit-identically).
+
+        Raises:
+            PbviError: when the files are missing or were saved by another learner.
+        """
+        directory = Path(directory)
+        record = read_config_file(directory)
+        if record["name"] != cls.name:
+            raise PbviError(f"{directory} holds a {record['name']!r} policy, not {cls.name!r}")
+        policy = cls(cls.config_class.from_dict(record["config"], learner=cls.name))
+        state_path = directory / STATE_FILE
+        if not state_path.exists():
+            raise PbviError(f"no policy state at {str(state_path)!r}")
+        state = torch.load(state_path, weights_only=True)
+        obs_dim, act_dim = (
+            state["standardizer"]["obs_mean"].shape[0],
+            state["standardizer"]["act_mean"].shape[0],
+        )
+        policy.standardizer = Standardizer(obs_dim, act_dim)
+        policy.standardizer.load_state_dict(state["standardizer"])
+        policy.model = policy._build(obs_dim, act_dim)
+        policy.model.load_state_dict(state["model"])
+        policy.model.eval()
+        trace_path = directory / TRACE_FILE
+        if trace_path.exists():
+            policy.training_trace = json.loads(trace_path.read_text())
+        return policy
+
+
+def read_config_file(directory: Path) -> dict[str, Any]:
+    """The `{"name": ..., "config": {...}}` record of a saved policy folder."""
+    path = directory / CONFIG_FILE
+    if not path.exists():
+        raise PbviError(f"no saved policy at {str(directory)!r}: {CONFIG_FILE} is missing")
+    record = json.loads(path.read_text())
+    if not isinstance(record, dict) or "name" not in record or not isinstance(record.get("config", {}), dict):
+        raise PbviError(f"{str(path)!r} must hold {{'name': ..., 'config': {{...}}}}, got {record!r}")
+    record.setdefault("config", {})
+    return record

@@ -1,0 +1,280 @@
+"""Plug-in policies: a user's class (`module:Class`, `path/to/file.py:Class`) or an SB3 model (`sb3:path`).
+
+A plug-in class is instantiated with the config as keyword arguments and must have `act`; every
+other capability (`predictive`, `fit`, `kl_divergence`, ...) is discovered by the harness. A
+stable-baselines3 model acts deterministically; an `observations`-normalization file
+`normalization.npz` beside the zip (`pbvi_bench.experts.Normalization`) is applied first.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.util
+import inspect
+import json
+import shutil
+import sys
+import zipfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from pbvi_bench.errors import PbviError, unknown_name
+from pbvi_bench.experts import Normalization
+from pbvi_bench.policies.learner import CONFIG_FILE, read_config_file
+
+SB3_PREFIX = "sb3:"
+SB3_ALGORITHMS = ("A2C", "DDPG", "DQN", "PPO", "SAC", "TD3")
+NORMALIZATION_FILE = "normalization.npz"
+MODEL_FILE = "model.zip"
+
+
+def is_plugin_spec(name: str) -> bool:
+    """Whether `name` has the form of a plug-in spec (`sb3:...`, `module:Class`, `file.py:Class`)."""
+    return name.startswith(SB3_PREFIX) or ":" in name
+
+
+def _import_file(path: Path) -> ModuleType:
+    """Import a `.py` file as a module named after its resolved path (so it is imported once)."""
+    resolved = path.resolve()
+    digest = hashlib.sha256(str(resolved).encode()).hexdigest()[:12]
+    module_name = f"pbvi_plugin_{resolved.stem}_{digest}"
+    if module_name in sys.modules:
+        return sys.modules[module_name]
+    spec = importlib.util.spec_from_file_location(module_name, resolved)
+    if spec is None or spec.loader is None:
+        raise PbviError(f"cannot import plug-in file {str(path)!r}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[module_name] = module
+    try:
+        spec.loader.exec_module(module)
+    except Exception as error:
+        del sys.modules[module_name]
+        raise PbviError(
+            f"importing plug-in file {str(path)!r} failed: {type(error).__name__}: {error}"
+        ) from error
+    return module
+
+
+def resolve_class(spec: str) -> type:
+    """The class named by `module:Class` or `path/to/file.py:Class`.
+
+    Raises:
+        PbviError: when the spec is malformed, the file or module is missing, the class is not
+            there (the error lists the classes that are), or the class has no `act` method.
+    """
+    location, _, class_name = spec.rpartition(":")
+    if not location or not class_name:
+        raise PbviError(f"plug-in spec {spec!r} must be 'module:Class' or 'path/to/file.py:Class'")
+    if location.endswith(".py") or "/" in location or "\\" in location:
+        path = Path(location).expanduser()
+        if not path.is_file():
+            raise PbviError(f"plug-in file {str(path)!r} (from spec {spec!r}) does not exist")
+        module = _import_file(path)
+    else:
+        try:
+            module = importlib.import_module(location)
+        except ImportError as error:
+            raise PbviError(
+                f"cannot import plug-in module {location!r} (from spec {spec!r}): {error}"
+            ) from error
+    cls = getattr(module, class_name, None)
+    if not inspect.isclass(cls):
+        classes = [
+            name
+            for name, value in vars(module).items()
+            if inspect.isclass(value) and not name.startswith("_")
+        ]
+        raise unknown_name(f"class in plug-in {location!r}", class_name, classes)
+    if not callable(getattr(cls, "act", None)):
+        raise PbviError(
+            f"plug-in class {spec!r} has no act(observations) method: a policy needs "
+            "act(observations) -> actions, and predictive(observations) -> (means, variances) for NLL"
+        )
+    return cls
+
+
+def make_plugin(spec: str, **config: Any) -> Any:
+    """Instantiate the plug-in class of `spec` with `config` as keyword arguments."""
+    if spec.startswith(SB3_PREFIX):
+        for key in config:
+            if key != "algorithm":
+                raise unknown_name("sb3 plug-in config key", key, ["algorithm"])
+        return Sb3Policy.from_path(spec[len(SB3_PREFIX) :], **config)
+    cls = resolve_class(spec)
+    try:
+        return cls(**config)
+    except TypeError as error:
+        raise PbviError(f"plug-in {spec!r} cannot be built with config {config!r}: {error}") from error
+
+
+def load_plugin(directory: Path, record: dict[str, Any]) -> Any:
+    """Load a saved plug-in policy: `cls.load(directory)` when the class has it, else `cls(**config)`."""
+    name = record["name"]
+    if name == Sb3Policy.name or name.startswith(SB3_PREFIX):
+        return Sb3Policy.load(directory)
+    cls = resolve_class(name)
+    loader = getattr(cls, "load", None)
+    if callable(loader):
+        return loader(directory)
+    return make_plugin(name, **record["config"])
+
+
+def _infer_algorithm(model_path: Path) -> str:
+    """The SB3 algorithm of a saved model, from the policy class recorded in its zip."""
+    try:
+        with zipfile.ZipFile(model_path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError) as error:
+        raise PbviError(f"{str(model_path)!r} is not a stable-baselines3 model zip: {error}") from error
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    parts = module.split(".")
+    if len(parts) >= 2 and parts[0] == "stable_baselines3" and parts[1].upper() in SB3_ALGORITHMS:
+        return parts[1].upper()
+    if module == "stable_baselines3.common.policies":
+        return "PPO" if "clip_range" in data else "A2C"
+    raise PbviError(
+        f"cannot tell the SB3 algorithm of {str(model_path)!r} (policy module {module!r}); "
+        f"pass algorithm= one of {', '.join(SB3_ALGORITHMS)}"
+    )
+
+
+@dataclass(frozen=True)
+class Sb3Config:
+    """Config of an SB3 plug-in."""
+
+    path: str
+    """the model zip (or a folder holding `model.zip`)."""
+    algorithm: str | None = None
+    """the SB3 algorithm class (PPO, A2C, SAC, TD3, DDPG, DQN); None infers it from the zip."""
+
+
+class Sb3Policy:
+    """A stable-baselines3 model as a policy: deterministic actions, and its Gaussian where it has one.
+
+    `predictive` exists only on models whose action distribution is an unsquashed diagonal
+    Gaussian (PPO, A2C); a squashed or deterministic policy (SAC, TD3) only acts. Use
+    `Sb3Policy.from_path`, which returns the right one.
+
+    Args:
+        model: the loaded SB3 model.
+        normalization: the observation normalization applied before the model, or None.
+        config: where it came from.
+    """
+
+    name: ClassVar[str] = "sb3"
+
+    def __init__(self, model: Any, normalization: Normalization | None, config: Sb3Config) -> None:
+        self.model = model
+        self.normalization = normalization
+        self.config = config
+        self.obs_dim = int(np.prod(model.observation_space.shape))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(path={self.config.path!r}, algorithm={self.config.algorithm!r})"
+
+    @classmethod
+    def from_path(cls, path: str | Path, *, algorithm: str | None = None) -> Sb3Policy:
+        """Load `path` (a zip, or a folder with `model.zip`) and `normalization.npz` beside it.
+
+        Raises:
+            PbviError: when the file is missing or not an SB3 zip, or the algorithm is unknown.
+        """
+        import stable_baselines3
+        from stable_baselines3.common.distributions import (
+            DiagGaussianDistribution,
+            StateDependentNoiseDistribution,
+        )
+        from stable_baselines3.common.policies import ActorCriticPolicy
+
+        model_path = Path(path).expanduser()
+        if model_path.is_dir():
+            model_path = model_path / MODEL_FILE
+        if not model_path.is_file():
+            raise PbviError(f"no stable-baselines3 model at {str(model_path)!r} (from 'sb3:{path}')")
+        if algorithm is None:
+            algorithm = _infer_algorithm(model_path)
+        if algorithm not in SB3_ALGORITHMS:
+            raise unknown_name("SB3 algorithm", algorithm, SB3_ALGORITHMS)
+        try:
+            model = getattr(stable_baselines3, algorithm).load(model_path, device="cpu")
+        except Exception as error:
+            raise PbviError(
+                f"loading {str(model_path)!r} as {algorithm} failed: {type(error).__name__}: {error}"
+            ) from error
+        norm_path = model_path.parent / NORMALIZATION_FILE
+        normalization = Normalization.load(norm_path) if norm_path.exists() else None
+        config = Sb3Config(path=str(model_path), algorithm=algorithm)
+        policy = model.policy
+        gaussian = (
+            isinstance(policy, ActorCriticPolicy)
+            and not policy.squash_output
+            and isinstance(policy.action_dist, DiagGaussianDistribution | StateDependentNoiseDistribution)
+        )
+        return (Sb3GaussianPolicy if gaussian else cls)(model, normalization, config)
+
+    def _tensor(self, observations: np.ndarray) -> torch.Tensor:
+        observations = np.asarray(observations, dtype=np.float64)
+        if observations.ndim != 2 or observations.shape[1] != self.obs_dim:
+            raise PbviError(f"observations must have shape (batch, {self.obs_dim}), got {observations.shape}")
+        if self.normalization is not None:
+            observations = self.normalization(observations)
+        return torch.as_tensor(np.asarray(observations, dtype=np.float32))
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """Deterministic actions (the Gaussian's mean), not clipped; squashed policies are rescaled.
+
+        Args:
+            observations: (batch, obs_dim) float, raw observations.
+
+        Returns:
+            (batch, act_dim) float32.
+        """
+        policy = self.model.policy
+        with torch.no_grad():
+            actions = policy._predict(self._tensor(observations), deterministic=True).double().numpy()
+        if getattr(policy, "squash_output", False):
+            actions = policy.unscale_action(actions)
+        return np.asarray(actions, dtype=np.float32).reshape(len(actions), -1)
+
+    def save(self, directory: str | Path) -> Path:
+        """Copy the model zip (and normalization) into `directory` with a `config.json`."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        source = Path(self.config.path)
+        if source.resolve() != (directory / MODEL_FILE).resolve():
+            shutil.copyfile(source, directory / MODEL_FILE)
+        if self.normalization is not None:
+            self.normalization.save(directory / NORMALIZATION_FILE)
+        config = asdict(self.config) | {"path": MODEL_FILE}
+        (directory / CONFIG_FILE).write_text(
+            json.dumps({"name": self.name, "config": config}, indent=2) + "\n"
+        )
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | Path) -> Sb3Policy:
+        """Load a folder written by `save` (its `path` is relative to the folder)."""
+        directory = Path(directory)
+        config = read_config_file(directory)["config"]
+        return cls.from_path(directory / config.get("path", MODEL_FILE), algorithm=config.get("algorithm"))
+
+
+class Sb3GaussianPolicy(Sb3Policy):
+    """An SB3 model with an unsquashed diagonal-Gaussian policy: it also gives `predictive` (S = 1)."""
+
+    def predictive(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The policy's Gaussian at raw observations.
+
+        Returns:
+            means: (1, batch, act_dim) float64 in action units.
+            variances: (1, batch, act_dim) float64.
+        """
+        with torch.no_grad():
+            distribution = self.model.policy.get_distribution(self._tensor(observations)).distribution
+            return distribution.mean.double().numpy()[None], distribution.variance.double().numpy()[None]

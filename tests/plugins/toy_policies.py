@@ -1,0 +1,40 @@
+"""Plug-in policies for tests: loaded by the harness as `tests/plugins/toy_policies.py:Class`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class ZeroPolicy:
+    """Acts only: always the zero action (Swimmer: 2 dims)."""
+
+    act_dim = 2
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        return np.zeros((observations.shape[0], self.act_dim), dtype=np.float32)
+
+
+class SometimesNaNPolicy(ZeroPolicy):
+    """Returns NaN actions for the first observation of every batch."""
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        actions = super().act(observations)
+        actions[0] = np.nan
+        return actions
+
+
+class WrongShapePolicy(ZeroPolicy):
+    """Returns one action dimension too many."""
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        return np.zeros((observations.shape[0], self.act_dim + 1), dtype=np.float32)
+
+
+class SlowZeroPolicy(ZeroPolicy):
+    """Zero actions, slowly: gives a test time to kill the run mid-rollout."""
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        import time
+
+        time.sleep(0.01)
+        return super().act(observations)

@@ -1,0 +1,426 @@
+"""Tests of pbvi_bench.bounds: hand-computed values, properties, and a coverage check of the certificate."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.special
+
+from pbvi_bench.bounds import (
+    BoundedNLL,
+    BoundResult,
+    certified_bound,
+    gaussian_kl,
+    kl_bernoulli,
+    kl_inverse,
+    monte_carlo_risk_bound,
+    paper_bound,
+    seeger_bound,
+)
+from pbvi_bench.bounds import test_set_bound as held_out_bound  # aliased: pytest would collect test_*
+from pbvi_bench.errors import PbviError
+
+# ---------------------------------------------------------------------------------------------
+# kl_bernoulli
+
+
+def test_kl_bernoulli_hand_values():
+    assert kl_bernoulli(0.5, 0.5) == 0.0
+    assert kl_bernoulli(0.5, 0.25) == pytest.approx(0.5 * math.log(4.0 / 3.0), rel=1e-12)
+    assert kl_bernoulli(0.2, 0.4) == pytest.approx(0.2 * math.log(0.5) + 0.8 * math.log(0.8 / 0.6), rel=1e-12)
+    # 0 ln 0 = 0 at the ends
+    assert kl_bernoulli(0.0, 0.3) == pytest.approx(-math.log(0.7), rel=1e-12)
+    assert kl_bernoulli(1.0, 0.3) == pytest.approx(-math.log(0.3), rel=1e-12)
+    assert kl_bernoulli(0.0, 0.0) == 0.0
+    assert kl_bernoulli(1.0, 1.0) == 0.0
+    assert kl_bernoulli(0.5, 0.0) == math.inf
+    assert kl_bernoulli(0.5, 1.0) == math.inf
+
+
+def test_kl_bernoulli_vectorized_and_nonnegative():
+    q = np.linspace(0.0, 1.0, 11)[:, None]
+    p = np.linspace(0.05, 0.95, 7)[None, :]
+    values = kl_bernoulli(q, p)
+    assert isinstance(values, np.ndarray) and values.shape == (11, 7)
+    assert np.all(values >= 0.0)
+    assert values[5, 3] == pytest.approx(0.0, abs=1e-15)  # q = p = 0.5
+    assert isinstance(kl_bernoulli(0.3, 0.6), float)
+
+
+@pytest.mark.parametrize(("q", "p"), [(-0.1, 0.5), (0.5, 1.5), (math.nan, 0.5)])
+def test_kl_bernoulli_rejects_values_outside_unit_interval(q, p):
+    with pytest.raises(PbviError, match="must lie in"):
+        kl_bernoulli(q, p)
+
+
+# ---------------------------------------------------------------------------------------------
+# kl_inverse
+
+
+@pytest.mark.parametrize(("q", "c"), [(0.0, 0.05), (0.1, 0.01), (0.3, 0.2), (0.7, 0.05), (0.95, 0.5)])
+def test_kl_inverse_matches_fine_grid_search(q, c):
+    grid = np.linspace(q, 1.0, 400_001)
+    feasible = grid[kl_bernoulli(q, grid) <= c]
+    step = grid[1] - grid[0]
+    assert kl_inverse(q, c) == pytest.approx(feasible.max(), abs=step)
+
+
+@pytest.mark.parametrize(("q", "c"), [(0.0, 0.05), (0.1, 0.01), (0.3, 0.2), (0.7, 0.05), (0.5, 1e-6)])
+def test_kl_inverse_inverts_kl(q, c):
+    p = kl_inverse(q, c)
+    assert p >= q
+    assert kl_bernoulli(q, p) == pytest.approx(c, rel=1e-6, abs=1e-12)
+
+
+def test_kl_inverse_closed_form_at_zero():
+    for c in (1e-4, 0.1, 1.0, 5.0):
+        assert kl_inverse(0.0, c) == pytest.approx(1.0 - math.exp(-c), abs=1e-11)
+
+
+def test_kl_inverse_monotone_in_budget_and_in_risk():
+    budgets = np.geomspace(1e-5, 3.0, 25)
+    for q in (0.0, 0.2, 0.6):
+        values = [kl_inverse(q, c) for c in budgets]
+        assert np.all(np.diff(values) > 0.0)
+        assert min(values) >= q
+    risks = np.linspace(0.0, 0.9, 10)
+    assert np.all(np.diff([kl_inverse(q, 0.05) for q in risks]) > 0.0)
+
+
+def test_kl_inverse_never_below_the_supremum():
+    # the upper end of the bisection bracket is returned: kl(q || result) >= c
+    for q, c in [(0.1, 0.01), (0.4, 0.3), (0.05, 0.002)]:
+        assert kl_bernoulli(q, kl_inverse(q, c)) >= c
+
+
+def test_kl_inverse_special_cases():
+    assert kl_inverse(1.0, 0.3) == 1.0
+    assert kl_inverse(0.25, 0.0) == 0.25
+    assert kl_inverse(0.25, math.inf) == 1.0
+    assert kl_inverse(0.0, 0.0) == 0.0
+    assert kl_inverse(0.2, 50.0) == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"q": 1.2, "c": 0.1}, "q must be in"),
+        ({"q": -0.1, "c": 0.1}, "q must be in"),
+        ({"q": 0.2, "c": -0.1}, "c must be >= 0"),
+        ({"q": 0.2, "c": math.nan}, "c must not be NaN"),
+        ({"q": 0.2, "c": 0.1, "tol": 0.0}, "tol must be in"),
+        ({"q": "0.2", "c": 0.1}, "q must be a real number"),
+    ],
+)
+def test_kl_inverse_rejects_bad_input(kwargs, message):
+    with pytest.raises(PbviError, match=message):
+        kl_inverse(**kwargs)
+
+
+# ---------------------------------------------------------------------------------------------
+# gaussian_kl
+
+
+def test_gaussian_kl_hand_value():
+    # KL(N(1, 0.5^2) || N(0, 1)) = 1/2 [ln(1 / 0.25) + 0.25 + 1 - 1]
+    assert gaussian_kl(1.0, 0.5, 0.0, 1.0) == pytest.approx(0.5 * (math.log(4.0) + 0.25), rel=1e-12)
+    # KL(N(0, 2^2) || N(1, 1^2)) = 1/2 [ln(1 / 4) + 4 + 1 - 1]
+    assert gaussian_kl(0.0, 2.0, 1.0, 1.0) == pytest.approx(0.5 * (math.log(0.25) + 4.0), rel=1e-12)
+
+
+def test_gaussian_kl_sums_coordinates_and_broadcasts_the_prior():
+    mean_q = np.array([1.0, 0.0])
+    std_q = np.array([0.5, 2.0])
+    expected = gaussian_kl(1.0, 0.5, 0.0, 1.0) + gaussian_kl(0.0, 2.0, 0.0, 1.0)
+    assert gaussian_kl(mean_q, std_q, 0.0, 1.0) == pytest.approx(expected, rel=1e-12)
+    assert gaussian_kl(mean_q, std_q, np.zeros(2), np.ones(2)) == pytest.approx(expected, rel=1e-12)
+
+
+def test_gaussian_kl_zero_for_identical_and_positive_otherwise():
+    rng = np.random.default_rng(1)
+    mean, std = rng.normal(size=50), rng.uniform(0.1, 2.0, size=50)
+    assert gaussian_kl(mean, std, mean, std) == 0.0
+    assert gaussian_kl(mean + 0.01, std, mean, std) > 0.0
+    assert gaussian_kl(mean, std * 1.01, mean, std) > 0.0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        ((0.0, 0.0, 0.0, 1.0), "std_q must be > 0"),
+        ((0.0, 1.0, 0.0, -1.0), "std_p must be > 0"),
+        ((math.nan, 1.0, 0.0, 1.0), "mean_q must be finite"),
+        ((np.zeros(2), np.ones(3), 0.0, 1.0), "must broadcast"),
+    ],
+)
+def test_gaussian_kl_rejects_bad_input(args, message):
+    with pytest.raises(PbviError, match=message):
+        gaussian_kl(*args)
+
+
+# ---------------------------------------------------------------------------------------------
+# BoundedNLL
+
+
+def test_bounded_nll_hand_value_one_dim():
+    loss = BoundedNLL(sigma_min=0.1, sigma_max=2.0, z_max=3.0)
+    lowest = 0.5 * math.log(2.0 * math.pi * 0.01)
+    highest = 0.5 * math.log(2.0 * math.pi * 4.0) + 4.5
+    nll = 0.5 * math.log(2.0 * math.pi * 1.0) + 0.5 * 1.0  # mu = 0, sigma = 1, a = 1
+    value = loss(np.zeros((1, 1, 1)), np.ones((1, 1, 1)), np.ones((1, 1)))
+    assert value.shape == (1, 1)
+    assert value[0, 0] == pytest.approx((nll - lowest) / (highest - lowest), rel=1e-12)
+    assert loss.min_nll(1) == pytest.approx(lowest, rel=1e-12)
+    assert loss.max_nll(3) == pytest.approx(3 * highest, rel=1e-12)
+
+
+def test_bounded_nll_reaches_zero_and_one_and_applies_clamps():
+    loss = BoundedNLL()
+    zero = np.zeros((1, 1, 2))
+    # sigma at or below sigma_min and no error: 0; sigma at or above sigma_max, error beyond z_max: 1
+    assert loss(zero, np.full((1, 1, 2), 0.05**2), np.zeros((1, 2)))[0, 0] == pytest.approx(0.0, abs=1e-15)
+    assert loss(zero, np.full((1, 1, 2), 1e-8), np.zeros((1, 2)))[0, 0] == pytest.approx(0.0, abs=1e-15)
+    assert loss(zero, np.zeros((1, 1, 2)), np.zeros((1, 2)))[0, 0] == pytest.approx(0.0, abs=1e-15)
+    assert loss(zero, np.full((1, 1, 2), 4.0), np.full((1, 2), 8.0))[0, 0] == pytest.approx(1.0, abs=1e-15)
+    assert loss(zero, np.full((1, 1, 2), 1e6), np.full((1, 2), 1e5))[0, 0] == pytest.approx(1.0, abs=1e-15)
+
+
+def test_bounded_nll_in_unit_interval_with_per_sample_per_step_shape():
+    rng = np.random.default_rng(2)
+    means = rng.normal(scale=3.0, size=(5, 40, 3))
+    variances = np.exp(rng.normal(scale=3.0, size=(5, 40, 3)))
+    actions = rng.normal(scale=3.0, size=(40, 3))
+    values = BoundedNLL()(means, variances, actions)
+    assert values.shape == (5, 40)
+    assert np.all((values >= 0.0) & (values <= 1.0))
+
+
+def test_bounded_nll_monotone_in_the_error_until_the_clamp():
+    loss = BoundedNLL(z_max=4.0)
+    errors = np.linspace(0.0, 6.0, 61)
+    values = loss(np.zeros((1, 61, 1)), np.full((1, 61, 1), 0.25), errors[:, None])[0]
+    below = errors <= 4.0 * 0.5
+    assert np.all(np.diff(values[below]) > 0.0)
+    assert np.all(np.diff(values) >= 0.0)
+    assert np.all(values[~below] == values[~below][0])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"sigma_min": 0.0}, "0 < sigma_min < sigma_max"),
+        ({"sigma_min": 2.0, "sigma_max": 1.0}, "0 < sigma_min < sigma_max"),
+        ({"z_max": 0.0}, "z_max must be > 0"),
+        ({"sigma_max": math.inf}, "sigma_max must be finite"),
+    ],
+)
+def test_bounded_nll_validates_at_construction(kwargs, message):
+    with pytest.raises(PbviError, match=message):
+        BoundedNLL(**kwargs)
+
+
+def test_bounded_nll_rejects_bad_shapes_and_negative_variances():
+    loss = BoundedNLL()
+    with pytest.raises(PbviError, match=r"actions must have shape"):
+        loss(np.zeros((2, 3, 1)), np.ones((2, 3, 1)), np.zeros((3, 2)))
+    with pytest.raises(PbviError, match=r"variances must be >= 0"):
+        loss(np.zeros((2, 3, 1)), -np.ones((2, 3, 1)), np.zeros((3, 1)))
+
+
+def test_bounded_nll_describe_states_the_clamps_and_range():
+    text = BoundedNLL(sigma_min=0.1, sigma_max=3.0, z_max=5.0).describe()
+    for part in ("[0.1, 3]", "z_max^2 = 25", "[0, 1]", f"{0.5 * math.log(2 * math.pi * 0.01):.6g}"):
+        assert part in text
+
+
+# ---------------------------------------------------------------------------------------------
+# seeger_bound, monte_carlo_risk_bound, test_set_bound
+
+
+def test_seeger_bound_hand_value():
+    # zero risk, KL 0, n = 100, delta = 0.05: c = ln(2 * 10 / 0.05) / 100, kl^-1(0, c) = 1 - e^-c
+    c = math.log(400.0) / 100.0
+    assert seeger_bound(0.0, 0.0, 100, 0.05) == pytest.approx(1.0 - math.exp(-c), abs=1e-11)
+    c = (3.0 + math.log(2.0 * math.sqrt(500.0) / 0.1)) / 500.0
+    assert seeger_bound(0.2, 3.0, 500, 0.1) == pytest.approx(kl_inverse(0.2, c), abs=1e-11)
+
+
+def test_seeger_bound_above_risk_and_decreasing_in_n_increasing_in_kl():
+    risk = 0.15
+    by_n = [seeger_bound(risk, 5.0, n, 0.05) for n in (100, 1_000, 10_000, 100_000)]
+    assert all(value >= risk for value in by_n)
+    assert np.all(np.diff(by_n) < 0.0)
+    by_kl = [seeger_bound(risk, kl, 1_000, 0.05) for kl in (0.0, 1.0, 10.0, 100.0)]
+    assert np.all(np.diff(by_kl) > 0.0)
+
+
+def test_monte_carlo_risk_bound_hand_value():
+    # all-zero risks, m = 10, delta = 0.1: kl^-1(0, ln(20) / 10) = 1 - 20^-0.1
+    assert monte_carlo_risk_bound(np.zeros(10), 0.1) == pytest.approx(1.0 - 20.0**-0.1, abs=1e-11)
+    risks = np.array([0.1, 0.2, 0.3])
+    assert monte_carlo_risk_bound(risks, 0.05) == pytest.approx(
+        kl_inverse(0.2, math.log(40.0) / 3), abs=1e-11
+    )
+
+
+def test_test_set_bound_hand_value():
+    assert held_out_bound(0.0, 100, 0.05) == pytest.approx(1.0 - 20.0**-0.01, abs=1e-11)
+    assert held_out_bound(0.3, 50, 0.1) >= 0.3
+
+
+# ---------------------------------------------------------------------------------------------
+# certified_bound and BoundResult
+
+
+def test_certified_bound_hand_value_and_order():
+    result = certified_bound(np.zeros(10), 0.0, 100, delta=0.1, monte_carlo_share=0.5)
+    risk_upper = 1.0 - 40.0**-0.1  # kl^-1(0, ln(2 / 0.05) / 10)
+    assert result.risk_upper == pytest.approx(risk_upper, abs=1e-11)
+    expected = kl_inverse(risk_upper, math.log(2.0 * 10.0 / 0.05) / 100.0)
+    assert result.bound == pytest.approx(expected, abs=1e-10)
+    assert result.delta_monte_carlo == pytest.approx(0.05)
+    assert result.empirical_risk == 0.0 and result.num_samples == 10 and result.n == 100
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        risks = rng.uniform(0.0, rng.uniform(0.01, 1.0), size=int(rng.integers(1, 200)))
+        result = certified_bound(risks, float(rng.exponential(20.0)), int(rng.integers(1, 10_000)))
+        assert result.bound >= result.risk_upper >= result.empirical_risk
+        assert result.empirical_risk == pytest.approx(risks.mean())
+
+
+def test_certified_bound_share_trades_the_two_steps():
+    risks = np.full(20, 0.1)
+    small = certified_bound(risks, 2.0, 5_000, monte_carlo_share=0.1)
+    large = certified_bound(risks, 2.0, 5_000, monte_carlo_share=0.9)
+    assert small.risk_upper > large.risk_upper  # less confidence spent on Monte Carlo: looser step
+    assert small.delta_monte_carlo == pytest.approx(0.005) and large.delta_monte_carlo == pytest.approx(0.045)
+
+
+def test_bound_result_round_trips_through_json_and_records_the_assumption():
+    loss = BoundedNLL()
+    result = certified_bound([0.2, 0.3], 4.0, 1_000, loss_description=loss.describe())
+    assert loss.describe() in result.assumption and "i.i.d." in result.assumption
+    assert BoundResult.from_dict(json.loads(json.dumps(result.to_dict()))) == result
+    with pytest.raises(PbviError, match="unknown keys \\['extra'\\]"):
+        BoundResult.from_dict({**result.to_dict(), "extra": 1})
+    with pytest.raises(PbviError, match="missing keys \\['bound'\\]"):
+        BoundResult.from_dict({k: v for k, v in result.to_dict().items() if k != "bound"})
+    with pytest.raises(PbviError, match="delta_monte_carlo must be < delta"):
+        BoundResult(**{**result.to_dict(), "delta_monte_carlo": 0.06})
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: seeger_bound(0.1, 1.0, 0, 0.05), "n must be an integer >= 1, got 0"),
+        (lambda: seeger_bound(0.1, 1.0, 10.5, 0.05), "n must be an integer >= 1, got 10.5"),
+        (lambda: seeger_bound(0.1, 1.0, 100, 1.0), r"delta must be in \(0, 1\), got 1.0"),
+        (lambda: seeger_bound(0.1, -1.0, 100, 0.05), "kl must be >= 0"),
+        (lambda: seeger_bound(1.5, 1.0, 100, 0.05), r"empirical_risk must be in \[0, 1\], got 1.5"),
+        (lambda: monte_carlo_risk_bound([0.1, 1.2], 0.05), r"sample_risks must lie in \[0, 1\]"),
+        (lambda: monte_carlo_risk_bound([], 0.05), "sample_risks must be 1-D"),
+        (lambda: monte_carlo_risk_bound([0.1, math.nan], 0.05), r"sample_risks must lie in \[0, 1\]"),
+        (lambda: certified_bound([0.1], 1.0, 10, monte_carlo_share=1.0), "monte_carlo_share must be in"),
+        (lambda: held_out_bound(0.1, 10, 0.0), r"delta must be in \(0, 1\)"),
+        (lambda: paper_bound(1.0, 2.0, 10, likelihood_variance=0.0), "likelihood_variance must be"),
+        (lambda: paper_bound(1.0, math.nan, 10), "train_nll_mean must not be NaN"),
+    ],
+)
+def test_bounds_reject_bad_input(call, message):
+    with pytest.raises(PbviError, match=message):
+        call()
+
+
+# ---------------------------------------------------------------------------------------------
+# paper_bound
+
+
+def test_paper_bound_hand_value():
+    # lambda = 1, beta = 100: s^2 / 2 = 50.5
+    value = paper_bound(10.0, 6.44, 10_000, likelihood_weight=1.0, likelihood_variance=100.0, delta=0.1)
+    assert value == pytest.approx((10.0 + math.log(10.0)) / 10_000 + 50.5 + 6.44, rel=1e-12)
+    value = paper_bound(0.0, 1.0, 1, likelihood_weight=1e6, likelihood_variance=100.0, delta=0.5)
+    assert value == pytest.approx(math.log(2.0) + (100.0 + 1e6) / 2.0 + 1e6, rel=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# The certificate holds: a synthetic problem whose true risk is known
+
+W_TRUE = 1.5
+NOISE_STD = 0.5
+PREDICTIVE_STD = 0.5
+VALIDITY_LOSS = BoundedNLL()
+
+
+def _true_risk(mean_w: float, std_w: float, loss: BoundedNLL = VALIDITY_LOSS) -> float:
+    """E_{w ~ N(mean_w, std_w^2)} E_{x, y} [bounded loss of N(w x, PREDICTIVE_STD^2) at y].
+
+    With x ~ N(0, 1) and y = W_TRUE x + eps, eps ~ N(0, NOISE_STD^2), the residual y - w x is
+    N(0, v) with v = (W_TRUE - w)^2 + NOISE_STD^2, so the standardized error is tau Z with
+    tau^2 = v / sigma~^2, and E[min(tau^2 Z^2, z^2)] = tau^2 [(2 Phi(k) - 1) - 2 k phi(k)] + 2 z^2 (1 - Phi(k)),
+    k = z / tau. The outer expectation over w is Gauss-Hermite quadrature.
+    """
+    nodes, weights = np.polynomial.hermite_e.hermegauss(80)
+    w = mean_w + std_w * nodes
+    clipped_variance = float(np.clip(PREDICTIVE_STD**2, loss.sigma_min**2, loss.sigma_max**2))
+    tau = np.sqrt(((W_TRUE - w) ** 2 + NOISE_STD**2) / clipped_variance)
+    k = loss.z_max / tau
+    density, cdf = np.exp(-0.5 * k**2) / math.sqrt(2.0 * math.pi), scipy.special.ndtr(k)
+    clamped_square = tau**2 * ((2.0 * cdf - 1.0) - 2.0 * k * density) + 2.0 * loss.z_max**2 * (1.0 - cdf)
+    nll = 0.5 * math.log(2.0 * math.pi * clipped_variance) + 0.5 * clamped_square
+    risk = (nll - loss.min_nll(1)) / (loss.max_nll(1) - loss.min_nll(1))
+    return float(np.sum(weights * risk) / np.sum(weights))
+
+
+def _sample_risks(weights: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(m,) mean bounded loss over the data (n,) of each sampled weight (m,)."""
+    means = (weights[:, None] * x[None, :])[..., None]
+    return VALIDITY_LOSS(means, np.full(means.shape, PREDICTIVE_STD**2), y[:, None]).mean(axis=1)
+
+
+@pytest.mark.parametrize(("mean_w", "std_w"), [(1.2, 0.3), (0.0, 1.0)])
+def test_true_risk_quadrature_matches_brute_force(mean_w, std_w):
+    # i.i.d. (w, x, y) triples; the second case clamps the error often
+    rng = np.random.default_rng(4)
+    count = 400_000
+    w = mean_w + std_w * rng.standard_normal(count)
+    x = rng.standard_normal(count)
+    y = W_TRUE * x + NOISE_STD * rng.standard_normal(count)
+    losses = VALIDITY_LOSS((w * x)[None, :, None], np.full((1, count, 1), PREDICTIVE_STD**2), y[:, None])[0]
+    standard_error = losses.std() / math.sqrt(count)
+    assert _true_risk(mean_w, std_w) == pytest.approx(losses.mean(), abs=5.0 * standard_error)
+
+
+def test_certified_bound_holds_on_resampled_training_sets():
+    """Bayesian linear regression y = w x + noise, posterior fit on each of 200 training sets.
+
+    Q is the conjugate posterior of w under the prior P = N(0, 1) (data-dependent, as the bound
+    allows); its empirical risk is estimated from m = 100 samples. The certificate must exceed
+    Q's true risk in at least 1 - delta of the training sets; the empirical risk alone must not.
+    """
+    rng = np.random.default_rng(5)
+    delta, n, num_samples, trials = 0.05, 200, 100, 200
+    held = empirical_held = 0
+    for _ in range(trials):
+        x = rng.standard_normal(n)
+        y = W_TRUE * x + NOISE_STD * rng.standard_normal(n)
+        precision = 1.0 + x @ x / NOISE_STD**2
+        mean_w, std_w = (x @ y / NOISE_STD**2) / precision, precision**-0.5
+        weights = mean_w + std_w * rng.standard_normal(num_samples)
+        result = certified_bound(
+            _sample_risks(weights, x, y),
+            gaussian_kl(mean_w, std_w, 0.0, 1.0),
+            n,
+            delta=delta,
+            loss_description=VALIDITY_LOSS.describe(),
+        )
+        true_risk = _true_risk(mean_w, std_w)
+        held += result.bound >= true_risk
+        empirical_held += result.empirical_risk >= true_risk
+        assert result.bound < 1.0  # not vacuous
+    assert held / trials >= 1.0 - delta
+    assert empirical_held / trials < 1.0 - delta  # the check can tell a bound from a point estimate

@@ -1,0 +1,143 @@
+"""Datasets: every shipped split loads with the env's shapes, checksums catch damage, collection is seeded."""
+
+from __future__ import annotations
+
+import shutil
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import pbvi_bench  # noqa: F401
+from pbvi_bench import datasets
+from pbvi_bench.datasets import DEFAULT_DATA_DIR, ChecksumError, collect_episodes, read_manifest
+from pbvi_bench.errors import PbviError, UnknownNameError
+from pbvi_bench.experts import EXPERTS_DIR
+
+SHIPPED = [(info.task_id, info.split) for info in datasets.list()]
+
+
+def test_something_is_shipped():
+    assert ("pbvi/Swimmer-v0", "train") in SHIPPED
+    assert ("pbvi/Swimmer-v0", "validation") in SHIPPED
+
+
+@pytest.mark.parametrize(("task_id", "split"), SHIPPED)
+def test_every_split_loads_with_the_envs_shapes_and_dtypes(task_id, split):
+    data = datasets.load(task_id, split)
+    env = gym.make(task_id)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    assert data.observations.shape == (data.num_steps, obs_dim)
+    for name in ("actions", "expert_mean", "expert_std"):
+        assert getattr(data, name).shape == (data.num_steps, act_dim)
+        assert getattr(data, name).dtype == np.float32
+    assert data.observations.dtype == np.float32
+    assert data.terminated.dtype == bool and data.truncated.dtype == bool
+    assert data.episode_ids.dtype == np.int64
+    assert data.num_episodes == 10
+    assert (data.expert_std > 0).all()
+    ends = data.terminated | data.truncated
+    assert ends.sum() == 10 and ends[-1]  # each episode ends exactly once, the last step last
+    assert data.metadata["split"] == split and data.metadata["task_id"] == task_id
+
+
+@pytest.mark.parametrize(("task_id", "split"), SHIPPED)
+def test_manifest_returns_match_the_stored_rewards(task_id, split):
+    data = datasets.load(task_id, split)
+    recorded = data.metadata["files"][split]["episode_returns"]
+    np.testing.assert_allclose(data.episode_returns(), recorded, rtol=1e-12)
+
+
+def test_train_and_validation_come_from_other_seeds():
+    manifest = read_manifest()["datasets"]["pbvi/Swimmer-v0"]["files"]
+    assert not set(manifest["train"]["episode_seeds"]) & set(manifest["validation"]["episode_seeds"])
+
+
+def test_manifest_records_provenance():
+    entry = read_manifest()["datasets"]["pbvi/Swimmer-v0"]
+    assert entry["dataset_id"] == "pbvi/swimmer/expert-v0"
+    for key in ("return_stochastic_mean", "return_stochastic_std", "return_deterministic_mean", "hyperparameters"):
+        assert key in entry["expert"]
+    assert entry["random_return_mean"] < entry["expert"]["return_stochastic_mean"]
+    assert {"gymnasium", "mujoco", "torch", "stable-baselines3"} <= set(entry["versions"])
+    assert gym.envs.registration.EnvSpec.from_json(entry["env_spec"]).id == "pbvi/Swimmer-v0"
+
+
+@pytest.fixture
+def data_copy(tmp_path, monkeypatch):
+    folder = tmp_path / "data"
+    shutil.copytree(DEFAULT_DATA_DIR, folder)
+    monkeypatch.setenv("PBVI_DATA_DIR", str(folder))
+    return folder
+
+
+def test_an_altered_file_names_itself_and_both_checksums(data_copy):
+    path = data_copy / "Swimmer-v0" / "train.npz"
+    expected = datasets.sha256_of(path)
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ChecksumError, match=f"train.npz.*expected sha256 {expected}, found [0-9a-f]{{64}}"):
+        datasets.load("pbvi/Swimmer-v0", "train")
+    with pytest.raises(ChecksumError):
+        datasets.verify()
+
+
+def test_a_truncated_or_missing_file_is_named(data_copy):
+    path = data_copy / "Swimmer-v0" / "validation.npz"
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(ChecksumError, match="validation.npz.*corrupted"):
+        datasets.load("pbvi/Swimmer-v0", "validation")
+    path.unlink()
+    with pytest.raises(ChecksumError, match="validation.npz' is missing"):
+        datasets.load("pbvi/Swimmer-v0", "validation")
+
+
+def test_unknown_task_and_split_list_what_is_available():
+    with pytest.raises(UnknownNameError, match="unknown dataset task id 'pbvi/Swimer-v0'.*pbvi/Swimmer-v0"):
+        datasets.load("pbvi/Swimer-v0")
+    with pytest.raises(UnknownNameError, match="unknown split 'test'"):
+        datasets.load("pbvi/Swimmer-v0", "test")
+    with pytest.raises(UnknownNameError, match="unknown split of pbvi/SwimmerHeavy-v0 'train'"):
+        datasets.load("pbvi/SwimmerHeavy-v0", "train")
+
+
+def test_data_dir_follows_the_environment_variable(tmp_path, monkeypatch):
+    monkeypatch.setenv("PBVI_DATA_DIR", str(tmp_path))
+    assert datasets.data_dir() == tmp_path
+    with pytest.raises(PbviError, match="no dataset manifest"):
+        datasets.list()
+
+
+def test_collection_is_deterministic_on_a_short_episode():
+    kwargs = {"first_seed": 5, "num_episodes": 2, "max_steps": 20}
+    first = collect_episodes("pbvi/Swimmer-v0", EXPERTS_DIR / "Swimmer-v0", **kwargs)
+    second = collect_episodes("pbvi/Swimmer-v0", EXPERTS_DIR / "Swimmer-v0", **kwargs)
+    assert first["observations"].shape == (40, 8)
+    for name in first:
+        np.testing.assert_array_equal(first[name], second[name])
+    other = collect_episodes("pbvi/Swimmer-v0", EXPERTS_DIR / "Swimmer-v0", **{**kwargs, "first_seed": 6})
+    assert not np.array_equal(first["actions"], other["actions"])
+
+
+def test_written_files_are_byte_identical(tmp_path):
+    arrays = {"a": np.arange(5, dtype=np.float32), "b": np.ones((2, 2), dtype=bool)}
+    datasets.write_arrays(tmp_path / "one.npz", arrays)
+    datasets.write_arrays(tmp_path / "two.npz", arrays)
+    assert (tmp_path / "one.npz").read_bytes() == (tmp_path / "two.npz").read_bytes()
+    with np.load(tmp_path / "one.npz") as loaded:
+        np.testing.assert_array_equal(loaded["a"], arrays["a"])
+
+
+def test_demonstrations_refuse_bad_shapes():
+    data = datasets.Demonstrations.synthetic()
+    with pytest.raises(PbviError, match=r"expert_mean has shape \(100, 1\), expected \(100, 2\)"):
+        datasets.Demonstrations(**{**_arrays(data), "expert_mean": data.expert_mean[:, :1]})
+    with pytest.raises(PbviError, match="rewards has shape"):
+        datasets.Demonstrations(**{**_arrays(data), "rewards": data.rewards[:-1]})
+    with pytest.raises(PbviError, match="0 steps"):
+        datasets.Demonstrations(**{k: v[:0] for k, v in _arrays(data).items()})
+
+
+def _arrays(data):
+    return {name: getattr(data, name) for name in datasets.STEP_FIELDS}

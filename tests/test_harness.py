@@ -1,0 +1,209 @@
+"""Harness: rollouts, each metric against a hand computation, certificates, bad input, end to end."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pbvi_bench import bounds, harness
+from pbvi_bench.cli import app
+from pbvi_bench.datasets import Demonstrations
+from pbvi_bench.errors import PbviError
+from pbvi_bench.harness import RunSpec, certificate, nll_metrics, rollout
+from pbvi_bench.leaderboard import read
+
+PLUGINS = "tests/plugins/toy_policies.py"
+
+
+class LinearGaussianPolicy:
+    """a ~ N(x @ W, s²): a point-estimate policy with a known predictive."""
+
+    def __init__(self, weights: np.ndarray, std: float) -> None:
+        self.weights, self.std = weights, std
+
+    def act(self, observations):
+        return (observations @ self.weights).astype(np.float32)
+
+    def predictive(self, observations):
+        means = (observations.astype(np.float64) @ self.weights)[None]
+        return means, np.full_like(means, self.std**2)
+
+
+class GaussianPosteriorPolicy(LinearGaussianPolicy):
+    """W ~ N(W0, t² I) under prior N(0, I): a posterior with a closed-form KL."""
+
+    def __init__(self, weights, std, weight_std):
+        super().__init__(weights, std)
+        self.weight_std = weight_std
+
+    def kl_divergence(self):
+        return bounds.gaussian_kl(self.weights, self.weight_std, 0.0, 1.0)
+
+    def posterior_predictive(self, observations, num_samples, seed):
+        rng = np.random.default_rng(seed)
+        draws = self.weights + self.weight_std * rng.standard_normal((num_samples, *self.weights.shape))
+        means = np.einsum("bi,sio->sbo", observations.astype(np.float64), draws)
+        return means, np.full_like(means, self.std**2)
+
+
+@pytest.fixture
+def data() -> Demonstrations:
+    return Demonstrations.synthetic(num_episodes=4, steps=100, obs_dim=3, act_dim=2, seed=1)
+
+
+def test_nll_metrics_match_a_hand_computation(data):
+    weights = np.asarray(data.metadata["weights"])
+    policy = LinearGaussianPolicy(weights, std=0.2)
+    result = nll_metrics(policy, data)
+    errors = data.actions.astype(np.float64) - data.observations.astype(np.float64) @ weights
+    per_step = (0.5 * np.log(2 * np.pi * 0.04) + 0.5 * errors**2 / 0.04).sum(axis=1)
+    assert result["nll_gibbs"] == pytest.approx(per_step.mean(), rel=1e-9)
+    assert result["nll_predictive"] == pytest.approx(per_step.mean(), rel=1e-9)  # S = 1
+    expert = (0.5 * np.log(2 * np.pi * 0.01) + 0.5 * errors**2 / 0.01).sum(axis=1).mean()
+    assert result["nll_expert"] == pytest.approx(expert, rel=1e-5)
+    assert result["action_rmse"] == pytest.approx(0.0, abs=1e-5)
+    inside = np.abs(errors) <= 1.6448536 * 0.2
+    assert result["coverage90"] == pytest.approx(inside.mean(), abs=1e-9)
+    assert [float(v) for v in result["nll_gibbs_per_dim"].split(";")] == pytest.approx(
+        (0.5 * np.log(2 * np.pi * 0.04) + 0.5 * errors**2 / 0.04).mean(axis=0), rel=1e-5
+    )
+
+
+def test_certificate_bounds_the_training_risk_and_names_its_assumption(data):
+    policy = GaussianPosteriorPolicy(np.asarray(data.metadata["weights"]), std=0.2, weight_std=0.05)
+    spec = RunSpec("pbvi/Swimmer-v0", "dnn", posterior_samples=50)
+    per_step, per_episode = certificate(policy, data, spec)
+    assert 0 <= per_step.empirical_risk <= per_step.risk_upper <= per_step.bound <= 1
+    assert per_episode.n == 4 and per_step.n == 400
+    assert per_episode.bound > per_step.bound  # 4 episodes certify less than 400 steps
+    assert per_step.kl == pytest.approx(policy.kl_divergence())
+    assert "i.i.d." in per_step.assumption
+    assert per_step.delta == 0.05
+
+
+def test_rollouts_are_seeded_and_batched():
+    calls = []
+
+    def act(obs):
+        calls.append(obs.shape)
+        return np.zeros((obs.shape[0], 2))
+
+    first = rollout(act, "pbvi/Swimmer-v0", episodes=3)
+    second = rollout(act, "pbvi/Swimmer-v0", episodes=3)
+    np.testing.assert_array_equal(first.returns, second.returns)
+    assert set(calls) == {(3, 8)}
+    assert first.lengths.tolist() == [1000, 1000, 1000]
+    assert not first.failed.any()
+
+
+def test_nan_or_misshaped_actions_end_episodes_as_failed():
+    def nan_first(obs):
+        actions = np.zeros((obs.shape[0], 2))
+        actions[0] = np.nan
+        return actions
+
+    result = rollout(nan_first, "pbvi/Swimmer-v0", episodes=3)
+    assert result.failed.tolist() == [True, False, False]
+    assert result.lengths.tolist() == [0, 1000, 1000]
+    wrong = rollout(lambda obs: np.zeros((obs.shape[0], 3)), "pbvi/Swimmer-v0", episodes=2)
+    assert wrong.failed.all()
+
+
+runner = CliRunner()
+
+
+def invoke(*args: str):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def test_a_nan_plugin_is_counted_as_failed_and_the_run_goes_on(tmp_path):
+    result = invoke("run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:SometimesNaNPolicy",
+                    "--episodes", "2", "--shifts", "pbvi/SwimmerHeavy-v0", "--leaderboard", str(tmp_path / "b"),
+                    "--out", str(tmp_path / "runs"))  # fmt: skip
+    assert result.exit_code == 0, result.output
+    frame = read(tmp_path / "b", "pbvi/Swimmer-v0")
+    assert frame["failed_episodes"].tolist() == [1, 1]
+    assert frame["env"].tolist() == ["pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0"]
+    assert frame["nll_gibbs"].isna().all()  # an act-only policy has no NLL
+    assert frame["cert_bound"].isna().all()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--task", "pbvi/Swimer-v0", "--policy", "dnn"], "unknown task id 'pbvi/Swimer-v0'"),
+        (["--task", "pbvi/Swimmer-v0", "--policy", "gp"], "unknown policy 'gp'"),
+        (["--task", "pbvi/Swimmer-v0", "--policy", "dnn", "--set", "widht=3"], "widht"),
+        (["--task", "pbvi/Swimmer-v0", "--policy", "bvi", "--config", "C9"], "C9"),
+        (["--task", "pbvi/SwimmerHeavy-v0", "--policy", "dnn"], "train on a nominal task"),
+        (["--task", "pbvi/Swimmer-v0", "--policy", "dnn", "--seeds", "a,b"], "--seeds expects"),
+    ],
+)
+def test_bad_input_is_one_line_and_writes_no_row(tmp_path, args, message):
+    result = runner.invoke(app, ["run", *args, "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 2
+    assert message in result.output
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_missing_dataset_is_named(tmp_path, monkeypatch):
+    monkeypatch.setenv("PBVI_DATA_DIR", str(tmp_path / "nowhere"))
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", "dnn", "--leaderboard",
+                                 str(tmp_path / "b")])  # fmt: skip
+    assert result.exit_code == 2
+    assert "no dataset manifest" in result.output
+
+
+def test_quick_bvi_run_end_to_end_and_checkpoint_reuse(tmp_path):
+    board, out = tmp_path / "board", tmp_path / "runs"
+    result = invoke("run", "--task", "pbvi/Swimmer-v0", "--policy", "bvi", "--config", "C3", "--quick",
+                    "--shifts", "pbvi/SwimmerHeavy-v0,pbvi/SwimmerTorso2-v0", "--set", "epochs=3",
+                    "--leaderboard", str(board), "--out", str(out))  # fmt: skip
+    assert result.exit_code == 0, result.output
+    frame = read(board, "pbvi/Swimmer-v0")
+    assert frame["env"].tolist() == ["pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0", "pbvi/SwimmerTorso2-v0"]
+    nominal = frame.iloc[0]
+    assert 0 <= nominal["cert_risk_train"] <= nominal["cert_bound"] <= 1
+    assert nominal["cert_bound_holds"] == (nominal["cert_risk_val"] <= nominal["cert_bound"])
+    assert math.isclose(nominal["cert_gap"], nominal["cert_bound"] - nominal["cert_risk_val"])
+    assert nominal["paper_bound_holds"] == (nominal["nll_paper_units"] <= nominal["paper_bound"])
+    assert nominal["nll_expert"] < nominal["nll_gibbs"]
+    assert "i.i.d." in nominal["cert_assumption"]
+    assert frame.iloc[2][["nll_gibbs", "cert_risk_val"]].isna().all()  # a ladder env has no validation data
+    run_dir = next(out.iterdir())
+    metrics = json.loads((run_dir / "seed0" / "metrics.json").read_text())
+    assert metrics["certificate"][0]["n"] == 10_000
+    assert (run_dir / "seed0" / "trace.csv").exists()
+
+    again = invoke("run", "--task", "pbvi/Swimmer-v0", "--policy", "bvi", "--config", "C3", "--quick",
+                   "--shifts", "none", "--checkpoint", str(run_dir / "seed0" / "checkpoint"),
+                   "--leaderboard", str(board), "--out", str(out))  # fmt: skip
+    assert again.exit_code == 0, again.output
+    reloaded = read(board, "pbvi/Swimmer-v0").iloc[-1]
+    assert reloaded["nll_gibbs"] == pytest.approx(nominal["nll_gibbs"], rel=1e-12)
+    wrong = runner.invoke(app, ["run", "--task", "pbvi/HalfCheetah-v0", "--policy", "bvi", "--checkpoint",
+                                str(run_dir / "seed0" / "checkpoint"), "--leaderboard", str(board)])  # fmt: skip
+    assert wrong.exit_code == 2
+    assert "was trained on 'pbvi/Swimmer-v0'" in wrong.output
+
+
+def test_the_same_seed_gives_an_identical_score(tmp_path):
+    spec = RunSpec("pbvi/Swimmer-v0", "dnn", overrides={"epochs": 2}, shifts="none", episodes=1,
+                   out_dir=str(tmp_path), leaderboard_dir=None, progress=False)  # fmt: skip
+    first, second = harness.run(spec), harness.run(spec)
+    volatile = {"run_id", "time", "wall_seconds"}
+    strip = [{k: v for k, v in dataclasses.asdict(r).items() if k not in volatile} for r in (*first, *second)]
+    assert strip[0] == strip[1]
+
+
+def test_runspec_validates_its_numbers():
+    with pytest.raises(PbviError, match="episodes must be a positive integer, got 0"):
+        RunSpec("pbvi/Swimmer-v0", "dnn", episodes=0)
+    with pytest.raises(PbviError, match="delta must be in"):
+        RunSpec("pbvi/Swimmer-v0", "dnn", delta=1.5)

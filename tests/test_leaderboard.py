@@ -1,0 +1,164 @@
+"""Leaderboard: schema, atomic locked appends, strict reading, aggregation."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pbvi_bench import leaderboard
+from pbvi_bench.errors import PbviError
+from pbvi_bench.leaderboard import COLUMNS, ScoreResult, aggregate, append_rows, completed, csv_path, read
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def row(seed: int, value: float, policy: str = "dnn", env: str = "pbvi/Swimmer-v0", run_id: str = "r1") -> dict:
+    return {"run_id": run_id, "task": "pbvi/Swimmer-v0", "env": env, "policy": policy, "config": "default",
+            "config_hash": "abc", "seed": seed, "return_mean": value, "cert_bound_holds": value > 0}  # fmt: skip
+
+
+def test_rows_round_trip_with_the_schema(tmp_path):
+    append_rows(tmp_path, "pbvi/Swimmer-v0", [row(0, 1.5), row(1, -2.0)])
+    frame = read(tmp_path, "pbvi/Swimmer-v0")
+    assert list(frame.columns) == list(COLUMNS)
+    assert frame["return_mean"].tolist() == [1.5, -2.0]
+    assert frame["cert_bound_holds"].tolist() == [True, False]
+    assert frame["paper_bound"].isna().all()  # empty cells are "not applicable", not zero
+    assert csv_path(tmp_path, "pbvi/Swimmer-v0").name == "Swimmer-v0.csv"
+
+
+def test_score_result_fields_are_the_columns():
+    result = ScoreResult(run_id="r", time="t", task="pbvi/Swimmer-v0", env="pbvi/Swimmer-v0", env_role="nominal",
+                         shift_value=1.0, policy="dnn", config="default", config_hash="h", seed=0, episodes=1,
+                         failed_episodes=0, return_mean=1.0, return_std=0.0, normalized_score=None,
+                         score_reference=None)  # fmt: skip
+    assert tuple(result.to_dict()) == COLUMNS
+    assert ScoreResult.from_dict(result.to_dict()) == result
+
+
+def test_unknown_columns_and_missing_ids_are_refused(tmp_path):
+    with pytest.raises(PbviError, match="unknown columns \\['reward'\\]"):
+        append_rows(tmp_path, "pbvi/Swimmer-v0", [{**row(0, 1.0), "reward": 3}])
+    with pytest.raises(PbviError, match="lacks 'run_id'"):
+        append_rows(tmp_path, "pbvi/Swimmer-v0", [{**row(0, 1.0), "run_id": ""}])
+    assert not csv_path(tmp_path, "pbvi/Swimmer-v0").exists()
+
+
+def test_a_malformed_file_names_the_line(tmp_path):
+    path = append_rows(tmp_path, "pbvi/Swimmer-v0", [row(0, 1.0), row(1, 2.0)])
+    lines = path.read_text().splitlines()
+    lines[2] = lines[2] + ",extra"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(PbviError, match=r"Swimmer-v0.csv:3: .* fields, expected"):
+        read(tmp_path)
+    with pytest.raises(PbviError, match=r"Swimmer-v0.csv:3"):
+        append_rows(tmp_path, "pbvi/Swimmer-v0", [row(2, 3.0)])  # refuses to extend it
+    path.write_text("run_id,task\n")
+    with pytest.raises(PbviError, match=r"Swimmer-v0.csv:1: header does not match"):
+        read(tmp_path)
+
+
+def test_a_non_numeric_cell_names_its_line(tmp_path):
+    path = append_rows(tmp_path, "pbvi/Swimmer-v0", [row(0, 1.0), row(1, 2.0)])
+    path.write_text(path.read_text().replace("2.0", "lots", 1))
+    with pytest.raises(PbviError, match=r"Swimmer-v0.csv:3: column 'return_mean' is not numeric"):
+        read(tmp_path)
+
+
+def test_a_crash_during_append_leaves_the_file_as_it_was(tmp_path, monkeypatch):
+    path = append_rows(tmp_path, "pbvi/Swimmer-v0", [row(0, 1.0)])
+    before = path.read_bytes()
+
+    def crash(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", crash)
+    with pytest.raises(OSError, match="disk full"):
+        append_rows(tmp_path, "pbvi/Swimmer-v0", [row(1, 2.0)])
+    assert path.read_bytes() == before
+
+
+def _append_many(args: tuple[str, int]) -> None:
+    folder, worker = args
+    for i in range(10):
+        append_rows(folder, "pbvi/Swimmer-v0", [row(i, float(worker), run_id=f"w{worker}")])
+
+
+def test_concurrent_appends_lose_no_row(tmp_path):
+    with multiprocessing.get_context("spawn").Pool(8) as pool:
+        pool.map(_append_many, [(str(tmp_path), w) for w in range(8)])
+    frame = read(tmp_path)
+    assert len(frame) == 80
+    assert sorted(frame.groupby("run_id").size().tolist()) == [10] * 8
+
+
+def test_eight_concurrent_runs_write_every_row(tmp_path):
+    board = tmp_path / "board"
+    command = [sys.executable, "-m", "pbvi_bench", "run", "--task", "pbvi/Swimmer-v0", "--policy",
+               "tests/plugins/toy_policies.py:ZeroPolicy", "--shifts", "none", "--episodes", "1",
+               "--leaderboard", str(board), "--out", str(tmp_path / "runs")]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    processes = [subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for _ in range(8)]
+    outputs = [p.communicate(timeout=600)[0].decode() for p in processes]
+    assert [p.returncode for p in processes] == [0] * 8, outputs
+    frame = read(board, "pbvi/Swimmer-v0")
+    assert len(frame) == 8
+    assert frame["run_id"].nunique() == 8
+
+
+def test_a_killed_run_leaves_no_partial_row(tmp_path):
+    board = tmp_path / "board"
+    append_rows(board, "pbvi/Swimmer-v0", [row(0, 1.0)])
+    before = csv_path(board, "pbvi/Swimmer-v0").read_bytes()
+    command = [sys.executable, "-m", "pbvi_bench", "run", "--task", "pbvi/Swimmer-v0", "--policy",
+               "tests/plugins/toy_policies.py:SlowZeroPolicy", "--shifts", "none", "--episodes", "1",
+               "--leaderboard", str(board), "--out", str(tmp_path / "runs")]  # fmt: skip
+    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not list((tmp_path / "runs").glob("*/run.json")) and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)  # inside the rollout (1000 steps of 10 ms)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert csv_path(board, "pbvi/Swimmer-v0").read_bytes() == before
+    assert not [p for p in board.iterdir() if p.suffix == ".tmp"]
+
+
+def test_aggregate_gives_mean_ci_iqm_and_rank():
+    frame = read_rows([row(s, v, "dnn") for s, v in enumerate([1.0, 2.0, 3.0, 4.0, 100.0])]
+                      + [row(s, v, "bvi") for s, v in enumerate([5.0, 6.0, 7.0])])  # fmt: skip
+    summary = aggregate(frame, "return_mean").set_index("policy")
+    assert summary.loc["dnn", "mean"] == pytest.approx(22.0)
+    assert summary.loc["dnn", "iqm"] == pytest.approx(3.0)  # trims the 100
+    assert np.isnan(summary.loc["bvi", "iqm"])  # fewer than 5 seeds
+    assert summary.loc["bvi", "ci_low"] <= 6.0 <= summary.loc["bvi", "ci_high"]
+    assert summary.loc["dnn", "rank"] == 1 and summary.loc["bvi", "rank"] == 2
+    nll = aggregate(frame.assign(nll_gibbs=frame["return_mean"]), "nll_gibbs").set_index("policy")
+    assert nll.loc["bvi", "rank"] == 1  # lower is better
+
+
+def test_aggregate_refuses_a_text_or_unknown_metric():
+    with pytest.raises(PbviError, match="unknown metric 'reward'"):
+        aggregate(read_rows([row(0, 1.0)]), "reward")
+
+
+def test_completed_lists_finished_runs(tmp_path):
+    append_rows(tmp_path, "pbvi/Swimmer-v0", [row(0, 1.0), row(3, 1.0)])
+    assert completed(tmp_path, "pbvi/Swimmer-v0") == {("dnn", "abc", 0), ("dnn", "abc", 3)}
+    assert completed(tmp_path, "pbvi/Hopper-v0") == set()
+
+
+def read_rows(rows: list[dict]):
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        append_rows(folder, "pbvi/Swimmer-v0", rows)
+        return leaderboard.read(folder)

@@ -1,0 +1,259 @@
+"""Tests of pbvi_bench.metrics: hand-computed values and properties on tiny inputs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pbvi_bench.errors import PbviError
+from pbvi_bench.metrics import (
+    action_rmse,
+    bootstrap_ci,
+    coverage,
+    expert_nll,
+    gaussian_log_density,
+    gibbs_nll,
+    gibbs_nll_per_dim,
+    iqm,
+    nll_to_standardized_units,
+    normalized_score,
+    pearson_r,
+    predictive_nll,
+    predictive_nll_per_dim,
+)
+
+HALF_LOG_TWO_PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def _random_predictive(seed: int, shape: tuple[int, int, int] = (4, 30, 3)):
+    rng = np.random.default_rng(seed)
+    means = rng.normal(size=shape)
+    variances = rng.uniform(0.05, 2.0, size=shape)
+    actions = rng.normal(size=shape[1:])
+    return means, variances, actions
+
+
+# ---------------------------------------------------------------------------------------------
+# NLLs
+
+
+def test_gaussian_log_density_hand_values():
+    means = np.array([[[0.0, 1.0]]])
+    variances = np.array([[[1.0, 4.0]]])
+    actions = np.array([[0.0, 3.0]])
+    values = gaussian_log_density(means, variances, actions)
+    assert values.shape == (1, 1, 2)
+    assert values[0, 0, 0] == pytest.approx(-HALF_LOG_TWO_PI, rel=1e-12)
+    assert values[0, 0, 1] == pytest.approx(-0.5 * math.log(2.0 * math.pi * 4.0) - 0.5, rel=1e-12)
+
+
+def test_gibbs_nll_of_standard_normal_at_its_mean():
+    assert gibbs_nll(np.zeros((1, 1, 1)), np.ones((1, 1, 1)), np.zeros((1, 1))) == pytest.approx(
+        HALF_LOG_TWO_PI
+    )
+
+
+def test_gibbs_nll_averages_samples_and_steps_and_sums_dims():
+    means, variances, actions = _random_predictive(0)
+    direct = np.mean(np.sum(-gaussian_log_density(means, variances, actions), axis=2))
+    assert gibbs_nll(means, variances, actions) == pytest.approx(direct, rel=1e-12)
+    per_dim = gibbs_nll_per_dim(means, variances, actions)
+    assert per_dim.shape == (3,)
+    assert per_dim.sum() == pytest.approx(gibbs_nll(means, variances, actions), rel=1e-12)
+
+
+def test_predictive_nll_hand_value_two_components():
+    # mixture of N(0, 1) and N(2, 1) at a = 0: -log((phi(0) + phi(2)) / 2)
+    means = np.array([[[0.0]], [[2.0]]])
+    value = predictive_nll(means, np.ones((2, 1, 1)), np.zeros((1, 1)))
+    expected = -math.log(0.5 * (math.exp(-HALF_LOG_TWO_PI) + math.exp(-HALF_LOG_TWO_PI - 2.0)))
+    assert value == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_predictive_nll_at_most_gibbs_nll(seed):
+    means, variances, actions = _random_predictive(seed)
+    assert predictive_nll(means, variances, actions) <= gibbs_nll(means, variances, actions)
+    per_dim = predictive_nll_per_dim(means, variances, actions)
+    assert per_dim.shape == (3,)
+    assert np.all(per_dim <= gibbs_nll_per_dim(means, variances, actions))
+
+
+def test_predictive_equals_gibbs_for_one_sample():
+    means, variances, actions = _random_predictive(4, shape=(1, 20, 2))
+    assert predictive_nll(means, variances, actions) == pytest.approx(gibbs_nll(means, variances, actions))
+    np.testing.assert_allclose(
+        predictive_nll_per_dim(means, variances, actions), gibbs_nll_per_dim(means, variances, actions)
+    )
+
+
+def test_predictive_nll_is_stable_far_in_the_tails():
+    # densities underflow to 0 in float64; logsumexp keeps the value finite and exact
+    value = predictive_nll(np.zeros((2, 1, 1)), np.ones((2, 1, 1)), np.full((1, 1), 60.0))
+    assert value == pytest.approx(HALF_LOG_TWO_PI + 1800.0, rel=1e-12)
+
+
+def test_expert_nll_matches_gibbs_nll_of_its_gaussian():
+    rng = np.random.default_rng(5)
+    mean, std = rng.normal(size=(50, 2)), rng.uniform(0.1, 1.0, size=(50, 2))
+    actions = mean + std * rng.standard_normal((50, 2))
+    assert expert_nll(mean, std, actions) == pytest.approx(gibbs_nll(mean[None], std[None] ** 2, actions))
+    # at its own mean: sum_d [1/2 ln(2 pi) + ln sigma_d]
+    assert expert_nll(np.zeros((1, 2)), np.array([[1.0, 2.0]]), np.zeros((1, 2))) == pytest.approx(
+        2 * HALF_LOG_TWO_PI + math.log(2.0)
+    )
+    with pytest.raises(PbviError, match="expert_std must be > 0"):
+        expert_nll(mean, np.zeros_like(std), actions)
+
+
+# ---------------------------------------------------------------------------------------------
+# Point and interval metrics
+
+
+def test_action_rmse_hand_value():
+    # errors 1, -1, 2, 0 -> sqrt((1 + 1 + 4 + 0) / 4)
+    assert action_rmse([[1.0, 0.0], [2.0, 5.0]], [[0.0, 1.0], [0.0, 5.0]]) == pytest.approx(math.sqrt(1.5))
+    with pytest.raises(PbviError, match=r"shapes \(2, 2\) and \(2, 1\)"):
+        action_rmse(np.zeros((2, 2)), np.zeros((2, 1)))
+
+
+def test_coverage_hand_values():
+    means, variances = np.zeros((1, 3, 1)), np.ones((1, 3, 1))
+    # central 90% interval of N(0, 1) is [-1.6449, 1.6449]
+    assert coverage(means, variances, np.array([[0.0], [1.6], [1.7]]), level=0.9) == pytest.approx(2.0 / 3.0)
+    assert coverage(means, variances, np.array([[-1.7], [-1.6], [0.5]]), level=0.5) == pytest.approx(
+        1.0 / 3.0
+    )
+
+
+def test_coverage_of_draws_from_the_predictive_is_nominal():
+    rng = np.random.default_rng(6)
+    num_samples, num_steps, action_dim = 3, 10_000, 2
+    means = rng.normal(scale=2.0, size=(num_samples, num_steps, action_dim))
+    variances = rng.uniform(0.1, 2.0, size=(num_samples, num_steps, action_dim))
+    component = rng.integers(0, num_samples, size=(num_steps, action_dim))
+    steps, dims = np.indices((num_steps, action_dim))
+    chosen_mean = means[component, steps, dims]
+    chosen_std = np.sqrt(variances[component, steps, dims])
+    actions = chosen_mean + chosen_std * rng.standard_normal((num_steps, action_dim))
+    assert coverage(means, variances, actions, level=0.9) == pytest.approx(0.9, abs=0.01)
+    assert coverage(means, variances, actions, level=0.5) == pytest.approx(0.5, abs=0.01)
+    # an over-confident policy (variances shrunk) under-covers
+    assert coverage(means, variances / 10.0, actions, level=0.9) < 0.85
+
+
+def test_coverage_rejects_bad_level():
+    with pytest.raises(PbviError, match=r"level must be a number in \(0, 1\), got 1.5"):
+        coverage(np.zeros((1, 1, 1)), np.ones((1, 1, 1)), np.zeros((1, 1)), level=1.5)
+
+
+# ---------------------------------------------------------------------------------------------
+# Aggregates
+
+
+def test_normalized_score():
+    assert normalized_score(300.0, random_return=-50.0, expert_return=300.0) == pytest.approx(100.0)
+    assert normalized_score(-50.0, random_return=-50.0, expert_return=300.0) == pytest.approx(0.0)
+    scores = normalized_score(np.array([125.0, 650.0]), random_return=-50.0, expert_return=300.0)
+    np.testing.assert_allclose(scores, [50.0, 200.0])
+    with pytest.raises(PbviError, match="expert_return must differ from random_return"):
+        normalized_score(1.0, random_return=2.0, expert_return=2.0)
+
+
+def test_bootstrap_ci_contains_the_mean_and_is_reproducible():
+    values = np.random.default_rng(7).normal(loc=3.0, size=25)
+    lower, upper = bootstrap_ci(values, reps=500, seed=11)
+    assert lower <= values.mean() <= upper
+    assert (lower, upper) == bootstrap_ci(values, reps=500, seed=11)
+    assert (lower, upper) != bootstrap_ci(values, reps=500, seed=12)
+    narrow = bootstrap_ci(values, level=0.5, reps=500, seed=11)
+    assert lower <= narrow[0] <= narrow[1] <= upper
+
+
+def test_bootstrap_ci_single_value_and_bad_input():
+    assert bootstrap_ci([4.2]) == (4.2, 4.2)
+    with pytest.raises(PbviError, match="values must be 1-D"):
+        bootstrap_ci([])
+    with pytest.raises(PbviError, match="reps must be an integer >= 1, got 0"):
+        bootstrap_ci([1.0, 2.0], reps=0)
+
+
+def test_iqm_hand_value():
+    # 8 values: trim 2 from each end, mean of 3, 4, 5, 6
+    assert iqm([8.0, 1.0, 7.0, 2.0, 6.0, 3.0, 5.0, 4.0]) == pytest.approx(4.5)
+    assert iqm([1.0, 2.0, 3.0, 100.0]) == pytest.approx(2.5)  # robust to the outlier
+
+
+def test_pearson_r():
+    x = np.array([1.0, 2.0, 3.0, 4.0])
+    assert pearson_r(x, 2.0 * x + 1.0) == pytest.approx(1.0)
+    assert pearson_r(x, -x) == pytest.approx(-1.0)
+    assert pearson_r([1.0, 2.0, 3.0], [1.0, 3.0, 2.0]) == pytest.approx(0.5)
+    assert math.isnan(pearson_r(x, np.full(4, 2.0)))
+    with pytest.raises(PbviError, match=r"shapes \(4,\) and \(3,\)"):
+        pearson_r(x, x[:3])
+
+
+def test_nll_to_standardized_units_matches_direct_computation():
+    rng = np.random.default_rng(8)
+    action_mean, action_std = np.array([0.3, -1.0]), np.array([0.5, 2.0])
+    mu_z, sigma_z = rng.normal(size=(1, 40, 2)), rng.uniform(0.2, 1.5, size=(1, 40, 2))
+    z = rng.normal(size=(40, 2))
+    nll_z = gibbs_nll(mu_z, sigma_z**2, z)
+    # the same Gaussian in action units: a = mu_a + sigma_a z
+    nll_a = gibbs_nll(
+        action_mean + action_std * mu_z, (action_std * sigma_z) ** 2, action_mean + action_std * z
+    )
+    assert nll_to_standardized_units(nll_a, action_std) == pytest.approx(nll_z, rel=1e-12)
+    with pytest.raises(PbviError, match="action_std must be > 0"):
+        nll_to_standardized_units(1.0, np.array([1.0, 0.0]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Input checks
+
+
+@pytest.mark.parametrize(
+    ("means", "variances", "actions", "message"),
+    [
+        (np.zeros((3, 2)), np.ones((3, 2)), np.zeros((3, 2)), r"means must have shape \(S, B, A\).*\(3, 2\)"),
+        (
+            np.zeros((2, 3, 1)),
+            np.ones((2, 3, 2)),
+            np.zeros((3, 1)),
+            r"variances must have the shape.*\(2, 3, 2\)",
+        ),
+        (
+            np.zeros((2, 3, 1)),
+            np.ones((2, 3, 1)),
+            np.zeros((4, 1)),
+            r"actions must have shape \(B, A\) = \(3, 1\)",
+        ),
+        (np.zeros((2, 3, 1)), np.zeros((2, 3, 1)), np.zeros((3, 1)), "variances must be > 0"),
+        (np.full((2, 3, 1), np.nan), np.ones((2, 3, 1)), np.zeros((3, 1)), "means must be finite"),
+        (np.zeros((2, 3, 1)), np.ones((2, 3, 1)), np.full((3, 1), np.inf), "actions must be finite"),
+        (np.zeros((0, 3, 1)), np.ones((0, 3, 1)), np.zeros((3, 1)), "non-empty"),
+    ],
+)
+def test_predictive_metrics_reject_bad_input(means, variances, actions, message):
+    for metric in (gibbs_nll, predictive_nll, gibbs_nll_per_dim, predictive_nll_per_dim, coverage):
+        with pytest.raises(PbviError, match=message):
+            metric(means, variances, actions)
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda: iqm([1.0, math.nan]),
+        lambda: bootstrap_ci([1.0, math.nan]),
+        lambda: pearson_r([1.0, math.nan], [1.0, 2.0]),
+        lambda: normalized_score(math.nan, 0.0, 1.0),
+        lambda: action_rmse([[math.nan]], [[0.0]]),
+        lambda: nll_to_standardized_units(math.nan, [1.0]),
+    ],
+)
+def test_aggregates_reject_nan(call):
+    with pytest.raises(PbviError, match="must be finite"):
+        call()
