@@ -242,15 +242,28 @@ def _cell(value: object) -> str:
 @app.command()
 def run(
     task: Annotated[str, typer.Option(help="Nominal task to train on, e.g. pbvi/Swimmer-v0.")],
-    policy: Annotated[str, typer.Option(help="bvi | dnn | mcdropout | ensemble | expert | module:Class | file.py:Class | sb3:model.zip")],
-    config: Annotated[str | None, typer.Option(help="Named config (e.g. C3) or a TOML file of overrides.")] = None,
-    set_: Annotated[list[str] | None, typer.Option("--set", help="Config override key=value (repeatable).")] = None,
+    policy: Annotated[
+        str,
+        typer.Option(
+            help="bvi | dnn | mcdropout | ensemble | expert | module:Class | file.py:Class | sb3:model.zip"
+        ),
+    ],
+    config: Annotated[
+        str | None, typer.Option(help="Named config (e.g. C3) or a TOML file of overrides.")
+    ] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Config override key=value (repeatable).")
+    ] = None,
     seeds: Annotated[str, typer.Option(help="Comma-separated training seeds.")] = "0",
     episodes: Annotated[int, typer.Option(help="Reward rollouts per evaluated env.")] = 10,
     shifts: Annotated[str, typer.Option(help="default | none | comma-separated task ids.")] = "default",
-    checkpoint: Annotated[Path | None, typer.Option(help="Evaluate a saved policy folder instead of training.")] = None,
+    checkpoint: Annotated[
+        Path | None, typer.Option(help="Evaluate a saved policy folder instead of training.")
+    ] = None,
     out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
-    leaderboard: Annotated[Path, typer.Option(help="Leaderboard folder the rows are appended to.")] = Path("leaderboard"),
+    leaderboard: Annotated[Path, typer.Option(help="Leaderboard folder the rows are appended to.")] = Path(
+        "leaderboard"
+    ),
     quick: Annotated[bool, typer.Option(help="A small real run: few epochs, few rollouts.")] = False,
 ) -> None:
     """Train a policy on a task's demonstrations, score it on the task and its shifts, record rows."""
@@ -275,7 +288,9 @@ def run(
     except PbviError as error:
         raise fail(error) from None
     rows = [[_cell(getattr(r, column)) for _, column in SUMMARY_COLUMNS] for r in results]
-    _print_table(f"{policy} on {task} (run {results[0].run_id})", [title for title, _ in SUMMARY_COLUMNS], rows)
+    _print_table(
+        f"{policy} on {task} (run {results[0].run_id})", [title for title, _ in SUMMARY_COLUMNS], rows
+    )
     console.print(f"rows appended to {leaderboard}; artefacts in {out / results[0].run_id}")
     if results[0].cert_assumption:
         console.print(f"certified bound assumes: {results[0].cert_assumption}", highlight=False)
@@ -307,6 +322,66 @@ def leaderboard_command(
     else:
         rows = [[_cell(v) for v in record] for record in summary.itertuples(index=False)]
         _print_table(f"leaderboard: {metric}", list(summary.columns), rows)
+
+
+@app.command()
+def sweep(
+    grid: Annotated[Path, typer.Argument(help="Grid TOML, e.g. baselines/paper.toml.")],
+    executor: Annotated[str, typer.Option(help="local (process pool) | ray")] = "local",
+    address: Annotated[
+        str | None, typer.Option(help="Ray cluster address (default: a local Ray instance).")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Local worker processes (default: the machine's cores).")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
+    leaderboard: Annotated[Path, typer.Option(help="Leaderboard folder.")] = Path("leaderboard"),
+) -> None:
+    """Run a grid of (task × policy × config × seed); runs already in the leaderboard are skipped."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
+
+    from pbvi_bench.sweep import load_grid, pending, run_sweep
+
+    try:
+        specs = load_grid(grid, out_dir=str(out), leaderboard_dir=str(leaderboard))
+        todo = len(pending(specs))
+        console.print(
+            f"{len(specs)} runs in the grid, {len(specs) - todo} already in the leaderboard, {todo} to run"
+        )
+        columns = (
+            "{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+        )
+        with Progress(*columns, console=console) as progress:
+            bar = progress.add_task("sweep", total=todo)
+            run_sweep(
+                specs,
+                executor=executor,
+                address=address,
+                workers=workers,
+                on_result=lambda spec, rows: progress.advance(bar),
+            )
+    except PbviError as error:
+        raise fail(error) from None
+
+
+@app.command()
+def report(
+    leaderboard: Annotated[
+        Path, typer.Option(help="Leaderboard folder to read and write REPORT.md into.")
+    ] = Path("leaderboard"),
+) -> None:
+    """Write REPORT.md (the paper's tables checked, certified bounds, figures) from the CSVs."""
+    from pbvi_bench.report import write_report
+
+    try:
+        path = write_report(leaderboard)
+    except PbviError as error:
+        raise fail(error) from None
+    typer.echo(f"wrote {path}")
 
 
 def main() -> None:

@@ -86,7 +86,9 @@ class RunSpec:
     def __post_init__(self) -> None:
         task = get_task(self.task_id)
         if task.role != "nominal":
-            raise PbviError(f"train on a nominal task, got {self.task_id!r}; its nominal task is {task.nominal!r}")
+            raise PbviError(
+                f"train on a nominal task, got {self.task_id!r}; its nominal task is {task.nominal!r}"
+            )
         if not self.seeds:
             raise PbviError("seeds must not be empty")
         for name in ("episodes", "posterior_samples", "trace_points"):
@@ -97,7 +99,9 @@ class RunSpec:
             raise PbviError(f"delta must be in (0, 1), got {self.delta!r}")
         if self.quick:
             object.__setattr__(self, "episodes", min(self.episodes, QUICK["episodes"]))
-            object.__setattr__(self, "posterior_samples", min(self.posterior_samples, QUICK["posterior_samples"]))
+            object.__setattr__(
+                self, "posterior_samples", min(self.posterior_samples, QUICK["posterior_samples"])
+            )
             object.__setattr__(self, "trace_points", min(self.trace_points, QUICK["trace_points"]))
 
     def evaluated_envs(self) -> list[TaskSpec]:
@@ -155,7 +159,9 @@ class RolloutResult:
     lengths: np.ndarray
 
 
-def rollout(act: Callable[[np.ndarray], np.ndarray], env_id: str, *, episodes: int, seed: int = EVAL_SEED) -> RolloutResult:
+def rollout(
+    act: Callable[[np.ndarray], np.ndarray], env_id: str, *, episodes: int, seed: int = EVAL_SEED
+) -> RolloutResult:
     """Run `episodes` episodes of `env_id` at once with batched calls of `act`.
 
     Args:
@@ -218,10 +224,14 @@ def _per_dim(values: np.ndarray) -> str:
 
 def has_posterior(policy: Any) -> bool:
     """Whether a policy offers what a PAC-Bayes certificate needs (a KL and posterior samples)."""
-    return callable(getattr(policy, "kl_divergence", None)) and callable(getattr(policy, "posterior_predictive", None))
+    return callable(getattr(policy, "kl_divergence", None)) and callable(
+        getattr(policy, "posterior_predictive", None)
+    )
 
 
-def sample_risks(policy: Any, data: Demonstrations, loss: bounds.BoundedNLL, *, num_samples: int, seed: int) -> np.ndarray:
+def sample_risks(
+    policy: Any, data: Demonstrations, loss: bounds.BoundedNLL, *, num_samples: int, seed: int
+) -> np.ndarray:
     """(num_samples, T) bounded losses of `num_samples` posterior networks at every step of `data`."""
     means, variances = policy.posterior_predictive(data.observations, num_samples, seed)
     return loss(means, variances, data.actions.astype(np.float64))
@@ -235,7 +245,9 @@ def episode_means(losses: np.ndarray, episode_ids: np.ndarray) -> np.ndarray:
     return sums / counts
 
 
-def certificate(policy: Any, train: Demonstrations, spec: RunSpec) -> tuple[bounds.BoundResult, bounds.BoundResult]:
+def certificate(
+    policy: Any, train: Demonstrations, spec: RunSpec
+) -> tuple[bounds.BoundResult, bounds.BoundResult]:
     """The certified bound with n = training steps, and with n = training episodes.
 
     Both use the closed-form KL of the posterior to the prior and `spec.posterior_samples`
@@ -285,7 +297,9 @@ def paper_terms(policy: Any, train: Demonstrations) -> dict[str, float] | None:
 # Training trace
 
 
-def trace_callback(policy: Any, train: Demonstrations, spec: RunSpec, epochs: int) -> Callable[[int], dict[str, float] | None]:
+def trace_callback(
+    policy: Any, train: Demonstrations, spec: RunSpec, epochs: int
+) -> Callable[[int], dict[str, float] | None]:
     """An `on_epoch` hook recording a certified bound (few posterior samples) at `trace_points` epochs."""
     every = max(1, epochs // spec.trace_points)
     subset = _subsample(train, 2000)
@@ -294,7 +308,9 @@ def trace_callback(policy: Any, train: Demonstrations, spec: RunSpec, epochs: in
         if not has_posterior(policy) or (epoch % every and epoch != epochs):
             return None
         losses = sample_risks(policy, subset, spec.loss, num_samples=10, seed=CERT_SEED)
-        result = bounds.certified_bound(losses.mean(axis=1), float(policy.kl_divergence()), train.num_steps, delta=spec.delta)
+        result = bounds.certified_bound(
+            losses.mean(axis=1), float(policy.kl_divergence()), train.num_steps, delta=spec.delta
+        )
         return {"cert_bound": result.bound}
 
     return on_epoch
@@ -391,10 +407,8 @@ def _validation(env: TaskSpec) -> Demonstrations | None:
         return None
 
 
-def load_checkpoint(folder: str | Path, task_id: str) -> Any:
-    """A saved policy folder, refused when it was trained for another task."""
-    from pbvi_bench import policies
-
+def check_checkpoint(folder: str | Path, task_id: str) -> Path:
+    """A run checkpoint folder, refused when it is not one or was trained for another task."""
     folder = Path(folder)
     info_path = folder / "task.json"
     if not info_path.exists():
@@ -402,10 +416,19 @@ def load_checkpoint(folder: str | Path, task_id: str) -> Any:
     trained_on = json.loads(info_path.read_text())["task_id"]
     if trained_on != task_id:
         raise PbviError(f"checkpoint {str(folder)!r} was trained on {trained_on!r}, not {task_id!r}")
-    return policies.load(folder)
+    return folder
 
 
-def score_seed(spec: RunSpec, seed: int, run_id: str, run_dir: Path, train: Demonstrations) -> list[ScoreResult]:
+def load_checkpoint(folder: str | Path, task_id: str) -> Any:
+    """Load a run checkpoint after `check_checkpoint`."""
+    from pbvi_bench import policies
+
+    return policies.load(check_checkpoint(folder, task_id))
+
+
+def score_seed(
+    spec: RunSpec, seed: int, run_id: str, run_dir: Path, train: Demonstrations
+) -> list[ScoreResult]:
     """Train (or load) one seed's policy and evaluate it on every env of the run."""
     from pbvi_bench import policies
 
@@ -458,7 +481,9 @@ def score_seed(spec: RunSpec, seed: int, run_id: str, run_dir: Path, train: Demo
             "failed_episodes": int(outcome.failed.sum()),
             "return_mean": float(outcome.returns.mean()),
             "return_std": float(outcome.returns.std()),
-            "normalized_score": metrics.normalized_score(float(outcome.returns.mean()), references[0], references[1])
+            "normalized_score": metrics.normalized_score(
+                float(outcome.returns.mean()), references[0], references[1]
+            )
             if references
             else None,
             "score_reference": references[2] if references else None,
@@ -524,6 +549,8 @@ def run(spec: RunSpec) -> list[ScoreResult]:
     Returns:
         The rows, one per (seed, evaluated env).
     """
+    if spec.checkpoint:
+        check_checkpoint(spec.checkpoint, spec.task_id)
     train = datasets.load(spec.task_id, "train")
     run_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
     run_dir = Path(spec.out_dir) / run_id
@@ -531,12 +558,27 @@ def run(spec: RunSpec) -> list[ScoreResult]:
     resolve_policy(spec)  # fail on a bad policy or config before any training
     spec.evaluated_envs()
     (run_dir / "run.json").write_text(
-        json.dumps({"spec": dataclasses.asdict(spec), "versions": package_versions(), "git_commit": git_commit()},
-                   indent=2, default=str) + "\n"
+        json.dumps(
+            {"spec": dataclasses.asdict(spec), "versions": package_versions(), "git_commit": git_commit()},
+            indent=2,
+            default=str,
+        )
+        + "\n"
     )
     results: list[ScoreResult] = []
     for seed in spec.seeds:
         results.extend(score_seed(spec, seed, run_id, run_dir, train))
     if spec.leaderboard_dir is not None:
         append_rows(spec.leaderboard_dir, spec.task_id, results)
+        publish_traces(run_dir, Path(spec.leaderboard_dir))
     return results
+
+
+def publish_traces(run_dir: Path, leaderboard_dir: Path) -> None:
+    """Copy each seed's `trace.csv` to `<leaderboard>/traces/<run_id>-<seed folder>.csv` (for the report)."""
+    import shutil
+
+    for trace in sorted(run_dir.glob("seed*/trace.csv")):
+        target = leaderboard_dir / "traces" / f"{run_dir.name}-{trace.parent.name}.csv"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(trace, target)

@@ -24,6 +24,7 @@ from filelock import FileLock
 
 from pbvi_bench.errors import PbviError, unknown_name
 
+
 @dataclass(frozen=True)
 class ScoreResult:
     """One leaderboard row: a policy trained with one seed, evaluated on one env.
@@ -129,7 +130,9 @@ def _check_rows(rows: Iterable[ScoreResult | Mapping[str, Any]]) -> list[list[st
             row = row.to_dict()
         unknown = set(row) - set(COLUMNS)
         if unknown:
-            raise PbviError(f"leaderboard row has unknown columns {sorted(unknown)!r}; schema: {', '.join(COLUMNS)}")
+            raise PbviError(
+                f"leaderboard row has unknown columns {sorted(unknown)!r}; schema: {', '.join(COLUMNS)}"
+            )
         for key in ("run_id", "task", "env", "policy", "seed"):
             if row.get(key) in (None, ""):
                 raise PbviError(f"leaderboard row lacks {key!r}")
@@ -182,7 +185,9 @@ def _parse(path: Path, text: str) -> pd.DataFrame:
     if tuple(header) != COLUMNS:
         missing = [c for c in COLUMNS if c not in header]
         extra = [c for c in header if c not in COLUMNS]
-        raise PbviError(f"{path}:1: header does not match the schema (missing {missing!r}, unexpected {extra!r})")
+        raise PbviError(
+            f"{path}:1: header does not match the schema (missing {missing!r}, unexpected {extra!r})"
+        )
     records = []
     for line_number, fields in enumerate(reader, start=2):
         if len(fields) != len(COLUMNS):
@@ -196,7 +201,9 @@ def _parse(path: Path, text: str) -> pd.DataFrame:
             try:
                 frame[column] = pd.to_numeric(frame[column])
             except (ValueError, TypeError) as error:
-                bad = frame[column][pd.to_numeric(frame[column], errors="coerce").isna() & frame[column].notna()]
+                bad = frame[column][
+                    pd.to_numeric(frame[column], errors="coerce").isna() & frame[column].notna()
+                ]
                 line = int(bad.index[0]) + 2 if len(bad) else "?"
                 raise PbviError(f"{path}:{line}: column {column!r} is not numeric ({error})") from None
     return frame
@@ -267,7 +274,9 @@ def aggregate(frame: pd.DataFrame, metric: str, *, seed: int = 0) -> pd.DataFram
         score = -(result["mean"] - 0.9).abs()
     else:
         score = result["mean"] if metric not in LOWER_IS_BETTER else -result["mean"]
-    result["rank"] = score.groupby([result["task"], result["env"]]).rank(ascending=False, method="min").astype(int)
+    result["rank"] = (
+        score.groupby([result["task"], result["env"]]).rank(ascending=False, method="min").astype(int)
+    )
     return result.sort_values(["task", "env", "rank"]).reset_index(drop=True)
 
 
@@ -277,7 +286,10 @@ def completed(folder: str | Path, task_id: str) -> set[tuple[str, str, int]]:
     if not path.exists():
         return set()
     frame = _parse(path, path.read_text())
-    return {(str(p), str(h), int(s)) for p, h, s in zip(frame["policy"], frame["config_hash"], frame["seed"], strict=True)}
+    return {
+        (str(p), str(h), int(s))
+        for p, h, s in zip(frame["policy"], frame["config_hash"], frame["seed"], strict=True)
+    }
 
 
 def markdown_table(frame: pd.DataFrame, *, digits: int = 4) -> str:

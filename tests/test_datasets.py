@@ -56,7 +56,12 @@ def test_train_and_validation_come_from_other_seeds():
 def test_manifest_records_provenance():
     entry = read_manifest()["datasets"]["pbvi/Swimmer-v0"]
     assert entry["dataset_id"] == "pbvi/swimmer/expert-v0"
-    for key in ("return_stochastic_mean", "return_stochastic_std", "return_deterministic_mean", "hyperparameters"):
+    for key in (
+        "return_stochastic_mean",
+        "return_stochastic_std",
+        "return_deterministic_mean",
+        "hyperparameters",
+    ):
         assert key in entry["expert"]
     assert entry["random_return_mean"] < entry["expert"]["return_stochastic_mean"]
     assert {"gymnasium", "mujoco", "torch", "stable-baselines3"} <= set(entry["versions"])

@@ -145,7 +145,9 @@ def test_a_nan_plugin_is_counted_as_failed_and_the_run_goes_on(tmp_path):
     ],
 )
 def test_bad_input_is_one_line_and_writes_no_row(tmp_path, args, message):
-    result = runner.invoke(app, ["run", *args, "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path / "r")])
+    result = runner.invoke(
+        app, ["run", *args, "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path / "r")]
+    )
     assert result.exit_code == 2
     assert message in result.output
     assert "Traceback" not in result.output

@@ -20,7 +20,9 @@ from pbvi_bench.leaderboard import COLUMNS, ScoreResult, aggregate, append_rows,
 REPO = Path(__file__).resolve().parent.parent
 
 
-def row(seed: int, value: float, policy: str = "dnn", env: str = "pbvi/Swimmer-v0", run_id: str = "r1") -> dict:
+def row(
+    seed: int, value: float, policy: str = "dnn", env: str = "pbvi/Swimmer-v0", run_id: str = "r1"
+) -> dict:
     return {"run_id": run_id, "task": "pbvi/Swimmer-v0", "env": env, "policy": policy, "config": "default",
             "config_hash": "abc", "seed": seed, "return_mean": value, "cert_bound_holds": value > 0}  # fmt: skip
 
@@ -106,7 +108,10 @@ def test_eight_concurrent_runs_write_every_row(tmp_path):
                "tests/plugins/toy_policies.py:ZeroPolicy", "--shifts", "none", "--episodes", "1",
                "--leaderboard", str(board), "--out", str(tmp_path / "runs")]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    processes = [subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for _ in range(8)]
+    processes = [
+        subprocess.Popen(command, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        for _ in range(8)
+    ]
     outputs = [p.communicate(timeout=600)[0].decode() for p in processes]
     assert [p.returncode for p in processes] == [0] * 8, outputs
     frame = read(board, "pbvi/Swimmer-v0")

@@ -8,7 +8,7 @@ emphasis λ of the paper's sensitivity table),
 
 with prior p = N(0, prior_std² I) on every weight and bias and likelihood
 p(a | x, w) = N(a | f_w(x), β I) on z-scored actions. The M samples are one batched computation.
-Predictions average M sampled networks (equation 9 of the paper's inference section).
+Predictions average M sampled networks (the paper's inference section).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from pbvi_bench.policies.learner import (
     check_flag,
     check_integer,
     check_positive,
+    predict_in_chunks,
 )
 from pbvi_bench.policies.networks import MeanFieldMLP, layer_sizes
 
@@ -280,5 +281,5 @@ class BviPolicy(Learner):
             components = torch.randint(posterior.num_posteriors, (num_samples,), generator=generator)
         with torch.no_grad():
             weights, _ = posterior.sample(num_samples, generator, components)
-            means, variances = self._sampled_predictive(x, weights)
+            means, variances = predict_in_chunks(lambda chunk: self._sampled_predictive(chunk, weights), x)
         return self.standardizer.action_means(means), self.standardizer.action_variances(variances)

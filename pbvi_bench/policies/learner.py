@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -30,6 +30,8 @@ STATE_FILE = "state.pt"
 TRACE_FILE = "training_trace.json"
 PREDICTION_SEED_OFFSET = 2**32
 """The fixed posterior samples of `predictive` are drawn with seed `config.seed + 2**32`."""
+PREDICTION_CHUNK = 4096
+"""Observations evaluated at once by `predictive` (bounds its memory on large batches)."""
 
 
 def check_integer(name: str, value: object, *, minimum: int) -> None:
@@ -332,7 +334,7 @@ class Learner:
         x = self._z_observations(observations)
         self.model.eval()
         with torch.no_grad():
-            means, variances = self._predict(x)
+            means, variances = predict_in_chunks(self._predict, x)
         return self.standardizer.action_means(means), self.standardizer.action_variances(variances)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
@@ -394,6 +396,20 @@ class Learner:
         if trace_path.exists():
             policy.training_trace = json.loads(trace_path.read_text())
         return policy
+
+
+def predict_in_chunks(
+    predict: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]], observations: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Apply `predict` to blocks of `PREDICTION_CHUNK` rows of `observations: (batch, obs_dim)`.
+
+    Returns:
+        means, variances: each (S, batch, act_dim), the blocks joined along the batch.
+    """
+    parts = [predict(chunk) for chunk in observations.split(PREDICTION_CHUNK)]
+    if len(parts) == 1:
+        return parts[0]
+    return torch.cat([means for means, _ in parts], 1), torch.cat([variances for _, variances in parts], 1)
 
 
 def read_config_file(directory: Path) -> dict[str, Any]:

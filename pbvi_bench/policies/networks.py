@@ -184,7 +184,9 @@ class MeanFieldMLP(nn.Module):
             self.slices.append((fan_in, fan_out, offset, offset + fan_in * fan_out))
             offset += fan_in * fan_out + fan_out
         self.num_weights = offset
-        self.piece_sizes = [size for fan_in, fan_out, _, _ in self.slices for size in (fan_in * fan_out, fan_out)]
+        self.piece_sizes = [
+            size for fan_in, fan_out, _, _ in self.slices for size in (fan_in * fan_out, fan_out)
+        ]
         self.mean = nn.Parameter(torch.zeros(num_posteriors, offset))
         self.rho = nn.Parameter(torch.zeros(num_posteriors, offset))
 

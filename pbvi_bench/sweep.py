@@ -1,0 +1,168 @@
+"""Sweeps: a grid of (task × policy × config × seed) runs on a local process pool or on Ray.
+
+A grid file (TOML)::
+
+    tasks = ["pbvi/Swimmer-v0"]
+    seeds = [0, 1, 2, 3, 4]
+    episodes = 10            # optional, as `pbvi-bench run`
+    shifts = "default"       # optional
+    quick = false            # optional
+
+    [[runs]]
+    policy = "bvi"
+    configs = ["C1", "C2", "C3"]
+
+    [[runs]]
+    policy = "dnn"
+    set = { epochs = 1000 }  # optional overrides
+
+Each (task, policy, config, seed) is one harness run. Workers return their rows; the driver
+alone appends them to the leaderboard, so a sweep never races with itself. A run whose
+(policy, config hash, seed) already has rows in the leaderboard is skipped, so an interrupted
+sweep started again resumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+from pbvi_bench.errors import PbviError, unknown_name
+from pbvi_bench.harness import RunSpec, config_hash, publish_traces, resolve_policy
+from pbvi_bench.leaderboard import ScoreResult, append_rows, completed
+
+EXECUTORS = ("local", "ray")
+GRID_KEYS = {"tasks", "seeds", "episodes", "shifts", "quick", "runs"}
+RUN_KEYS = {"policy", "configs", "set"}
+
+
+def load_grid(
+    path: str | Path, *, out_dir: str = "runs", leaderboard_dir: str = "leaderboard"
+) -> list[RunSpec]:
+    """Expand a grid file into one `RunSpec` per (task, policy, config, seed), in file order."""
+    path = Path(path)
+    if not path.exists():
+        raise PbviError(f"grid file {str(path)!r} does not exist")
+    grid = tomllib.loads(path.read_text())
+    for key in grid:
+        if key not in GRID_KEYS:
+            raise unknown_name(f"grid key in {path.name}", key, GRID_KEYS)
+    for name in ("tasks", "seeds", "runs"):
+        if not grid.get(name):
+            raise PbviError(f"{path.name}: {name!r} must be a non-empty list")
+    shifts = grid.get("shifts", "default")
+    specs = []
+    for task_id in grid["tasks"]:
+        for entry in grid["runs"]:
+            for key in entry:
+                if key not in RUN_KEYS:
+                    raise unknown_name(f"[[runs]] key in {path.name}", key, RUN_KEYS)
+            for config in entry.get("configs", [None]):
+                for seed in grid["seeds"]:
+                    specs.append(
+                        RunSpec(
+                            task_id=task_id,
+                            policy=entry["policy"],
+                            config=config,
+                            overrides=dict(entry.get("set", {})),
+                            seeds=(int(seed),),
+                            episodes=int(grid.get("episodes", 10)),
+                            shifts=shifts if isinstance(shifts, str) else tuple(shifts),
+                            out_dir=out_dir,
+                            leaderboard_dir=leaderboard_dir,
+                            quick=bool(grid.get("quick", False)),
+                            progress=False,
+                        )
+                    )
+    return specs
+
+
+def pending(specs: list[RunSpec]) -> list[RunSpec]:
+    """The specs whose (policy, config hash, seed) has no rows yet in its task's leaderboard."""
+    done: dict[str, set[tuple[str, str, int]]] = {}
+    remaining = []
+    for spec in specs:
+        if spec.task_id not in done:
+            done[spec.task_id] = completed(spec.leaderboard_dir, spec.task_id)
+        _, config = resolve_policy(spec)
+        if (spec.policy, config_hash(spec.policy, config), spec.seeds[0]) not in done[spec.task_id]:
+            remaining.append(spec)
+    return remaining
+
+
+def run_one(spec: RunSpec) -> list[ScoreResult]:
+    """Worker body: one run with one torch thread, rows returned instead of written."""
+    import torch
+
+    import pbvi_bench  # noqa: F401  (registers the envs in this process)
+    from pbvi_bench import harness
+
+    torch.set_num_threads(1)
+    return harness.run(dataclasses.replace(spec, leaderboard_dir=None))
+
+
+def _local(specs: list[RunSpec], workers: int) -> Iterator[tuple[RunSpec, list[ScoreResult]]]:
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_one, spec): spec for spec in specs}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+
+
+def _ray(specs: list[RunSpec], address: str | None) -> Iterator[tuple[RunSpec, list[ScoreResult]]]:
+    try:
+        import ray
+    except ImportError:
+        raise PbviError("--executor ray needs Ray: pip install 'pbvi-bench[ray]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(run_one)
+        refs = {remote.remote(spec): spec for spec in specs}
+        waiting = list(refs)
+        while waiting:
+            ready, waiting = ray.wait(waiting, num_returns=1)
+            yield refs[ready[0]], ray.get(ready[0])
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def run_sweep(
+    specs: list[RunSpec],
+    *,
+    executor: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
+    on_result: Callable[[RunSpec, list[ScoreResult]], Any] | None = None,
+) -> list[ScoreResult]:
+    """Run the pending specs of a grid and append each run's rows as it finishes.
+
+    Args:
+        specs: from `load_grid`.
+        executor: `local` (a process pool of `workers`, default the machine's cores) or `ray`
+            (tasks on the Ray cluster at `address`, or a local Ray instance when None).
+        on_result: called after each run's rows are written (progress reporting).
+
+    Returns:
+        The rows written by this call (runs skipped for resume write none).
+    """
+    if executor not in EXECUTORS:
+        raise unknown_name("executor", executor, EXECUTORS)
+    todo = pending(specs)
+    if not todo:
+        return []
+    results = _local(todo, workers or os.cpu_count() or 1) if executor == "local" else _ray(todo, address)
+    written: list[ScoreResult] = []
+    for spec, rows in results:
+        append_rows(spec.leaderboard_dir, spec.task_id, rows)
+        publish_traces(Path(spec.out_dir) / rows[0].run_id, Path(spec.leaderboard_dir))
+        written.extend(rows)
+        if on_result is not None:
+            on_result(spec, rows)
+    return written

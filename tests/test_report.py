@@ -1,0 +1,300 @@
+"""Report: the paper's tables beside ours, claims, figures, determinism and bad folders."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pbvi_bench import report
+from pbvi_bench.errors import PbviError
+from pbvi_bench.leaderboard import append_rows
+from pbvi_bench.metrics import bootstrap_ci
+from pbvi_bench.report import (
+    FIGURE_FILES,
+    REPORT_FILE,
+    Estimate,
+    format_estimate,
+    format_number,
+    write_report,
+)
+from pbvi_bench.tasks import get_task
+
+# A fixture leaderboard: two tasks, bvi C1-C3 and dnn, 3 seeds, nominal + modified + two ladder envs.
+FIXTURE_TASKS = {
+    "pbvi/Swimmer-v0": {
+        "envs": ("pbvi/SwimmerHeavy-v0", "pbvi/SwimmerTorso2-v0", "pbvi/SwimmerTorso6-v0"),
+        "dims": 2,
+        "scale": 300.0,
+    },
+    "pbvi/HalfCheetah-v0": {
+        "envs": (
+            "pbvi/HalfCheetahLight-v0",
+            "pbvi/HalfCheetahBackLeg0.4-v0",
+            "pbvi/HalfCheetahBackLeg1.5-v0",
+        ),
+        "dims": 6,
+        "scale": 5000.0,
+    },
+}
+FIXTURE_POLICIES = (("bvi", "C1"), ("bvi", "C2"), ("bvi", "C3"), ("dnn", "default"))
+SEEDS = (0, 1, 2)
+# fraction of the task's scale each policy earns: (nominal, shifted)
+SHARES = {"C1": (0.05, 0.02), "C2": (0.9, 0.5), "C3": (0.96, 0.45), "default": (0.97, 0.1)}
+ASSUMPTION = (
+    "the 10000 training steps are i.i.d. draws from the data distribution (steps within an episode are not "
+    "independent); the prior was fixed before seeing them; the 100 posterior samples are i.i.d. draws from Q; "
+    "loss = bounded Gaussian NLL per step"
+)
+
+
+def fixture_return(task: str, env: str, config: str, seed: int) -> float:
+    share = SHARES[config][0 if env == task else 1]
+    return share * FIXTURE_TASKS[task]["scale"] + 3.0 * seed
+
+
+def fixture_rows(task: str) -> list[dict]:
+    spec = FIXTURE_TASKS[task]
+    dims = spec["dims"]
+    rows = []
+    for policy, config in FIXTURE_POLICIES:
+        for seed in SEEDS:
+            for env in (task, *spec["envs"]):
+                env_spec = get_task(env)
+                value = fixture_return(task, env, config, seed)
+                row = {
+                    "run_id": f"run-{task.split('/')[1]}-{policy}-{config}",
+                    "time": "2025-01-01T00:00:00Z",
+                    "task": task,
+                    "env": env,
+                    "env_role": env_spec.role,
+                    "shift_value": env_spec.shift_value,
+                    "policy": policy,
+                    "config": config,
+                    "config_hash": f"hash-{config}",
+                    "seed": seed,
+                    "episodes": 10,
+                    "failed_episodes": 0,
+                    "return_mean": value,
+                    "return_std": 5.0,
+                    "normalized_score": 100.0 * value / spec["scale"],
+                    "score_reference": task,
+                    "validation_steps": 2000,
+                    "nll_gibbs": 1.0 + 0.1 * seed + (0.5 if policy == "dnn" else 0.0),
+                    "nll_gibbs_per_dim": ";".join(["0.5"] * dims),
+                    "pbvi_bench_version": "0.1.0",
+                    "git_commit": "abc123",
+                }
+                if policy == "bvi":
+                    risk = 0.30 if env == task else 0.75 if env_spec.role == "paper-shift" else 0.45
+                    bound = 0.50 + 0.01 * seed
+                    nll_paper = dims * report.NLL_CONSTANT_PER_DIM + 0.01 * seed
+                    row.update(
+                        nll_paper_units=nll_paper,
+                        paper_bound=nll_paper + 50.5,
+                        paper_bound_holds=True,
+                        paper_bound_margin=50.5,
+                        cert_bound=bound,
+                        cert_bound_episodes=0.8,
+                        cert_risk_train=0.25,
+                        cert_risk_val=risk,
+                        cert_bound_holds=risk <= bound,
+                        cert_gap=bound - risk,
+                        cert_kl=120.0,
+                        cert_assumption=ASSUMPTION,
+                        heldout_bound=risk + 0.05,
+                        trace_r_paper=1.0,
+                    )
+                rows.append(row)
+    return rows
+
+
+def write_trace(path: Path, *, with_cert: bool) -> None:
+    """A trace whose paper bound is -ELBO / T + 50.5 (so r = 1), as at C1."""
+    epochs = np.arange(0, 50, dtype=float)
+    steps = 10_000
+    nll = 3.3 + 5.0 * np.exp(-epochs / 10.0)
+    kl = 200.0 + 2.0 * epochs
+    elbo = -(kl + steps * nll)
+    frame = pd.DataFrame({"epoch": epochs.astype(int), "loss": -elbo, "elbo": elbo, "kl": kl, "nll_train": nll,
+                          "paper_bound": -elbo / steps + 50.5})  # fmt: skip
+    if with_cert:
+        frame["cert_bound"] = np.where(epochs % 10 == 0, 0.9 - 0.005 * epochs, np.nan)
+    frame.to_csv(path, index=False)
+
+
+def make_leaderboard(folder: Path, *, traces: bool = True) -> Path:
+    for task in FIXTURE_TASKS:
+        append_rows(folder, task, fixture_rows(task))
+    if traces:
+        (folder / "traces").mkdir()
+        write_trace(folder / "traces" / "run-Swimmer-v0-bvi-C3-seed0.csv", with_cert=True)
+        write_trace(folder / "traces" / "run-HalfCheetah-v0-bvi-C1-seed0.csv", with_cert=False)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> tuple[Path, str]:
+    folder = make_leaderboard(tmp_path_factory.mktemp("leaderboard"))
+    path = write_report(folder)
+    return path, path.read_text(encoding="utf-8")
+
+
+def section(text: str, heading: str) -> str:
+    start = text.index(heading)
+    end = text.find("\n## ", start + len(heading))
+    return text[start : end if end != -1 else len(text)]
+
+
+def table_row(text: str, *cells: str) -> str:
+    prefix = "| " + " | ".join(cells) + " |"
+    matches = [line for line in text.splitlines() if line.startswith(prefix)]
+    assert len(matches) == 1, f"expected one row starting {prefix!r}, found {matches!r}"
+    return matches[0]
+
+
+def cells(line: str) -> list[str]:
+    return [cell.strip() for cell in line.strip().strip("|").split("|")]
+
+
+def test_format_number_and_estimate_by_hand():
+    assert format_number(5905.3) == "5905"
+    assert format_number(25.987) == "25.99"
+    assert format_number(0.41234) == "0.412"
+    assert format_number(5e11) == "5e+11"
+    assert format_number(-18.0) == "-18"
+    assert format_number(None) == format_number(math.nan) == "–"
+    assert format_estimate(Estimate(2.0, 1.5, 2.5, 3, 3)) == "2 [1.5, 2.5]"
+    assert format_estimate(Estimate(2.0, 2.0, 2.0, 1, 1)) == "2 (1 seed)"
+    assert format_estimate(None) == "–"
+
+
+def test_report_has_every_section(built):
+    path, text = built
+    assert path.name == REPORT_FILE and path.parent.name.startswith("leaderboard")
+    for heading in ("## Claims of the paper, checked here", "## Table 1:", "## Table 2:", "## Table 3:",
+                    "## The certified bound beside the paper's heuristic bound", "## Leaderboard per task",
+                    "### Swimmer-v0", "### HalfCheetah-v0", "## Figures"):  # fmt: skip
+        assert heading in text, heading
+
+
+def test_report_holds_the_papers_numbers(built):
+    _, text = built
+    table1 = section(text, "## Table 1:")
+    for paper in report.PAPER_TABLE1:
+        assert (
+            f"| {report._short(paper.task).removesuffix('-v0')} | {paper.nll:g} | {paper.bound:g} |" in table1
+        )
+    assert "| 70.7 |" in table1 and "| 111.91 |" in table1
+    table2 = section(text, "## Table 2:")
+    for number in ("322", "133", "327", "62", "5905", "2616", "5833", "-18"):
+        assert f"| {number} |" in table2, number
+    assert "what the original code ran" in table2 and "SwimmerLongTorso-v0" in table2
+    table3 = section(text, "## Table 3:")
+    row = cells(table_row(table3, "Walker2d"))
+    assert row[1] == "-29" and row[3] == "6057" and row[5] == "6054"
+    assert cells(table_row(table3, "Humanoid"))[1:7:2] == ["167", "926", "1938"]
+
+
+def test_report_shows_means_computed_from_the_fixture(built):
+    _, text = built
+    values = np.array([fixture_return("pbvi/Swimmer-v0", "pbvi/Swimmer-v0", "C3", s) for s in SEEDS])
+    assert values.mean() == pytest.approx(291.0)  # 0.96 * 300 + 3 * mean(0, 1, 2)
+    low, high = bootstrap_ci(values, seed=report.BOOTSTRAP_SEED)
+    expected = f"291 [{format_number(low)}, {format_number(high)}]"
+    table3 = section(text, "## Table 3:")
+    swimmer = cells(table_row(table3, "Swimmer"))
+    assert swimmer[6] == expected  # ours C3
+    normalized = [100 * (SHARES[c][0] * 300 + 3) / 300 for c in ("C1", "C2", "C3")]
+    assert (
+        swimmer[7] == " / ".join(format_number(v) for v in normalized) == "6 / 91 / 97"
+    )  # normalized scores
+    # Table 1: NLL near d·½ln(2π·100), bound 50.5 above it, all rows hold
+    table1 = section(text, "## Table 1:")
+    row = cells(table_row(table1, "Swimmer", "6.46", "57.54", "C1"))
+    assert row[4] == "3" and row[5].startswith("6.453 [") and row[6].startswith("56.95 [") and row[7] == "3/3"
+    assert row[8] == "2" and row[9] == format_number(2 * report.NLL_CONSTANT_PER_DIM) == "6.443"
+
+
+def test_tasks_never_run_show_dashes(built):
+    _, text = built
+    ant = cells(table_row(section(text, "## Table 1:"), "Ant"))
+    assert ant[3:8] == ["–"] * 5 and ant[8] == "8"  # d from the known action dims
+    humanoid = cells(table_row(section(text, "## Table 3:"), "Humanoid"))
+    assert humanoid[2:7:2] == ["–", "–", "–"] and humanoid[7] == "– / – / –"
+
+
+def test_claims_are_checked(built):
+    _, text = built
+    claims = section(text, "## Claims of the paper, checked here")
+    assert '"The bound always holds" (Table 1): held here, in all 18 `bvi` rows on nominal envs' in claims
+    assert "uninformative" in section(text, "## Table 1:")
+    assert (
+        'C1 fails to learn, C2 and C3 learn" (Table 3): held on Swimmer-v0, HalfCheetah-v0; not tested on Ant-v0'
+        in claims
+    )
+    table2 = section(text, "## Table 2:")
+    heavy = next(line for line in table2.splitlines() if line.startswith("- Swimmer-v0 → SwimmerHeavy-v0"))
+    assert heavy.count("did not hold") == 1 and "bvi C1" in heavy and "held for some configs" in heavy
+    assert "bvi C2 153 [" in heavy and "(the intervals do not overlap)" in heavy
+    long_torso = next(
+        line for line in table2.splitlines() if line.startswith("- Swimmer-v0 → SwimmerLongTorso-v0")
+    )
+    assert "not tested here (no bvi and dnn rows on SwimmerLongTorso-v0)" in long_torso
+
+
+def test_certificate_section_quotes_the_assumption_and_shows_dashes_without_posterior(built):
+    _, text = built
+    cert = section(text, "## The certified bound beside the paper's heuristic bound")
+    assert cert.count(ASSUMPTION) == 1
+    assert "outside that assumption" in cert
+    dnn = cells(table_row(cert, "Swimmer-v0", "Swimmer-v0", "dnn", "default"))
+    assert dnn[4] == "3" and set(dnn[5:]) == {"–"}
+    nominal = cells(table_row(cert, "Swimmer-v0", "Swimmer-v0", "bvi", "C3"))
+    assert nominal[5].startswith("0.51 [") and nominal[7] == "0.3 [0.3, 0.3]" and nominal[9] == "3/3"
+    assert nominal[-1] == "yes"
+    shifted = cells(table_row(cert, "Swimmer-v0", "SwimmerHeavy-v0", "bvi", "C3"))
+    assert shifted[9] == "0/3" and shifted[-1] == "no (shifted env)"
+
+
+def test_figures_are_written_and_embedded(built):
+    path, text = built
+    for name in FIGURE_FILES.values():
+        figure = path.parent / name
+        assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert f"]({name})" in text
+    assert "here r = 1.000 for HalfCheetah-v0 bvi C1 seed 0; r = 1.000 for Swimmer-v0 bvi C3 seed 0." in text
+
+
+def test_regenerating_gives_identical_bytes(built, tmp_path):
+    path, _ = built
+    names = [REPORT_FILE, *FIGURE_FILES.values()]
+    before = {name: (path.parent / name).read_bytes() for name in names}
+    write_report(path.parent)
+    assert {name: (path.parent / name).read_bytes() for name in names} == before
+    elsewhere = write_report(make_leaderboard(tmp_path / "copy"))
+    assert {name: (elsewhere.parent / name).read_bytes() for name in names} == before
+
+
+def test_missing_traces_omit_that_figure_with_a_note(tmp_path):
+    folder = make_leaderboard(tmp_path / "board", traces=False)
+    (folder / FIGURE_FILES["trace"]).write_bytes(b"stale")
+    text = write_report(folder).read_text(encoding="utf-8")
+    assert "No traces folder `traces`: figure omitted." in text
+    assert not (folder / FIGURE_FILES["trace"]).exists()
+    assert (folder / FIGURE_FILES["generalization"]).exists() and (
+        folder / FIGURE_FILES["certificate"]
+    ).exists()
+    shutil.rmtree(folder)
+
+
+def test_missing_or_empty_folder_is_refused(tmp_path):
+    with pytest.raises(PbviError, match="does not exist"):
+        write_report(tmp_path / "nowhere")
+    with pytest.raises(PbviError, match="has no rows: expected <Task>-v<N>.csv"):
+        write_report(tmp_path)
+    assert not (tmp_path / REPORT_FILE).exists()
