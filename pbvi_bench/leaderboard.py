@@ -189,10 +189,10 @@ def _parse(path: Path, text: str) -> pd.DataFrame:
             f"{path}:1: header does not match the schema (missing {missing!r}, unexpected {extra!r})"
         )
     records = []
-    for line_number, fields in enumerate(reader, start=2):
-        if len(fields) != len(COLUMNS):
-            raise PbviError(f"{path}:{line_number}: {len(fields)} fields, expected {len(COLUMNS)}")
-        records.append(fields)
+    for line_number, cells in enumerate(reader, start=2):
+        if len(cells) != len(COLUMNS):
+            raise PbviError(f"{path}:{line_number}: {len(cells)} fields, expected {len(COLUMNS)}")
+        records.append(cells)
     frame = pd.DataFrame(records, columns=list(COLUMNS), dtype=object).replace("", np.nan)
     for column in COLUMNS:
         if column.endswith("_holds"):

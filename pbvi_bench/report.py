@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -29,6 +30,10 @@ from pbvi_bench import leaderboard
 from pbvi_bench.errors import PbviError
 from pbvi_bench.metrics import bootstrap_ci, pearson_r
 from pbvi_bench.tasks import get_task
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 __all__ = [
     "BOOTSTRAP_SEED",
@@ -373,10 +378,10 @@ def _table1(frame: pd.DataFrame) -> tuple[list[str], tuple[str, str]]:
                 f"({', '.join(where)})"
             )
     line = (
-        f'The claim "the bound always holds" {verdict}. It is uninformative: with the fixed likelihood '
+        f'The claim "the bound always holds": {verdict}. It is uninformative: with the fixed likelihood '
         f"variance 100 the NLL is nearly the constant d·½·ln(2π·100) = {NLL_CONSTANT_PER_DIM:.4f}·d nats (last "
-        "column; the errors (a − f(x))²/200 add little), and the bound adds s²/2 = (100 + λ)/2 ≥ 50 nats on top "
-        "of the training NLL, so it holds for almost any network whose errors are small against a standard "
+        "column; the errors (a − f(x))²/200 add little), and the bound adds s²/2 = (100 + λ)/2 ≥ 50 nats to λ "
+        "times the training NLL, so it holds for almost any network whose errors are small against a standard "
         "deviation of 10 z-score units."
     )
     lines = [
@@ -439,7 +444,7 @@ def _table2(frame: pd.DataFrame) -> tuple[list[str], list[tuple[str, str]]]:
                 )
             verdict = _beats_dnn(frame, task, env, bvi_configs, dnn_configs)
             lines_after.append(
-                f'- {_short(task)} → {_short(env)} ({label}): "ours beats DNN on the modified task" {verdict}'
+                f'- {_short(task)} → {_short(env)} ({label}), "ours beats DNN on the modified task": {verdict}.'
             )
             claims.append((f'"Ours beats DNN on the modified task", {_short(env)} (Table 2)', verdict))
     columns = ["task", "modified task", "policy", "config", "paper original", "ours original", "paper modified",
@@ -528,12 +533,13 @@ def _table3(frame: pd.DataFrame) -> tuple[list[str], tuple[str, str]]:
         "## Table 3: reward under the likelihood emphases C1–C3",
         "",
         "Undiscounted episode return of `bvi` on each nominal task with likelihood weight λ = 1 (C1), 10⁶ (C2) "
-        "and 10¹² (C3); the last column is our expert-normalized score (0 = random policy, 100 = expert).",
+        "and 10¹² (C3) (rows whose config is named C1, C2 or C3); the last column is our expert-normalized score "
+        "(0 = random policy, 100 = expert).",
         "",
         _table(records, columns),
         "",
         f'The claim "C1 fails to learn, C2 and C3 learn" (normalized score of C1 < {FAILS_BELOW:g}, of C2 and '
-        f"C3 > {LEARNS_ABOVE:g}, by their means) {verdict}.",
+        f"C3 > {LEARNS_ABOVE:g}, by their means): {verdict}.",
     ]
     return lines, ('"C1 fails to learn, C2 and C3 learn" (Table 3)', verdict)
 
@@ -656,14 +662,14 @@ def _aggregate_cell(mean: float, low: float, high: float, seeds: float) -> str:
 # Figures
 
 
-def _save(fig: object, path: Path) -> None:
+def _save(fig: Figure, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
     fig.savefig(path, dpi=100, metadata={"Software": None})
 
 
-def _figure(width: float, height: float) -> object:
+def _figure(width: float, height: float) -> Figure:
     from matplotlib.figure import Figure
 
     return Figure(figsize=(width, height), layout="constrained")
@@ -731,7 +737,7 @@ def _trace_r(data: pd.DataFrame) -> float:
     return pearson_r(-pairs["elbo"].to_numpy(dtype=float), pairs["paper_bound"].to_numpy(dtype=float))
 
 
-def _set_scale(axis: object, values: np.ndarray) -> None:
+def _set_scale(axis: Axes, values: np.ndarray) -> None:
     finite = values[np.isfinite(values)]
     if finite.size and finite.min() > 0 and finite.max() / finite.min() > 100:
         axis.set_yscale("log")
@@ -813,6 +819,19 @@ def _axis_of(env: str, task: str) -> str | None:
         return None
 
 
+def _shift_value(rows: pd.DataFrame, env: str, task: str) -> float:
+    """The rows' shift value; else the registered task's; else 1 (the nominal value)."""
+    values = rows["shift_value"].dropna()
+    if not values.empty:
+        return float(values.iloc[0])
+    if env != task:
+        try:
+            return float(get_task(env).shift_value)
+        except PbviError:
+            pass
+    return 1.0
+
+
 def _generalization_figure(frame: pd.DataFrame, path: Path) -> list[str]:
     heading = ["", "### Generalization: reward against the shift", ""]
     frame = frame[frame["return_mean"].notna()]
@@ -833,10 +852,11 @@ def _generalization_figure(frame: pd.DataFrame, path: Path) -> list[str]:
     from matplotlib.lines import Line2D
 
     for axis, (task, shift_axis) in zip(axes, panels, strict=True):
-        rows = frame[
-            (frame["task"] == task)
-            & frame["env"].map(lambda e, t=task: e == t or _axis_of(e, t) == shift_axis)
+        in_panel = [
+            t == task and (e == t or _axis_of(e, t) == shift_axis)
+            for t, e in zip(frame["task"], frame["env"], strict=True)
         ]
+        rows = frame[np.array(in_panel, dtype=bool)]
         special = sorted(rows.loc[rows["env_role"] == "paper-shift", "env"].unique())
         handles = []
         for key in series:
@@ -846,11 +866,7 @@ def _generalization_figure(frame: pd.DataFrame, path: Path) -> list[str]:
             line_points, special_points = [], []
             for env, env_rows in group.groupby("env", sort=True):
                 estimate = _estimate(env_rows, "return_mean")
-                x = (
-                    float(env_rows["shift_value"].dropna().iloc[0])
-                    if env_rows["shift_value"].notna().any()
-                    else 1.0
-                )
+                x = _shift_value(env_rows, env, task)
                 point = (x, estimate.mean, estimate.mean - estimate.low, estimate.high - estimate.mean, env)
                 (special_points if env in special else line_points).append(point)
             line_points.sort()
@@ -981,8 +997,10 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
         ("certificate", lambda p: _certificate_figure(frame, p)),
     ):
         figure_path = folder / FIGURE_FILES[name]
-        figure_path.unlink(missing_ok=True)
-        figures += draw(figure_path)
+        drawn = draw(figure_path)
+        if f"]({figure_path.name})" not in "\n".join(drawn):
+            figure_path.unlink(missing_ok=True)  # skipped: no stale figure from an earlier report
+        figures += drawn
     lines = [
         *_header(frame),
         *_claims([claim1, *claims2, claim3]),

@@ -298,3 +298,10 @@ def test_missing_or_empty_folder_is_refused(tmp_path):
     with pytest.raises(PbviError, match="has no rows: expected <Task>-v<N>.csv"):
         write_report(tmp_path)
     assert not (tmp_path / REPORT_FILE).exists()
+
+
+def test_an_unreadable_trace_is_refused_naming_the_file(tmp_path):
+    folder = make_leaderboard(tmp_path / "board")
+    (folder / "traces" / "run-Swimmer-v0-bvi-C2-seed1.csv").write_text("loss,elbo\n1,2\n")
+    with pytest.raises(PbviError, match="run-Swimmer-v0-bvi-C2-seed1.csv.* has no 'epoch' column"):
+        write_report(folder)
