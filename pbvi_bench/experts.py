@@ -23,7 +23,7 @@ from pbvi_bench.provenance import package_versions
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 EXPERTS_DIR = PACKAGE_DIR / "data" / "experts"
-EXPERT_CONFIG_DIR = PACKAGE_DIR.parent / "baselines" / "experts"
+EXPERT_CONFIG_DIR = PACKAGE_DIR / "baseline_configs" / "experts"
 
 
 @dataclass(frozen=True)

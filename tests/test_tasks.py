@@ -74,3 +74,19 @@ def test_bad_spec_files_are_refused(tmp_path):
             description="",
             source="",
         )
+
+
+def test_the_wheel_ships_task_specs_configs_and_data(tmp_path):
+    import subprocess
+    import sys
+    import zipfile
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parent.parent
+    subprocess.run([sys.executable, "-m", "pip", "wheel", str(repo), "--no-deps", "--no-build-isolation", "-q",
+                    "-w", str(tmp_path)], check=True, capture_output=True)  # fmt: skip
+    names = zipfile.ZipFile(next(tmp_path.glob("*.whl"))).namelist()
+    assert len([n for n in names if n.startswith("pbvi_bench/task_specs/")]) == len(all_tasks())
+    assert "pbvi_bench/baseline_configs/policies/bvi.toml" in names
+    assert "pbvi_bench/baseline_configs/experts/swimmer.toml" in names
+    assert "pbvi_bench/data/datasets/manifest.json" in names
