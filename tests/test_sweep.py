@@ -1,0 +1,72 @@
+"""Sweeps: grids expand, the local and Ray executors write the same rows, reruns resume."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+
+from pbvi_bench.errors import PbviError
+from pbvi_bench.leaderboard import read
+from pbvi_bench.sweep import load_grid, pending, run_sweep
+
+GRID = """
+tasks = ["pbvi/Swimmer-v0"]
+seeds = [0, 1]
+episodes = 1
+shifts = "none"
+
+[[runs]]
+policy = "dnn"
+set = { epochs = 2 }
+"""
+VOLATILE = {"run_id", "time", "wall_seconds"}
+
+
+def write_grid(tmp_path, text=GRID):
+    path = tmp_path / "grid.toml"
+    path.write_text(text)
+    return path
+
+
+def stable(frame):
+    return frame.drop(columns=sorted(VOLATILE)).sort_values("seed").reset_index(drop=True)
+
+
+def test_grid_expands_to_one_spec_per_task_policy_config_seed(tmp_path):
+    text = GRID.replace("[[runs]]", '[[runs]]\npolicy = "bvi"\nconfigs = ["C1", "C3"]\n\n[[runs]]', 1)
+    specs = load_grid(write_grid(tmp_path, text), leaderboard_dir=str(tmp_path / "b"))
+    assert [(s.policy, s.config, s.seeds) for s in specs] == [
+        ("bvi", "C1", (0,)), ("bvi", "C1", (1,)), ("bvi", "C3", (0,)), ("bvi", "C3", (1,)),
+        ("dnn", None, (0,)), ("dnn", None, (1,)),
+    ]  # fmt: skip
+
+
+def test_bad_grids_are_refused(tmp_path):
+    with pytest.raises(PbviError, match="unknown grid key in grid.toml 'task'"):
+        load_grid(write_grid(tmp_path, GRID.replace("tasks =", "task =")))
+    with pytest.raises(PbviError, match="'seeds' must be a non-empty list"):
+        load_grid(write_grid(tmp_path, GRID.replace("seeds = [0, 1]", "seeds = []")))
+    with pytest.raises(PbviError, match="does not exist"):
+        load_grid(tmp_path / "missing.toml")
+    with pytest.raises(PbviError, match="unknown executor 'slurm'"):
+        run_sweep(load_grid(write_grid(tmp_path)), executor="slurm")
+
+
+def test_local_sweep_writes_rows_and_resumes(tmp_path):
+    specs = load_grid(write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "b"))
+    written = run_sweep(specs, executor="local", workers=2)
+    assert sorted(r.seed for r in written) == [0, 1]
+    assert len(read(tmp_path / "b", "pbvi/Swimmer-v0")) == 2
+    assert pending(specs) == []
+    assert run_sweep(specs, executor="local", workers=2) == []  # resumed: nothing left to run
+    assert len(read(tmp_path / "b", "pbvi/Swimmer-v0")) == 2
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install 'pbvi-bench[ray]')")
+def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
+    local = load_grid(write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "local"))
+    on_ray = load_grid(write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "ray"))
+    run_sweep(local, executor="local", workers=2)
+    run_sweep(on_ray, executor="ray")
+    assert stable(read(tmp_path / "ray")).equals(stable(read(tmp_path / "local")))
