@@ -459,6 +459,7 @@ def score_seed(
         "task": spec.task_id,
         "policy": spec.policy,
         "config": spec.config or "default",
+        "overrides": ";".join(f"{k}={v}" for k, v in sorted(spec.overrides.items())),
         "config_hash": config_hash(spec.policy, config),
         "seed": seed,
         "pbvi_bench_version": versions["pbvi-bench"],

@@ -44,6 +44,7 @@ class ScoreResult:
     shift_value: float
     policy: str
     config: str
+    overrides: str
     config_hash: str
     seed: int
     # reward
@@ -210,7 +211,7 @@ def _parse(path: Path, text: str) -> pd.DataFrame:
 
 
 _TEXT_COLUMNS = {
-    "run_id", "time", "task", "env", "env_role", "policy", "config", "config_hash", "score_reference",
+    "run_id", "time", "task", "env", "env_role", "policy", "config", "overrides", "config_hash", "score_reference",
     "nll_gibbs_per_dim", "nll_predictive_per_dim", "cert_assumption", "pbvi_bench_version", "git_commit",
     "gymnasium_version", "mujoco_version", "torch_version", "dataset_sha256",
 }  # fmt: skip

@@ -39,7 +39,7 @@ def test_rows_round_trip_with_the_schema(tmp_path):
 
 def test_score_result_fields_are_the_columns():
     result = ScoreResult(run_id="r", time="t", task="pbvi/Swimmer-v0", env="pbvi/Swimmer-v0", env_role="nominal",
-                         shift_value=1.0, policy="dnn", config="default", config_hash="h", seed=0, episodes=1,
+                         shift_value=1.0, policy="dnn", config="default", overrides="", config_hash="h", seed=0, episodes=1,
                          failed_episodes=0, return_mean=1.0, return_std=0.0, normalized_score=None,
                          score_reference=None)  # fmt: skip
     assert tuple(result.to_dict()) == COLUMNS
