@@ -30,7 +30,7 @@ import numpy as np
 from pbvi_bench import bounds, datasets, metrics
 from pbvi_bench.datasets import Demonstrations
 from pbvi_bench.errors import PbviError, UnknownNameError, unknown_name
-from pbvi_bench.leaderboard import ScoreResult, append_rows
+from pbvi_bench.leaderboard import ScoreResult, append_rows, csv_path, read
 from pbvi_bench.provenance import git_commit, package_versions
 from pbvi_bench.tasks import TaskSpec, get_task, shifts_of
 
@@ -368,10 +368,10 @@ def save_trace(trace: Sequence[dict[str, float]], folder: Path) -> None:
 
     fig, axes = plt.subplots(1, 3 if "cert_bound" in frame else 2, figsize=(12, 3.5))
     axes[0].plot(frame["epoch"], -frame["elbo"], color="tab:blue")
-    axes[0].set(title="-ELBO (training loss)", xlabel="epoch", yscale="symlog")
+    axes[0].set(title="-ELBO (training loss)", xlabel="epoch")
     if "paper_bound" in frame:
         axes[1].plot(frame["epoch"], frame["paper_bound"], color="tab:orange")
-        axes[1].set(title="paper bound (heuristic, eq. 9)", xlabel="epoch", yscale="symlog")
+        axes[1].set(title="paper bound (heuristic, eq. 9)", xlabel="epoch")
     if "cert_bound" in frame:
         points = frame.dropna(subset=["cert_bound"])
         axes[-1].plot(points["epoch"], points["cert_bound"], "o-", color="tab:green")
@@ -558,6 +558,8 @@ def run(spec: RunSpec) -> list[ScoreResult]:
     run_dir.mkdir(parents=True, exist_ok=True)
     resolve_policy(spec)  # fail on a bad policy or config before any training
     spec.evaluated_envs()
+    if spec.leaderboard_dir is not None and csv_path(spec.leaderboard_dir, spec.task_id).exists():
+        read(spec.leaderboard_dir, spec.task_id)  # a malformed leaderboard fails now, not after training
     (run_dir / "run.json").write_text(
         json.dumps(
             {"spec": dataclasses.asdict(spec), "versions": package_versions(), "git_commit": git_commit()},

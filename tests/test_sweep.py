@@ -54,7 +54,9 @@ def test_bad_grids_are_refused(tmp_path):
 
 
 def test_local_sweep_writes_rows_and_resumes(tmp_path):
-    specs = load_grid(write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "b"))
+    specs = load_grid(
+        write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "b")
+    )
     written = run_sweep(specs, executor="local", workers=2)
     assert sorted(r.seed for r in written) == [0, 1]
     assert len(read(tmp_path / "b", "pbvi/Swimmer-v0")) == 2
@@ -63,10 +65,16 @@ def test_local_sweep_writes_rows_and_resumes(tmp_path):
     assert len(read(tmp_path / "b", "pbvi/Swimmer-v0")) == 2
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install 'pbvi-bench[ray]')")
+@pytest.mark.skipif(
+    importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install 'pbvi-bench[ray]')"
+)
 def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
-    local = load_grid(write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "local"))
-    on_ray = load_grid(write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "ray"))
+    local = load_grid(
+        write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "local")
+    )
+    on_ray = load_grid(
+        write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "ray")
+    )
     run_sweep(local, executor="local", workers=2)
     run_sweep(on_ray, executor="ray")
     assert stable(read(tmp_path / "ray")).equals(stable(read(tmp_path / "local")))
