@@ -292,6 +292,8 @@ def run(
         f"{policy} on {task} (run {results[0].run_id})", [title for title, _ in SUMMARY_COLUMNS], rows
     )
     console.print(f"rows appended to {leaderboard}; artefacts in {out / results[0].run_id}")
+    if results[0].paper_bound is not None:
+        console.print("paper bound: the paper's equation 9 with a guessed s² = β + λ; a heuristic, not a certificate")
     if results[0].cert_assumption:
         console.print(f"certified bound assumes: {results[0].cert_assumption}", highlight=False)
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from tqdm import tqdm
 
 from pbvi_bench import bounds, datasets, metrics
 from pbvi_bench.datasets import Demonstrations
@@ -470,7 +471,8 @@ def score_seed(
         "dataset_sha256": train.metadata.get("sha256", ""),
     }
     results = []
-    for env in spec.evaluated_envs():
+    envs = spec.evaluated_envs()
+    for env in tqdm(envs, desc=f"evaluate seed {seed}", unit="env", disable=not spec.progress):
         outcome = rollout(policy.act, env.id, episodes=spec.episodes)
         references = _references(env)
         row: dict[str, Any] = {
