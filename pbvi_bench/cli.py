@@ -147,6 +147,24 @@ def datasets_collect(
         typer.echo(f"{split}: {file['num_steps']} steps, sha256 {file['sha256']}")
 
 
+@datasets_app.command("export-minari")
+def datasets_export_minari(
+    task: Annotated[str, typer.Option(help="Task id, e.g. pbvi/Swimmer-v0.")],
+    out: Annotated[Path, typer.Option(help="Minari datasets folder (MINARI_DATASETS_PATH) to write to.")],
+    split: Annotated[str, typer.Option(help="train | validation")] = "train",
+) -> None:
+    """Write a shipped split as a Minari dataset (needs pip install 'pbvi-bench[minari]')."""
+    from pbvi_bench import datasets
+
+    try:
+        minari_id = datasets.export_minari(task, split, out)
+    except PbviError as error:
+        raise fail(error) from None
+    typer.echo(
+        f"wrote {minari_id} under {out}; read it with MINARI_DATASETS_PATH={out} minari.load_dataset({minari_id!r})"
+    )
+
+
 @experts_app.command("train")
 def experts_train(
     task: Annotated[str, typer.Option(help="Task id, e.g. pbvi/SwimmerHeavy-v0.")],
@@ -293,7 +311,9 @@ def run(
     )
     console.print(f"rows appended to {leaderboard}; artefacts in {out / results[0].run_id}")
     if results[0].paper_bound is not None:
-        console.print("paper bound: the paper's equation 9 with a guessed s² = β + λ; a heuristic, not a certificate")
+        console.print(
+            "paper bound: the paper's equation 9 with a guessed s² = β + λ; a heuristic, not a certificate"
+        )
     if results[0].cert_assumption:
         console.print(f"certified bound assumes: {results[0].cert_assumption}", highlight=False)
 

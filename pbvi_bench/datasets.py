@@ -468,3 +468,92 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
     manifest["datasets"][task_id] = entry
     _write_manifest(folder, manifest)
     return entry
+
+
+def export_minari(task_id: str, split: Literal["train", "validation"], out_dir: str | Path) -> str:
+    """Write one shipped split as a Minari dataset (HDF5) under `out_dir`; returns its id.
+
+    The id is `pbvi/<task>/expert-<split>-v0`; `minari.load_dataset(id)` reads it with
+    `MINARI_DATASETS_PATH=out_dir`. Minari stores T + 1 observations per episode, so each episode
+    is replayed from its reset seed with the recorded (clipped) actions to recover the final
+    observation; the replay must reproduce every stored observation, or the export is refused.
+    Minari's `actions` are the executed (clipped) actions; `infos` hold `sampled_action` (NaN at
+    the final observation, where no action was taken), `expert_mean` and `expert_std` (at the
+    final observation computed with the committed expert).
+
+    Raises:
+        PbviError: minari is not installed, or the replay diverged from the stored data.
+    """
+    try:
+        import minari
+        from minari.data_collector import EpisodeBuffer
+    except ImportError:
+        raise PbviError(
+            "the Minari export needs minari with HDF5: pip install 'pbvi-bench[minari]'"
+        ) from None
+    import gymnasium as gym
+
+    import pbvi_bench  # noqa: F401  (registers the pbvi ids)
+    from pbvi_bench.experts import EXPERTS_DIR, Expert, expert_name
+
+    data = load(task_id, split)
+    expert = Expert.load(EXPERTS_DIR / expert_name(task_id))
+    env = gym.make(task_id)
+    low, high = env.action_space.low, env.action_space.high
+    seeds = data.metadata["files"][split]["episode_seeds"]
+    buffers = []
+    for episode, seed in enumerate(seeds):
+        steps = data.episode_ids == episode
+        stored, sampled = data.observations[steps], data.actions[steps].astype(np.float64)
+        executed = np.clip(sampled, low, high).astype(np.float32)
+        obs, _ = env.reset(seed=seed)
+        observations = [obs]
+        for action in executed:
+            obs, *_ = env.step(action)
+            observations.append(obs)
+        replayed = np.asarray(observations)
+        if not np.array_equal(replayed[:-1].astype(np.float32), stored):
+            raise PbviError(
+                f"replaying episode {episode} (seed {seed}) of {task_id} {split} did not reproduce the stored "
+                "observations (different MuJoCo build or CPU?); the Minari export needs an exact replay"
+            )
+        final_mean, final_std = expert.distribution(replayed[-1:])
+        nan_row = np.full((1, data.act_dim), np.nan, dtype=np.float32)
+        buffers.append(
+            EpisodeBuffer(
+                id=episode,
+                seed=int(seed),
+                observations=replayed.astype(np.float32),
+                actions=executed,
+                rewards=data.rewards[steps].tolist(),
+                terminations=data.terminated[steps].tolist(),
+                truncations=data.truncated[steps].tolist(),
+                infos={
+                    "sampled_action": np.concatenate([data.actions[steps], nan_row]),
+                    "expert_mean": np.concatenate([data.expert_mean[steps], final_mean.astype(np.float32)]),
+                    "expert_std": np.concatenate([data.expert_std[steps], final_std.astype(np.float32)]),
+                },
+            )
+        )
+    env.close()
+    minari_id = dataset_id(task_id).replace("/expert-v", f"/expert-{split}-v")
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(Path(out_dir).resolve())
+    try:
+        minari.create_dataset_from_buffers(
+            dataset_id=minari_id,
+            buffer=buffers,
+            env=task_id,
+            algorithm_name=f"stable-baselines3 {data.metadata['expert']['algorithm']} expert, sampled actions",
+            author="pbvi-bench",
+            ref_min_score=data.metadata["random_return_mean"],
+            ref_max_score=data.metadata["expert"]["return_stochastic_mean"],
+            description=f"{task_id} {split} split of {dataset_id(task_id)} (sha256 {data.metadata['sha256']})",
+            data_format="hdf5",
+        )
+    finally:
+        if previous is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+    return minari_id

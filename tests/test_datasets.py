@@ -146,3 +146,21 @@ def test_demonstrations_refuse_bad_shapes():
 
 def _arrays(data):
     return {name: getattr(data, name) for name in datasets.STEP_FIELDS}
+
+
+def test_minari_export_reads_back_with_minari(tmp_path, monkeypatch):
+    minari = pytest.importorskip(
+        "minari", reason="minari is not installed (pip install 'pbvi-bench[minari]')"
+    )
+    minari_id = datasets.export_minari("pbvi/Swimmer-v0", "validation", tmp_path)
+    assert minari_id == "pbvi/swimmer/expert-validation-v0"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    exported = minari.load_dataset(minari_id)
+    ours = datasets.load("pbvi/Swimmer-v0", "validation")
+    assert exported.total_steps == ours.num_steps and exported.total_episodes == 10
+    episode = exported[0]
+    first = ours.episode_ids == 0
+    np.testing.assert_array_equal(episode.observations[:-1], ours.observations[first])
+    np.testing.assert_array_equal(episode.infos["expert_mean"][:-1], ours.expert_mean[first])
+    np.testing.assert_array_equal(episode.rewards, ours.rewards[first])
+    assert np.isnan(episode.infos["sampled_action"][-1]).all()
