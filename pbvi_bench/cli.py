@@ -175,8 +175,14 @@ def experts_train(
         Path | None, typer.Option(help="Expert TOML (default: baselines/experts/<family>.toml).")
     ] = None,
     timesteps: Annotated[
-        int | None, typer.Option(help="Override total_timesteps (short trial runs).")
+        int | None, typer.Option(help="Override total_timesteps (short trial runs, or extending one).")
     ] = None,
+    resume: Annotated[
+        bool, typer.Option(help="Go on from the output folder's checkpoint/ when it has one.")
+    ] = False,
+    keep_checkpoint: Annotated[
+        bool, typer.Option(help="Keep checkpoint/ after training, to extend the run later.")
+    ] = False,
 ) -> None:
     """Train a task's PPO expert from its committed config, with a progress bar."""
     import dataclasses
@@ -189,7 +195,9 @@ def experts_train(
             recipe = dataclasses.replace(
                 recipe, total_timesteps=timesteps, eval_every=min(recipe.eval_every, timesteps)
             )
-        record = train_expert(task, recipe, out or EXPERTS_DIR / expert_name(task))
+        record = train_expert(
+            task, recipe, out or EXPERTS_DIR / expert_name(task), resume=resume, keep_checkpoint=keep_checkpoint
+        )
     except PbviError as error:
         raise fail(error) from None
     typer.echo(json.dumps({k: v for k, v in record.items() if k.startswith("return_")}, indent=2))

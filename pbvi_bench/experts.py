@@ -8,6 +8,7 @@ rather than a pickle) and `expert.json` (config, seed, training steps and evalua
 from __future__ import annotations
 
 import json
+import shutil
 import time
 import tomllib
 from dataclasses import asdict, dataclass, field
@@ -200,6 +201,10 @@ def _normalization_of(vec_env: Any) -> Normalization | None:
     return Normalization(rms.mean.copy(), rms.var.copy(), float(vec_env.epsilon), float(vec_env.clip_obs))
 
 
+CHECKPOINT_DIR = "checkpoint"
+"""Subfolder of an expert's output folder holding the resumable training state."""
+
+
 def train_expert(
     task_id: str,
     config: ExpertConfig,
@@ -207,8 +212,16 @@ def train_expert(
     *,
     env_id: str | None = None,
     progress: bool = True,
+    resume: bool = False,
+    keep_checkpoint: bool = False,
 ) -> dict[str, Any]:
     """Train a PPO expert, keep the best checkpoint by stochastic return, and evaluate it.
+
+    At every evaluation the full training state (model, `VecNormalize` statistics, evaluation
+    history, best return) is saved under `out_dir/checkpoint/`, so a run cut off mid-way goes
+    on with `resume=True`. A resumed run reaches the same step count and keeps the same best
+    checkpoint rule, but is not bitwise identical to an uninterrupted one: the rollout RNG and the
+    environments restart from a fresh seed derived from the step count.
 
     Args:
         task_id: the pbvi task the expert is for (recorded in `expert.json`).
@@ -216,6 +229,9 @@ def train_expert(
         out_dir: folder written with `model.zip`, `normalization.npz` and `expert.json`.
         env_id: environment to train on; defaults to `task_id`.
         progress: show SB3's progress bar (steps, rate, ETA).
+        resume: continue from `out_dir/checkpoint/` when it exists (else start afresh).
+        keep_checkpoint: keep `out_dir/checkpoint/` after training (to extend it later with a
+            larger `total_timesteps`); by default it is removed so the expert folder stays small.
 
     Returns:
         The contents of `expert.json`.
@@ -232,28 +248,68 @@ def train_expert(
     env_id = env_id or task_id
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint = out_dir / CHECKPOINT_DIR
     torch.set_num_threads(1)
     start = time.time()
 
-    vec_env = make_vec_env(env_id, n_envs=config.n_envs, seed=config.seed)
-    if config.normalize_observations:
-        vec_env = VecNormalize(vec_env, gamma=config.hyperparameters.get("gamma", 0.99))
-    model = PPO(
-        "MlpPolicy",
-        vec_env,
-        seed=config.seed,
-        device="cpu",
-        policy_kwargs=_policy_kwargs(config.policy),
-        verbose=0,
-        **config.hyperparameters,
-    )
-    history: list[dict[str, float]] = []
+    state: dict[str, Any] = {"history": [], "best": -np.inf, "best_step": 0, "seconds": 0.0, "timesteps": 0}
+    resuming = resume and (checkpoint / "state.json").exists()
+    if resuming:
+        state = json.loads((checkpoint / "state.json").read_text())
+        # Only total_timesteps may differ: a finished run kept with its checkpoint can be extended.
+        def recipe(values: dict[str, Any]) -> dict[str, Any]:
+            return {k: v for k, v in json.loads(json.dumps(values)).items() if k != "total_timesteps"}
+
+        if recipe(state["config"]) != recipe(asdict(config)):
+            raise PbviError(
+                f"checkpoint {str(checkpoint)!r} was trained with another config; "
+                "remove it or pass the config it was started with"
+            )
+        if state["timesteps"] >= config.total_timesteps:
+            raise PbviError(
+                f"checkpoint {str(checkpoint)!r} is at {state['timesteps']} steps, "
+                f"not below total_timesteps={config.total_timesteps}; nothing to resume"
+            )
+
+    # A resumed run reseeds its environments from the step count so it does not replay the
+    # first episodes of the original run.
+    env_seed = config.seed + int(state["timesteps"])
+    vec_env = make_vec_env(env_id, n_envs=config.n_envs, seed=env_seed)
+    if resuming:
+        vec_env = VecNormalize.load(str(checkpoint / "vecnormalize.pkl"), vec_env)
+        model = PPO.load(checkpoint / "model.zip", env=vec_env, device="cpu")
+        model.set_random_seed(env_seed)
+    else:
+        if config.normalize_observations:
+            vec_env = VecNormalize(vec_env, gamma=config.hyperparameters.get("gamma", 0.99))
+        model = PPO(
+            "MlpPolicy",
+            vec_env,
+            seed=config.seed,
+            device="cpu",
+            policy_kwargs=_policy_kwargs(config.policy),
+            verbose=0,
+            **config.hyperparameters,
+        )
+
+    def save_state(model: Any) -> None:
+        checkpoint.mkdir(exist_ok=True)
+        model.save(checkpoint / "model.zip")
+        env = model.get_env()
+        if isinstance(env, VecNormalize):
+            env.save(str(checkpoint / "vecnormalize.pkl"))
+        record = {
+            **state,
+            "config": asdict(config),
+            "timesteps": int(model.num_timesteps),
+            "seconds": state["seconds"] + time.time() - start,
+        }
+        (checkpoint / "state.json").write_text(json.dumps(record, indent=2) + "\n")
 
     class KeepBest(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
-            self.best = -np.inf
-            self.next_eval = config.eval_every
+            self.next_eval = (int(state["timesteps"]) // config.eval_every + 1) * config.eval_every
 
         def _on_step(self) -> bool:
             if self.num_timesteps >= self.next_eval:
@@ -262,19 +318,27 @@ def train_expert(
                 returns = evaluate(
                     candidate, env_id, num_episodes=config.eval_episodes, seed=1_000_000, deterministic=False
                 )
-                history.append({"timesteps": self.num_timesteps, "return_mean": float(returns.mean())})
-                if returns.mean() > self.best:
-                    self.best = float(returns.mean())
+                state["history"].append({"timesteps": self.num_timesteps, "return_mean": float(returns.mean())})
+                if returns.mean() > state["best"]:
+                    state["best"] = float(returns.mean())
+                    state["best_step"] = int(self.num_timesteps)
                     self.model.save(out_dir / "model.zip")
                     norm = candidate.normalization
                     if norm is not None:
                         norm.save(out_dir / "normalization.npz")
-                    (out_dir / "best_step.txt").write_text(str(self.num_timesteps))
+                save_state(self.model)
             return True
 
-    model.learn(total_timesteps=config.total_timesteps, callback=KeepBest(), progress_bar=progress)
-    best_step = int((out_dir / "best_step.txt").read_text())
-    (out_dir / "best_step.txt").unlink()
+    model.learn(
+        total_timesteps=config.total_timesteps - int(state["timesteps"]),
+        callback=KeepBest(),
+        progress_bar=progress,
+        reset_num_timesteps=not resuming,
+    )
+    if not (out_dir / "model.zip").exists():
+        raise PbviError(
+            f"no evaluation happened in {config.total_timesteps} steps (eval_every={config.eval_every})"
+        )
 
     expert = Expert.load(out_dir)
     stochastic = evaluate(expert, env_id, num_episodes=20, seed=2_000_000, deterministic=False)
@@ -283,15 +347,18 @@ def train_expert(
         "task_id": task_id,
         "env_id": env_id,
         "config": asdict(config),
-        "best_timesteps": best_step,
-        "eval_history": history,
+        "best_timesteps": int(state["best_step"]),
+        "eval_history": state["history"],
         "return_stochastic_mean": float(stochastic.mean()),
         "return_stochastic_std": float(stochastic.std()),
         "return_deterministic_mean": float(deterministic.mean()),
         "return_deterministic_std": float(deterministic.std()),
         "evaluation": "20 episodes, reset seeds 2000000+i, actions clipped to the action space",
-        "train_seconds": round(time.time() - start, 1),
+        "train_seconds": round(state["seconds"] + time.time() - start, 1),
+        "resumed": resuming,
         "versions": package_versions(),
     }
     (out_dir / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
+    if not keep_checkpoint:
+        shutil.rmtree(checkpoint, ignore_errors=True)
     return record

@@ -1,0 +1,63 @@
+"""Expert training: a short PPO run, its checkpoint, resuming and extending it."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from pbvi_bench.errors import PbviError
+from pbvi_bench.experts import CHECKPOINT_DIR, Expert, ExpertConfig, train_expert
+
+TINY = ExpertConfig(
+    total_timesteps=256,
+    eval_every=128,
+    eval_episodes=1,
+    hyperparameters={"n_steps": 128, "batch_size": 64, "n_epochs": 1},
+    policy={"net_arch": [16, 16]},
+)
+
+
+@pytest.fixture(scope="module")
+def kept_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("expert")
+    record = train_expert("pbvi/Swimmer-v0", TINY, out, progress=False, keep_checkpoint=True)
+    return out, record
+
+
+def test_training_writes_an_expert_and_a_resumable_checkpoint(kept_run):
+    out, record = kept_run
+    assert [entry["timesteps"] for entry in record["eval_history"]] == [128, 256]
+    assert record["best_timesteps"] in (128, 256)
+    assert record["resumed"] is False
+    state = json.loads((out / CHECKPOINT_DIR / "state.json").read_text())
+    assert state["timesteps"] == 256
+    mean, std = Expert.load(out).distribution(np.zeros((3, 8)))
+    assert mean.shape == std.shape == (3, 2)
+    assert (std > 0).all()
+
+
+def test_resume_extends_a_kept_run_and_removes_its_checkpoint(kept_run, tmp_path):
+    import shutil
+
+    out, _ = kept_run
+    copy = tmp_path / "expert"
+    shutil.copytree(out, copy)
+    longer = dataclasses.replace(TINY, total_timesteps=512)
+    record = train_expert("pbvi/Swimmer-v0", longer, copy, progress=False, resume=True)
+    assert [entry["timesteps"] for entry in record["eval_history"]] == [128, 256, 384, 512]
+    assert record["resumed"] is True
+    assert not (copy / CHECKPOINT_DIR).exists()
+
+
+def test_resume_refuses_a_checkpoint_of_another_recipe(kept_run):
+    out, _ = kept_run
+    other = dataclasses.replace(TINY, total_timesteps=512, hyperparameters={**TINY.hyperparameters, "n_epochs": 2})
+    with pytest.raises(PbviError, match="another config"):
+        train_expert("pbvi/Swimmer-v0", other, out, progress=False, resume=True)
+
+
+def test_resume_refuses_a_finished_checkpoint(kept_run):
+    out, _ = kept_run
+    with pytest.raises(PbviError, match="nothing to resume"):
+        train_expert("pbvi/Swimmer-v0", TINY, out, progress=False, resume=True)
