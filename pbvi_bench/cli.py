@@ -196,7 +196,11 @@ def experts_train(
                 recipe, total_timesteps=timesteps, eval_every=min(recipe.eval_every, timesteps)
             )
         record = train_expert(
-            task, recipe, out or EXPERTS_DIR / expert_name(task), resume=resume, keep_checkpoint=keep_checkpoint
+            task,
+            recipe,
+            out or EXPERTS_DIR / expert_name(task),
+            resume=resume,
+            keep_checkpoint=keep_checkpoint,
         )
     except PbviError as error:
         raise fail(error) from None

@@ -256,6 +256,7 @@ def train_expert(
     resuming = resume and (checkpoint / "state.json").exists()
     if resuming:
         state = json.loads((checkpoint / "state.json").read_text())
+
         # Only total_timesteps may differ: a finished run kept with its checkpoint can be extended.
         def recipe(values: dict[str, Any]) -> dict[str, Any]:
             return {k: v for k, v in json.loads(json.dumps(values)).items() if k != "total_timesteps"}
@@ -318,7 +319,9 @@ def train_expert(
                 returns = evaluate(
                     candidate, env_id, num_episodes=config.eval_episodes, seed=1_000_000, deterministic=False
                 )
-                state["history"].append({"timesteps": self.num_timesteps, "return_mean": float(returns.mean())})
+                state["history"].append(
+                    {"timesteps": self.num_timesteps, "return_mean": float(returns.mean())}
+                )
                 if returns.mean() > state["best"]:
                     state["best"] = float(returns.mean())
                     state["best_step"] = int(self.num_timesteps)

@@ -52,7 +52,9 @@ def test_resume_extends_a_kept_run_and_removes_its_checkpoint(kept_run, tmp_path
 
 def test_resume_refuses_a_checkpoint_of_another_recipe(kept_run):
     out, _ = kept_run
-    other = dataclasses.replace(TINY, total_timesteps=512, hyperparameters={**TINY.hyperparameters, "n_epochs": 2})
+    other = dataclasses.replace(
+        TINY, total_timesteps=512, hyperparameters={**TINY.hyperparameters, "n_epochs": 2}
+    )
     with pytest.raises(PbviError, match="another config"):
         train_expert("pbvi/Swimmer-v0", other, out, progress=False, resume=True)
 
