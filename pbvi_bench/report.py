@@ -476,20 +476,24 @@ def _beats_dnn(
         missing = " and ".join(name for name, found in (("bvi", bvi), ("dnn", dnn)) if not found)
         return f"not tested here (no {missing} rows on {_short(env)})"
     parts = []
-    held = 0
+    verdicts = []
     for dnn_config, dnn_estimate in dnn:
         dnn_name = "dnn" if len(dnn) == 1 else f"dnn {dnn_config}"
         for config, estimate in bvi:
-            wins = estimate.mean > dnn_estimate.mean
-            held += wins
-            overlap = (
-                "the intervals overlap" if estimate.overlaps(dnn_estimate) else "the intervals do not overlap"
-            )
+            # A win or a loss needs separated intervals; overlapping ones decide nothing.
+            if estimate.overlaps(dnn_estimate):
+                higher = "higher" if estimate.mean > dnn_estimate.mean else "lower"
+                verdict, why = "not resolved", f"the intervals overlap; bvi's mean is {higher}"
+            elif estimate.mean > dnn_estimate.mean:
+                verdict, why = "held", "the intervals do not overlap"
+            else:
+                verdict, why = "did not hold", "the intervals do not overlap"
+            verdicts.append(verdict)
             parts.append(
                 f"bvi {config} {format_estimate(estimate)} vs {dnn_name} {format_estimate(dnn_estimate)}: "
-                f"{'held' if wins else 'did not hold'} ({overlap})"
+                f"{verdict} ({why})"
             )
-    summary = "held" if held == len(parts) else "did not hold" if held == 0 else "held for some configs"
+    summary = verdicts[0] if len(set(verdicts)) == 1 else "mixed across configs"
     return f"{summary}: " + "; ".join(parts)
 
 
@@ -797,8 +801,9 @@ def _trace_figure(frame: pd.DataFrame, folder: Path, traces_dir: Path, path: Pat
         + (", with the certified bound (in [0, 1]) below" if any(with_cert) else "")
         + f"; {len(traces)} of {found} trace files, one per (task, policy, config) first. The paper reports "
         "r = 1 for every task; here " + "; ".join(correlations) + ". With λ = 1 the trace's paper bound is "
-        "−ELBO/N plus a constant, so r = 1 there by construction; with a larger λ it stays near 1 while the NLL "
-        "term dominates the KL term.",
+        "−ELBO/N plus a constant, so r = 1 there by construction. With λ > 1 the bound weighs the training NLL "
+        "λ times while the ELBO (plotted unweighted) weighs it once against the KL, so the two move together "
+        "only while N times the fall of the NLL outweighs the growth of the KL; r < 0 means it did not.",
     ]
 
 

@@ -239,7 +239,7 @@ def test_claims_are_checked(built):
     )
     table2 = section(text, "## Table 2:")
     heavy = next(line for line in table2.splitlines() if line.startswith("- Swimmer-v0 → SwimmerHeavy-v0"))
-    assert heavy.count("did not hold") == 1 and "bvi C1" in heavy and "held for some configs" in heavy
+    assert heavy.count("did not hold") == 1 and "bvi C1" in heavy and "mixed across configs" in heavy
     assert "bvi C2 153 [" in heavy and "(the intervals do not overlap)" in heavy
     long_torso = next(
         line for line in table2.splitlines() if line.startswith("- Swimmer-v0 → SwimmerLongTorso-v0")
@@ -305,3 +305,34 @@ def test_an_unreadable_trace_is_refused_naming_the_file(tmp_path):
     (folder / "traces" / "run-Swimmer-v0-bvi-C2-seed1.csv").write_text("loss,elbo\n1,2\n")
     with pytest.raises(PbviError, match="run-Swimmer-v0-bvi-C2-seed1.csv.* has no 'epoch' column"):
         write_report(folder)
+
+
+def test_overlapping_intervals_leave_the_dnn_comparison_unresolved():
+    from pbvi_bench.report import _beats_dnn
+
+    def rows(policy: str, config: str, returns: list[float]) -> list[dict[str, object]]:
+        return [
+            {
+                "task": "pbvi/Swimmer-v0",
+                "env": "pbvi/SwimmerHeavy-v0",
+                "policy": policy,
+                "config": config,
+                "seed": seed,
+                "return_mean": value,
+            }
+            for seed, value in enumerate(returns)
+        ]
+
+    frame = pd.DataFrame(
+        rows("bvi", "C2", [60.0, 62.0, 64.0])
+        + rows("bvi", "C1", [-20.0, -21.0, -22.0])
+        + rows("dnn", "default", [10.0, 60.0, 130.0])
+    )
+    verdict = _beats_dnn(frame, "pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0", ["C1", "C2"], ["default"])
+    assert verdict.startswith("mixed across configs: ")
+    assert "bvi C1 -21 [-22, -20] vs dnn 66.67" in verdict
+    assert (
+        "bvi C2 62 [60, 64] vs dnn" in verdict
+        and "not resolved (the intervals overlap; bvi's mean is lower)" in verdict
+    )
+    assert "bvi C1" in verdict and verdict.count("did not hold") == 1
