@@ -308,6 +308,19 @@ def _header(frame: pd.DataFrame) -> list[str]:
         f"(2000 resamples, seed {BOOTSTRAP_SEED}), written `mean [low, high]`; `–` marks a cell without data. "
         "The paper's numbers are copied from its tables.",
     ]
+    if "overrides" in frame:
+        runs = frame.drop_duplicates("run_id") if "run_id" in frame else frame
+        overrides = runs["overrides"].fillna("").astype(str)
+        counts = overrides.value_counts().sort_index()
+        protocols = "; ".join(
+            f"{count} with `{value}`" if value else f"{count} with the config's own values"
+            for value, count in counts.items()
+        )
+        lines += [
+            "",
+            f"Protocol: of {len(runs)} runs, {protocols}. A reduced protocol (fewer epochs than the paper's "
+            "5000) is not the paper's; compare its rows with the paper's numbers with that in mind.",
+        ]
     if versions or commits:
         lines += [
             "",

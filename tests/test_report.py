@@ -76,6 +76,7 @@ def fixture_rows(task: str) -> list[dict]:
                     "policy": policy,
                     "config": config,
                     "config_hash": f"hash-{config}",
+                    "overrides": "epochs=300" if policy == "dnn" else "",
                     "seed": seed,
                     "episodes": 10,
                     "failed_episodes": 0,
@@ -336,3 +337,8 @@ def test_overlapping_intervals_leave_the_dnn_comparison_unresolved():
         and "not resolved (the intervals overlap; bvi's mean is lower)" in verdict
     )
     assert "bvi C1" in verdict and verdict.count("did not hold") == 1
+
+
+def test_header_counts_runs_by_protocol(built):
+    _, text = built
+    assert "Protocol: of 8 runs, 6 with the config's own values; 2 with `epochs=300`." in text
