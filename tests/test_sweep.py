@@ -78,3 +78,24 @@ def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
     run_sweep(local, executor="local", workers=2)
     run_sweep(on_ray, executor="ray")
     assert stable(read(tmp_path / "ray")).equals(stable(read(tmp_path / "local")))
+
+
+@pytest.mark.parametrize(
+    "name", ["paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml"]
+)
+def test_committed_grids_name_real_tasks_policies_and_config_keys(name):
+    from pathlib import Path
+
+    from pbvi_bench import policies
+    from pbvi_bench.harness import resolve_policy
+    from pbvi_bench.tasks import get_task
+
+    grid = Path(__file__).resolve().parents[1] / "baselines" / name
+    specs = load_grid(grid)
+    assert specs
+    for spec in specs:
+        get_task(spec.task_id)
+        if spec.policy == "expert":
+            continue
+        policy, config = resolve_policy(spec)
+        assert set(config) <= set(policies.load_config(policy)), (name, spec)
