@@ -106,7 +106,9 @@ LOWER_IS_BETTER = {
     "nll_gibbs", "nll_predictive", "nll_expert", "action_rmse", "nll_paper_units", "paper_bound", "cert_bound",
     "cert_risk_val", "heldout_bound", "return_std",
 }  # fmt: skip
-GROUP_KEYS = ["task", "env", "policy", "config"]
+# Rows of one protocol: a run with `--set` overrides (e.g. fewer epochs) is never pooled with one
+# without.
+GROUP_KEYS = ["task", "env", "policy", "config", "overrides"]
 
 
 def csv_path(folder: str | Path, task_id: str) -> Path:
@@ -240,7 +242,7 @@ def read(folder: str | Path, task_id: str | None = None) -> pd.DataFrame:
 
 
 def aggregate(frame: pd.DataFrame, metric: str, *, seed: int = 0) -> pd.DataFrame:
-    """Aggregate a metric across seeds per (task, env, policy, config).
+    """Aggregate a metric across seeds per (task, env, policy, config, overrides): protocols never pool.
 
     Returns:
         One row per group: `seeds`, `mean`, `ci_low`, `ci_high` (95% percentile bootstrap of the
@@ -253,6 +255,7 @@ def aggregate(frame: pd.DataFrame, metric: str, *, seed: int = 0) -> pd.DataFram
         numeric = [c for c in COLUMNS if c not in _TEXT_COLUMNS]
         raise unknown_name("metric", metric, numeric)
     rows = []
+    frame = frame.assign(overrides=frame["overrides"].fillna("").astype(str))
     for keys, group in frame.groupby(GROUP_KEYS, sort=True, dropna=False):
         values = pd.to_numeric(group[metric], errors="coerce").dropna().to_numpy(dtype=float)
         if values.size == 0:

@@ -263,9 +263,36 @@ def _load(folder: Path) -> pd.DataFrame:
     frame = frame.copy()
     frame["config"] = frame["config"].fillna("default").astype(str)
     frame["env_role"] = frame["env_role"].fillna("").astype(str)
+    frame["overrides"] = frame["overrides"].fillna("").astype(str)
     return frame.sort_values(
         ["task", "env", "policy", "config", "seed", "run_id"], kind="mergesort"
     ).reset_index(drop=True)
+
+
+def _count(number: int, noun: str) -> str:
+    return f"{number} {noun}" if number == 1 else f"{number} {noun}s"
+
+
+def _one_protocol(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
+    """Keep one protocol (`overrides` value) per (task, policy, config), so no cell pools two.
+
+    The protocol with the most seeds is kept; on a tie, the one without overrides (the config's
+    own values). Returns the kept rows and a line per (task, policy, config, protocol) left out.
+    """
+    kept, left_out = [], []
+    for (task, policy, config), rows in frame.groupby(["task", "policy", "config"], sort=True):
+        protocols = sorted(
+            rows.groupby("overrides", sort=True),
+            key=lambda item: (-item[1]["seed"].nunique(), item[0] != "", item[0]),
+        )
+        kept.append(protocols[0][1])
+        for overrides, dropped in protocols[1:]:
+            label = f"`{overrides}`" if overrides else "the config's own values"
+            left_out.append(
+                f"{_short(task)} {policy} {config} with {label} "
+                f"({_count(dropped['seed'].nunique(), 'seed')})"
+            )
+    return pd.concat(kept).sort_index(), left_out
 
 
 def _select(frame: pd.DataFrame, **equal: object) -> pd.DataFrame:
@@ -293,7 +320,7 @@ def _action_dims(frame: pd.DataFrame, task: str) -> int | None:
 # Sections
 
 
-def _header(frame: pd.DataFrame) -> list[str]:
+def _header(frame: pd.DataFrame, left_out: Sequence[str] = ()) -> list[str]:
     files = ", ".join(
         f"`{_short(task)}.csv` ({len(rows)} rows)" for task, rows in frame.groupby("task", sort=True)
     )
@@ -321,6 +348,13 @@ def _header(frame: pd.DataFrame) -> list[str]:
             f"Protocol: of {len(runs)} runs, {protocols}. A reduced protocol (fewer epochs than the paper's "
             "5000) is not the paper's; compare its rows with the paper's numbers with that in mind.",
         ]
+        if left_out:
+            lines += [
+                "",
+                "Every cell below pools one protocol: per (task, policy, config) the one with the most seeds "
+                "(on a tie, the config's own values). Left out here (they stay in the CSVs and in "
+                "`pbvi-bench leaderboard`): " + "; ".join(left_out) + ".",
+            ]
     if versions or commits:
         lines += [
             "",
@@ -578,7 +612,7 @@ def _certificate_section(frame: pd.DataFrame) -> list[str]:
     if not envs:
         return [*lines, "No rows have a bound or a validation NLL: nothing to show."]
     records = []
-    for (task, env, policy, config), group in frame.groupby(leaderboard.GROUP_KEYS, sort=True):
+    for (task, env, policy, config), group in frame.groupby(["task", "env", "policy", "config"], sort=True):
         if (task, env) not in envs:
             continue
         has_cert = group["cert_bound"].notna().any()
@@ -656,6 +690,7 @@ def _leaderboard_section(frame: pd.DataFrame) -> list[str]:
                     "env": _short(row.env),
                     "policy": row.policy,
                     "config": row.config,
+                    "overrides": row.overrides or DASH,
                     "seeds": int(seeds),
                     "return": _aggregate_cell(row.mean_return, row.ci_low_return, row.ci_high_return, seeds),
                     "return rank": DASH if pd.isna(row.rank_return) else int(row.rank_return),
@@ -1002,7 +1037,8 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
             unreadable trace file.
     """
     folder = Path(leaderboard_dir)
-    frame = _load(folder)
+    everything = _load(folder)
+    frame, left_out = _one_protocol(everything)
     traces = Path(traces_dir) if traces_dir is not None else folder / "traces"
 
     table1, claim1 = _table1(frame)
@@ -1020,7 +1056,7 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
             figure_path.unlink(missing_ok=True)  # skipped: no stale figure from an earlier report
         figures += drawn
     lines = [
-        *_header(frame),
+        *_header(everything, left_out),
         *_claims([claim1, *claims2, claim3]),
         *table1,
         *table2,

@@ -167,3 +167,12 @@ def read_rows(rows: list[dict]):
     with tempfile.TemporaryDirectory() as folder:
         append_rows(folder, "pbvi/Swimmer-v0", rows)
         return leaderboard.read(folder)
+
+
+def test_aggregate_keeps_protocols_apart():
+    reduced = [{**row(s, 10.0 + s), "overrides": "epochs=300"} for s in range(3)]
+    frame = read_rows(reduced + [row(0, 100.0)])
+    summary = aggregate(frame, "return_mean").set_index("overrides")
+    assert summary.loc["epochs=300", "mean"] == pytest.approx(11.0)
+    assert summary.loc["epochs=300", "seeds"] == 3
+    assert summary.loc["", "mean"] == pytest.approx(100.0) and summary.loc["", "seeds"] == 1

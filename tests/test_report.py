@@ -342,3 +342,16 @@ def test_overlapping_intervals_leave_the_dnn_comparison_unresolved():
 def test_header_counts_runs_by_protocol(built):
     _, text = built
     assert "Protocol: of 8 runs, 6 with the config's own values; 2 with `epochs=300`." in text
+
+
+def test_a_second_protocol_is_left_out_of_the_tables_and_named(tmp_path):
+    folder = make_leaderboard(tmp_path / "board", traces=False)
+    extra = [
+        {**r, "run_id": "run-short", "overrides": "epochs=10", "return_mean": 1.0e6}
+        for r in fixture_rows("pbvi/Swimmer-v0")
+        if r["policy"] == "bvi" and r["config"] == "C3" and r["seed"] == 0
+    ]
+    append_rows(folder, "pbvi/Swimmer-v0", extra)
+    text = write_report(folder).read_text(encoding="utf-8")
+    assert "Left out here" in text and "Swimmer-v0 bvi C3 with `epochs=10` (1 seed)" in text
+    assert "1e+06" not in text and "1000000" not in text
