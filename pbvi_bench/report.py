@@ -289,8 +289,7 @@ def _one_protocol(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
         for overrides, dropped in protocols[1:]:
             label = f"`{overrides}`" if overrides else "the config's own values"
             left_out.append(
-                f"{_short(task)} {policy} {config} with {label} "
-                f"({_count(dropped['seed'].nunique(), 'seed')})"
+                f"{_short(task)} {policy} {config} with {label} ({_count(dropped['seed'].nunique(), 'seed')})"
             )
     return pd.concat(kept).sort_index(), left_out
 
