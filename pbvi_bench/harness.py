@@ -460,7 +460,10 @@ def score_seed(
         "task": spec.task_id,
         "policy": spec.policy,
         "config": spec.config or "default",
-        "overrides": ";".join(f"{k}={v}" for k, v in sorted(spec.overrides.items())),
+        # `quick` leads so a quick row never pools with a full-protocol one.
+        "overrides": ";".join(
+            (["quick"] if spec.quick else []) + [f"{k}={v}" for k, v in sorted(spec.overrides.items())]
+        ),
         "config_hash": config_hash(spec.policy, config),
         "seed": seed,
         "pbvi_bench_version": versions["pbvi-bench"],
