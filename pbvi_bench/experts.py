@@ -205,6 +205,12 @@ CHECKPOINT_DIR = "checkpoint"
 """Subfolder of an expert's output folder holding the resumable training state."""
 
 
+def _recipe(config: dict[str, Any]) -> dict[str, Any]:
+    """A config as JSON gives it back, without `total_timesteps`: the part a resumed run must share
+    (only the length may differ, so a finished run kept with its checkpoint can be extended)."""
+    return {k: v for k, v in json.loads(json.dumps(config)).items() if k != "total_timesteps"}
+
+
 def train_expert(
     task_id: str,
     config: ExpertConfig,
@@ -256,12 +262,7 @@ def train_expert(
     resuming = resume and (checkpoint / "state.json").exists()
     if resuming:
         state = json.loads((checkpoint / "state.json").read_text())
-
-        # Only total_timesteps may differ: a finished run kept with its checkpoint can be extended.
-        def recipe(values: dict[str, Any]) -> dict[str, Any]:
-            return {k: v for k, v in json.loads(json.dumps(values)).items() if k != "total_timesteps"}
-
-        if recipe(state["config"]) != recipe(asdict(config)):
+        if _recipe(state["config"]) != _recipe(asdict(config)):
             raise PbviError(
                 f"checkpoint {str(checkpoint)!r} was trained with another config; "
                 "remove it or pass the config it was started with"

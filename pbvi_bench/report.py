@@ -334,26 +334,24 @@ def _header(frame: pd.DataFrame, left_out: Sequence[str] = ()) -> list[str]:
         f"(2000 resamples, seed {BOOTSTRAP_SEED}), written `mean [low, high]`; `–` marks a cell without data. "
         "The paper's numbers are copied from its tables.",
     ]
-    if "overrides" in frame:
-        runs = frame.drop_duplicates("run_id") if "run_id" in frame else frame
-        overrides = runs["overrides"].fillna("").astype(str)
-        counts = overrides.value_counts().sort_index()
-        protocols = "; ".join(
-            f"{count} with `{value}`" if value else f"{count} with the config's own values"
-            for value, count in counts.items()
-        )
+    runs = frame.drop_duplicates("run_id")
+    counts = runs["overrides"].value_counts().sort_index()  # `_load` filled missing overrides with ""
+    protocols = "; ".join(
+        f"{count} with `{value}`" if value else f"{count} with the config's own values"
+        for value, count in counts.items()
+    )
+    lines += [
+        "",
+        f"Protocol: of {len(runs)} runs, {protocols}. A reduced protocol (fewer epochs than the paper's "
+        "5000) is not the paper's; compare its rows with the paper's numbers with that in mind.",
+    ]
+    if left_out:
         lines += [
             "",
-            f"Protocol: of {len(runs)} runs, {protocols}. A reduced protocol (fewer epochs than the paper's "
-            "5000) is not the paper's; compare its rows with the paper's numbers with that in mind.",
+            "Every cell below pools one protocol: per (task, policy, config) the one with the most seeds "
+            "(on a tie, the config's own values). Left out here (they stay in the CSVs and in "
+            "`pbvi-bench leaderboard`): " + "; ".join(left_out) + ".",
         ]
-        if left_out:
-            lines += [
-                "",
-                "Every cell below pools one protocol: per (task, policy, config) the one with the most seeds "
-                "(on a tie, the config's own values). Left out here (they stay in the CSVs and in "
-                "`pbvi-bench leaderboard`): " + "; ".join(left_out) + ".",
-            ]
     if versions or commits:
         lines += [
             "",
