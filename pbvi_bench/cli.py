@@ -185,7 +185,7 @@ def experts_train(
         bool, typer.Option(help="Keep checkpoint/ after training, to extend the run later.")
     ] = False,
 ) -> None:
-    """Train a task's PPO expert from its committed config, with a progress bar."""
+    """Train a task's expert (PPO or SAC) from its committed config, with a progress bar."""
     import dataclasses
 
     from pbvi_bench.experts import EXPERTS_DIR, ExpertConfig, config_path_for, expert_name, train_expert

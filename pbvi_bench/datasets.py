@@ -45,6 +45,10 @@ SPLIT_SEEDS = {"train": 0, "validation": 100}
 np.random.default_rng([COLLECTION_SEED, reset seed])."""
 COLLECTION_SEED = 20190
 NUM_EPISODES = 10
+ACTION_RECORDS = {
+    "gaussian": "sampled from the expert's Gaussian policy, recorded unclipped, clipped when stepped",
+    "tanh_gaussian": "sampled from the expert's Gaussian, squashed by tanh into the action bounds",
+}
 
 
 @dataclass(frozen=True, repr=False)
@@ -53,9 +57,10 @@ class Demonstrations:
 
     Attributes:
         observations: (T, obs_dim) float32, the observation the expert acted on.
-        actions: (T, act_dim) float32, the action executed: a sample of the expert's Gaussian
-            (unclipped; the environment clips it to the action space).
-        expert_mean: (T, act_dim) float32, the mean of the expert's Gaussian policy.
+        actions: (T, act_dim) float32, the action executed: a sample of the expert's policy
+            (a Gaussian's sample is stored unclipped; the environment clips it to the action space).
+        expert_mean: (T, act_dim) float32, the mean of the expert's Gaussian policy. For a SAC
+            expert (`squash_bounds` is not None) it is the Gaussian before the tanh squash.
         expert_std: (T, act_dim) float32, its standard deviation.
         rewards: (T,) float64.
         terminated: (T,) bool.
@@ -94,6 +99,25 @@ class Demonstrations:
         for name in ("observations", "actions"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise PbviError(f"{name} contains NaN or infinite values")
+
+    @property
+    def squash_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(low, high) when the expert's actions are `low + (tanh(u) + 1) (high - low) / 2` with
+        u ~ N(expert_mean, expert_std^2) (a SAC expert); None when its policy is the Gaussian itself."""
+        expert = self.metadata.get("expert", {})
+        if expert.get("distribution", "gaussian") == "gaussian":
+            return None
+        return np.asarray(expert["action_low"], np.float64), np.asarray(expert["action_high"], np.float64)
+
+    @property
+    def expert_actions(self) -> np.ndarray:
+        """(T, act_dim) float64: the expert's deterministic action, in the environment's units."""
+        mean = self.expert_mean.astype(np.float64)
+        bounds = self.squash_bounds
+        if bounds is None:
+            return mean
+        low, high = bounds
+        return low + (np.tanh(mean) + 1.0) * (high - low) / 2.0
 
     @property
     def num_steps(self) -> int:
@@ -345,11 +369,12 @@ def random_policy_return(task_id: str, *, num_episodes: int = 10, seed: int = 0)
 def collect_episodes(
     task_id: str, expert_dir: Path, *, first_seed: int, num_episodes: int, max_steps: int | None = None
 ) -> dict[str, np.ndarray]:
-    """Roll out an expert's Gaussian policy and record every step.
+    """Roll out an expert's stochastic policy and record every step.
 
-    Episode i resets with seed `first_seed + i`; its actions are sampled from
-    `np.random.default_rng([COLLECTION_SEED, first_seed + i])`, recorded unclipped and clipped to
-    the action space when stepped.
+    Episode i resets with seed `first_seed + i`; its Gaussian draws come from
+    `np.random.default_rng([COLLECTION_SEED, first_seed + i])`. A PPO expert's action is the draw,
+    recorded unclipped and clipped to the action space when stepped; a SAC expert's is the draw
+    squashed into the action bounds (`Expert.to_action`).
 
     Returns:
         The step arrays of `Demonstrations` plus `episode_seeds` and `episode_returns` (num_episodes,).
@@ -371,7 +396,7 @@ def collect_episodes(
         done, total = False, 0.0
         while not done:
             mean, std = expert.distribution(obs[None])
-            action = mean[0] + std[0] * rng.standard_normal(mean.shape[1])
+            action = expert.to_action(mean[0] + std[0] * rng.standard_normal(mean.shape[1]))
             next_obs, reward, terminated, truncated, _ = env.step(
                 np.clip(action, low, high).astype(np.float32)
             )
@@ -401,7 +426,7 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
     """
     import gymnasium as gym
 
-    from pbvi_bench.experts import EXPERTS_DIR, expert_name
+    from pbvi_bench.experts import EXPERTS_DIR, Expert, expert_name
     from pbvi_bench.provenance import package_versions
     from pbvi_bench.tasks import get_task
 
@@ -417,6 +442,13 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
             f"no trained expert for {task_id!r} at {str(expert_dir)!r}; run `pbvi-bench experts train`"
         )
     expert = json.loads((expert_dir / "expert.json").read_text())
+    distribution = Expert.load(expert_dir).distribution_kind
+    space = gym.make(task_id).action_space
+    bounds = (
+        {"action_low": space.low.tolist(), "action_high": space.high.tolist()}
+        if distribution == "tanh_gaussian"
+        else {}
+    )
     folder = folder or data_dir()
     (folder / _task_folder(task_id)).mkdir(parents=True, exist_ok=True)
     files = {}
@@ -444,10 +476,12 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
         "collection": {
             "seed": COLLECTION_SEED,
             "split_first_seeds": {s: SPLIT_SEEDS[s] for s in splits},
-            "actions": "sampled from the expert's Gaussian policy, recorded unclipped, clipped when stepped",
+            "actions": ACTION_RECORDS[distribution],
         },
         "expert": {
             "algorithm": expert["config"]["algorithm"],
+            "distribution": distribution,
+            **bounds,
             "hyperparameters": expert["config"]["hyperparameters"],
             "policy": expert["config"]["policy"],
             "total_timesteps": expert["config"]["total_timesteps"],

@@ -1,6 +1,9 @@
-"""Expert demonstrators: train with stable-baselines3 PPO, save, load, and act.
+"""Expert demonstrators: train with stable-baselines3 (PPO, or SAC where PPO falls short), save,
+load, and act.
 
-An expert is a folder holding `model.zip` (the SB3 PPO model), `normalization.npz` (the
+A PPO expert's policy is a diagonal Gaussian over actions; a SAC expert's is a diagonal Gaussian
+squashed by tanh and rescaled to the action bounds (`Expert.squashed`). An expert is a folder
+holding `model.zip` (the SB3 model), `normalization.npz` (the
 observation-normalization statistics of its `VecNormalize` wrapper, stored as plain arrays
 rather than a pickle) and `expert.json` (config, seed, training steps and evaluated returns).
 """
@@ -32,11 +35,11 @@ class ExpertConfig:
     """Training recipe of one expert (one TOML file under `baselines/experts/`)."""
 
     algorithm: str = "PPO"
-    """stable-baselines3 algorithm; only PPO is used by the shipped experts."""
+    """stable-baselines3 algorithm: "PPO", or "SAC" for a task where PPO cannot reach its target."""
     total_timesteps: int = 1_000_000
     """environment steps of training."""
     seed: int = 0
-    """seed of the PPO run (networks, rollouts, environment resets)."""
+    """seed of the training run (networks, rollouts, environment resets)."""
     n_envs: int = 1
     """parallel training environments (vectorized in-process)."""
     normalize_observations: bool = True
@@ -48,7 +51,7 @@ class ExpertConfig:
     hyperparameters: dict[str, Any] = field(default_factory=dict)
     """keyword arguments of the SB3 algorithm."""
     policy: dict[str, Any] = field(default_factory=dict)
-    """policy options: log_std_init, ortho_init, activation ("relu"|"tanh"), net_arch."""
+    """policy options: log_std_init, ortho_init (PPO only), activation ("relu"|"tanh"), net_arch."""
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ExpertConfig:
@@ -80,11 +83,24 @@ def config_path_for(task_id: str) -> Path:
     return path
 
 
-def _policy_kwargs(policy: dict[str, Any]) -> dict[str, Any]:
+ALGORITHMS = ("PPO", "SAC")
+
+
+def _algorithm_class(name: str) -> Any:
+    import stable_baselines3
+
+    if name not in ALGORITHMS:
+        raise unknown_name("expert algorithm", name, ALGORITHMS)
+    return getattr(stable_baselines3, name)
+
+
+def _policy_kwargs(policy: dict[str, Any], algorithm: str) -> dict[str, Any]:
     kwargs: dict[str, Any] = {}
     if "log_std_init" in policy:
         kwargs["log_std_init"] = float(policy["log_std_init"])
     if "ortho_init" in policy:
+        if algorithm != "PPO":
+            raise PbviError(f"policy option ortho_init exists only for PPO, not {algorithm}")
         kwargs["ortho_init"] = bool(policy["ortho_init"])
     if "activation" in policy:
         activations = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}
@@ -93,7 +109,7 @@ def _policy_kwargs(policy: dict[str, Any]) -> dict[str, Any]:
         kwargs["activation_fn"] = activations[policy["activation"]]
     if "net_arch" in policy:
         arch = list(policy["net_arch"])
-        kwargs["net_arch"] = {"pi": arch, "vf": arch}
+        kwargs["net_arch"] = {"pi": arch, "vf": arch} if algorithm == "PPO" else {"pi": arch, "qf": arch}
     return kwargs
 
 
@@ -124,46 +140,71 @@ class Normalization:
 
 
 class Expert:
-    """A trained SB3 PPO expert with its observation normalization.
+    """A trained SB3 expert (PPO or SAC) with its observation normalization.
 
     Args:
-        model: the SB3 PPO model.
+        model: the SB3 model.
         normalization: its observation normalization, or None when it was trained without.
     """
 
     def __init__(self, model: Any, normalization: Normalization | None) -> None:
+        from stable_baselines3 import SAC
+
         self.model = model
         self.normalization = normalization
+        self.squashed = isinstance(model, SAC)
+        """whether actions are tanh(Gaussian sample), rescaled to the action bounds (SAC)."""
 
     @classmethod
     def load(cls, folder: str | Path) -> Expert:
         """Load an expert folder (`model.zip`, optional `normalization.npz`)."""
-        from stable_baselines3 import PPO
+        from pbvi_bench.policies.plugins import infer_algorithm
 
         folder = Path(folder)
         model_path = folder / "model.zip"
         if not model_path.exists():
             raise PbviError(f"no expert model at {str(model_path)!r}")
-        model = PPO.load(model_path, device="cpu")
+        model = _algorithm_class(infer_algorithm(model_path)).load(model_path, device="cpu")
         norm_path = folder / "normalization.npz"
         return cls(model, Normalization.load(norm_path) if norm_path.exists() else None)
 
+    @property
+    def distribution_kind(self) -> str:
+        """`gaussian` (PPO) or `tanh_gaussian` (SAC): how `distribution` maps to actions."""
+        return "tanh_gaussian" if self.squashed else "gaussian"
+
     def distribution(self, observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The Gaussian action distribution at raw observations.
+        """The Gaussian of the policy at raw observations.
+
+        For a PPO expert it is the action distribution itself, in the action's own units
+        (unclipped). For a SAC expert it is the Gaussian before the tanh squash: an action is
+        `to_action(mean + std * noise)`.
 
         Args:
             observations: (batch, obs_dim) raw environment observations.
 
         Returns:
-            mean, std: each (batch, act_dim) float64, in the action's own units (unclipped).
+            mean, std: each (batch, act_dim) float64.
         """
         obs = np.asarray(observations, dtype=np.float64)
         if self.normalization is not None:
             obs = self.normalization(obs)
         with torch.no_grad():
             tensor = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+            if self.squashed:
+                mean, log_std, _ = self.model.policy.actor.get_action_dist_params(tensor)
+                return mean.double().numpy(), log_std.exp().double().numpy()
             dist = self.model.policy.get_distribution(tensor).distribution
             return dist.mean.double().numpy(), dist.stddev.double().numpy()
+
+    def to_action(self, gaussian: np.ndarray) -> np.ndarray:
+        """Map a draw (or the mean) of `distribution` to an action in the environment's units.
+
+        The identity for a PPO expert; tanh and a rescale to the action bounds for a SAC expert.
+        """
+        if not self.squashed:
+            return gaussian
+        return np.asarray(self.model.policy.unscale_action(np.tanh(gaussian)), dtype=np.float64)
 
 
 def evaluate(expert: Expert, env_id: str, *, num_episodes: int, seed: int, deterministic: bool) -> np.ndarray:
@@ -184,7 +225,8 @@ def evaluate(expert: Expert, env_id: str, *, num_episodes: int, seed: int, deter
         done = False
         while not done:
             mean, std = expert.distribution(obs[None])
-            action = mean[0] if deterministic else mean[0] + std[0] * rng.standard_normal(mean.shape[1])
+            draw = mean[0] if deterministic else mean[0] + std[0] * rng.standard_normal(mean.shape[1])
+            action = expert.to_action(draw)
             obs, reward, terminated, truncated, _ = env.step(np.clip(action, low, high).astype(np.float32))
             returns[episode] += float(reward)
             done = terminated or truncated
@@ -203,6 +245,7 @@ def _normalization_of(vec_env: Any) -> Normalization | None:
 
 CHECKPOINT_DIR = "checkpoint"
 """Subfolder of an expert's output folder holding the resumable training state."""
+REPLAY_BUFFER = "replay_buffer.pkl"
 
 
 def _recipe(config: dict[str, Any]) -> dict[str, Any]:
@@ -221,10 +264,11 @@ def train_expert(
     resume: bool = False,
     keep_checkpoint: bool = False,
 ) -> dict[str, Any]:
-    """Train a PPO expert, keep the best checkpoint by stochastic return, and evaluate it.
+    """Train an expert, keep the best checkpoint by stochastic return, and evaluate it.
 
-    At every evaluation the full training state (model, `VecNormalize` statistics, evaluation
-    history, best return) is saved under `out_dir/checkpoint/`, so a run cut off mid-way goes
+    At every evaluation the full training state (model, `VecNormalize` statistics, SAC's replay
+    buffer, evaluation history, best return) is saved under `out_dir/checkpoint/`, so a run cut
+    off mid-way goes
     on with `resume=True`. A resumed run reaches the same step count and keeps the same best
     checkpoint rule, but is not bitwise identical to an uninterrupted one: the rollout RNG and the
     environments restart from a fresh seed derived from the step count.
@@ -242,15 +286,13 @@ def train_expert(
     Returns:
         The contents of `expert.json`.
     """
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
     import pbvi_bench  # noqa: F401  (registers the pbvi ids)
 
-    if config.algorithm != "PPO":
-        raise unknown_name("expert algorithm", config.algorithm, ["PPO"])
+    algorithm = _algorithm_class(config.algorithm)
     env_id = env_id or task_id
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -278,18 +320,21 @@ def train_expert(
     env_seed = config.seed + int(state["timesteps"])
     vec_env = make_vec_env(env_id, n_envs=config.n_envs, seed=env_seed)
     if resuming:
-        vec_env = VecNormalize.load(str(checkpoint / "vecnormalize.pkl"), vec_env)
-        model = PPO.load(checkpoint / "model.zip", env=vec_env, device="cpu")
+        if (checkpoint / "vecnormalize.pkl").exists():
+            vec_env = VecNormalize.load(str(checkpoint / "vecnormalize.pkl"), vec_env)
+        model = algorithm.load(checkpoint / "model.zip", env=vec_env, device="cpu")
+        if (checkpoint / REPLAY_BUFFER).exists():
+            model.load_replay_buffer(checkpoint / REPLAY_BUFFER)
         model.set_random_seed(env_seed)
     else:
         if config.normalize_observations:
             vec_env = VecNormalize(vec_env, gamma=config.hyperparameters.get("gamma", 0.99))
-        model = PPO(
+        model = algorithm(
             "MlpPolicy",
             vec_env,
             seed=config.seed,
             device="cpu",
-            policy_kwargs=_policy_kwargs(config.policy),
+            policy_kwargs=_policy_kwargs(config.policy, config.algorithm),
             verbose=0,
             **config.hyperparameters,
         )
@@ -297,6 +342,8 @@ def train_expert(
     def save_state(model: Any) -> None:
         checkpoint.mkdir(exist_ok=True)
         model.save(checkpoint / "model.zip")
+        if hasattr(model, "replay_buffer"):
+            model.save_replay_buffer(checkpoint / REPLAY_BUFFER)
         env = model.get_env()
         if isinstance(env, VecNormalize):
             env.save(str(checkpoint / "vecnormalize.pkl"))

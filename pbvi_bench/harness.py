@@ -213,8 +213,10 @@ def nll_metrics(policy: Any, data: Demonstrations) -> dict[str, Any]:
         "nll_predictive": metrics.predictive_nll(means, variances, actions),
         "nll_gibbs_per_dim": _per_dim(metrics.gibbs_nll_per_dim(means, variances, actions)),
         "nll_predictive_per_dim": _per_dim(metrics.predictive_nll_per_dim(means, variances, actions)),
-        "nll_expert": metrics.expert_nll(data.expert_mean, data.expert_std, actions),
-        "action_rmse": metrics.action_rmse(mean_actions, data.expert_mean),
+        "nll_expert": metrics.expert_nll(
+            data.expert_mean, data.expert_std, actions, squash_bounds=data.squash_bounds
+        ),
+        "action_rmse": metrics.action_rmse(mean_actions, data.expert_actions),
         "coverage90": metrics.coverage(means, variances, actions, level=0.9),
     }
 

@@ -215,21 +215,32 @@ def predictive_nll_per_dim(means: ArrayLike, variances: ArrayLike, actions: Arra
     return -_log_mixture(gaussian_log_density(means, variances, actions)).mean(axis=0)
 
 
-def expert_nll(expert_mean: ArrayLike, expert_std: ArrayLike, actions: ArrayLike) -> float:
-    """NLL of the actions under the expert's own Gaussian: the floor a learner can reach.
+def expert_nll(
+    expert_mean: ArrayLike,
+    expert_std: ArrayLike,
+    actions: ArrayLike,
+    *,
+    squash_bounds: tuple[ArrayLike, ArrayLike] | None = None,
+) -> float:
+    """NLL of the actions under the expert's own policy: the floor a learner can reach.
 
-    mean_b [-sum_d log N(a_bd | mu^E_bd, (sigma^E_bd)^2)].
+    mean_b [-sum_d log N(a_bd | mu^E_bd, (sigma^E_bd)^2)] for a Gaussian expert. For a squashed
+    expert (SAC: a = low + (tanh(u) + 1) (high - low) / 2, u ~ N(mu^E, sigma^E^2)) the density
+    gains the change of variables' Jacobian; actions are kept 1e-6 inside the bounds in the
+    tanh scale so that float32 rounding at a saturated action stays finite.
 
     Args:
-        expert_mean: (B, A) float64, the expert's mean action.
-        expert_std: (B, A) float64, > 0, the expert's standard deviation.
-        actions: (B, A) float64, actions sampled from that Gaussian.
+        expert_mean: (B, A) float64, the expert's mean (before the squash, when there is one).
+        expert_std: (B, A) float64, > 0, the expert's standard deviation (likewise).
+        actions: (B, A) float64, actions sampled from the expert's policy.
+        squash_bounds: (low, high) of the action space for a squashed expert, else None.
 
     Returns:
         Nats per step.
 
     Raises:
-        PbviError: on bad shapes, NaN/inf or non-positive standard deviations.
+        PbviError: on bad shapes, NaN/inf, non-positive standard deviations, or actions outside
+            the squash bounds.
     """
     expert_mean = _finite_array("expert_mean", expert_mean)
     expert_std = _finite_array("expert_std", expert_std)
@@ -240,7 +251,21 @@ def expert_nll(expert_mean: ArrayLike, expert_std: ArrayLike, actions: ArrayLike
         )
     if expert_std.size and float(expert_std.min()) <= 0.0:
         raise PbviError(f"expert_std must be > 0, got a minimum of {float(expert_std.min())!r}")
-    return gibbs_nll(expert_mean[None], expert_std[None] ** 2, actions)
+    if squash_bounds is None:
+        return gibbs_nll(expert_mean[None], expert_std[None] ** 2, actions)
+    actions = _finite_array("actions", actions)
+    low = np.broadcast_to(np.asarray(squash_bounds[0], np.float64), actions.shape)
+    high = np.broadcast_to(np.asarray(squash_bounds[1], np.float64), actions.shape)
+    if actions.shape != expert_mean.shape:
+        raise PbviError(f"actions must have shape {expert_mean.shape}, got {actions.shape}")
+    if np.any(actions < low) or np.any(actions > high):
+        raise PbviError("actions lie outside the squash bounds: they cannot come from a squashed expert")
+    half_range = (high - low) / 2.0
+    squashed = np.clip((actions - low) / half_range - 1.0, -1.0 + 1e-6, 1.0 - 1e-6)
+    pre_squash = np.arctanh(squashed)
+    log_jacobian = np.log1p(-(squashed**2)) + np.log(half_range)
+    gaussian = gaussian_log_density(expert_mean[None], expert_std[None] ** 2, pre_squash)[0]
+    return float(-(gaussian - log_jacobian).sum(axis=1).mean())
 
 
 def action_rmse(mean_actions: ArrayLike, expert_mean: ArrayLike) -> float:

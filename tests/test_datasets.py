@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import gymnasium as gym
@@ -164,3 +165,16 @@ def test_minari_export_reads_back_with_minari(tmp_path, monkeypatch):
     np.testing.assert_array_equal(episode.infos["expert_mean"][:-1], ours.expert_mean[first])
     np.testing.assert_array_equal(episode.rewards, ours.rewards[first])
     assert np.isnan(episode.infos["sampled_action"][-1]).all()
+
+
+def test_squash_bounds_and_expert_actions_follow_the_expert_distribution():
+    gaussian = datasets.Demonstrations.synthetic()
+    assert gaussian.squash_bounds is None
+    np.testing.assert_array_equal(gaussian.expert_actions, gaussian.expert_mean.astype(np.float64))
+    expert = {"distribution": "tanh_gaussian", "action_low": [-0.4, -1.0], "action_high": [0.4, 3.0]}
+    squashed = dataclasses.replace(gaussian, metadata={**gaussian.metadata, "expert": expert})
+    low, high = squashed.squash_bounds
+    np.testing.assert_array_equal(low, [-0.4, -1.0])
+    mean = squashed.expert_mean.astype(np.float64)
+    np.testing.assert_allclose(squashed.expert_actions, low + (np.tanh(mean) + 1.0) * (high - low) / 2.0)
+    assert np.all((squashed.expert_actions >= low) & (squashed.expert_actions <= high))

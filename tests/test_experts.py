@@ -1,4 +1,4 @@
-"""Expert training: a short PPO run, its checkpoint, resuming and extending it."""
+"""Expert training: short PPO and SAC runs, their checkpoints, resuming and extending them."""
 
 import dataclasses
 import json
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pbvi_bench.errors import PbviError
-from pbvi_bench.experts import CHECKPOINT_DIR, Expert, ExpertConfig, train_expert
+from pbvi_bench.experts import CHECKPOINT_DIR, REPLAY_BUFFER, Expert, ExpertConfig, train_expert
 
 TINY = ExpertConfig(
     total_timesteps=256,
@@ -63,3 +63,44 @@ def test_resume_refuses_a_finished_checkpoint(kept_run):
     out, _ = kept_run
     with pytest.raises(PbviError, match="nothing to resume"):
         train_expert("pbvi/Swimmer-v0", TINY, out, progress=False, resume=True)
+
+
+SAC_TINY = ExpertConfig(
+    algorithm="SAC",
+    total_timesteps=200,
+    eval_every=100,
+    eval_episodes=1,
+    normalize_observations=False,
+    hyperparameters={"learning_starts": 50, "buffer_size": 1000, "batch_size": 16},
+    policy={"net_arch": [16, 16]},
+)
+
+
+def test_sac_expert_is_squashed_into_the_bounds_and_resumes_with_its_replay_buffer(tmp_path):
+    record = train_expert("pbvi/Swimmer-v0", SAC_TINY, tmp_path, progress=False, keep_checkpoint=True)
+    assert [entry["timesteps"] for entry in record["eval_history"]] == [100, 200]
+    assert (tmp_path / CHECKPOINT_DIR / REPLAY_BUFFER).exists()
+    expert = Expert.load(tmp_path)
+    assert expert.squashed and expert.distribution_kind == "tanh_gaussian"
+    mean, std = expert.distribution(np.zeros((4, 8)))
+    assert mean.shape == std.shape == (4, 2) and (std > 0).all()
+    actions = expert.to_action(mean + 50.0 * std)
+    assert np.all(np.abs(actions) <= 1.0) and np.allclose(np.abs(actions), 1.0, atol=1e-3)
+    longer = dataclasses.replace(SAC_TINY, total_timesteps=300)
+    record = train_expert("pbvi/Swimmer-v0", longer, tmp_path, progress=False, resume=True)
+    assert [entry["timesteps"] for entry in record["eval_history"]] == [100, 200, 300]
+    assert record["resumed"] is True
+
+
+def test_ppo_only_options_and_unknown_algorithms_are_refused(tmp_path):
+    with pytest.raises(PbviError, match="ortho_init exists only for PPO, not SAC"):
+        train_expert(
+            "pbvi/Swimmer-v0",
+            dataclasses.replace(SAC_TINY, policy={"ortho_init": True}),
+            tmp_path,
+            progress=False,
+        )
+    with pytest.raises(PbviError, match="'TD3'"):
+        train_expert(
+            "pbvi/Swimmer-v0", dataclasses.replace(SAC_TINY, algorithm="TD3"), tmp_path, progress=False
+        )

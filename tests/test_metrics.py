@@ -108,6 +108,31 @@ def test_expert_nll_matches_gibbs_nll_of_its_gaussian():
         expert_nll(mean, np.zeros_like(std), actions)
 
 
+def test_squashed_expert_nll_matches_torchs_tanh_transformed_gaussian():
+    import torch
+    from torch.distributions import AffineTransform, Normal, TanhTransform, TransformedDistribution
+
+    rng = np.random.default_rng(6)
+    low, high = np.array([-0.4, -1.0]), np.array([0.4, 3.0])
+    mean, std = rng.normal(size=(40, 2)), rng.uniform(0.1, 1.0, size=(40, 2))
+    pre_squash = mean + std * rng.standard_normal((40, 2))
+    actions = low + (np.tanh(pre_squash) + 1.0) * (high - low) / 2.0
+    dist = TransformedDistribution(
+        Normal(torch.as_tensor(mean), torch.as_tensor(std)),
+        [
+            TanhTransform(),
+            AffineTransform(torch.as_tensor((low + high) / 2), torch.as_tensor((high - low) / 2)),
+        ],
+    )
+    expected = -dist.log_prob(torch.as_tensor(actions)).sum(-1).mean().item()
+    value = expert_nll(mean, std, actions, squash_bounds=(low, high))
+    assert value == pytest.approx(expected, rel=1e-6)
+    # the Jacobian makes it differ from the Gaussian NLL of the actions
+    assert value != pytest.approx(expert_nll(mean, std, actions))
+    with pytest.raises(PbviError, match="outside the squash bounds"):
+        expert_nll(mean, std, actions + 5.0, squash_bounds=(low, high))
+
+
 # ---------------------------------------------------------------------------------------------
 # Point and interval metrics
 

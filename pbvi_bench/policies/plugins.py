@@ -125,7 +125,7 @@ def load_plugin(directory: Path, record: dict[str, Any]) -> Any:
     return make_plugin(name, **record["config"])
 
 
-def _infer_algorithm(model_path: Path) -> str:
+def infer_algorithm(model_path: Path) -> str:
     """The SB3 algorithm of a saved model, from the policy class recorded in its zip."""
     try:
         with zipfile.ZipFile(model_path) as archive:
@@ -198,7 +198,7 @@ class Sb3Policy:
         if not model_path.is_file():
             raise PbviError(f"no stable-baselines3 model at {str(model_path)!r} (from 'sb3:{path}')")
         if algorithm is None:
-            algorithm = _infer_algorithm(model_path)
+            algorithm = infer_algorithm(model_path)
         if algorithm not in SB3_ALGORITHMS:
             raise unknown_name("SB3 algorithm", algorithm, SB3_ALGORITHMS)
         try:
