@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 from pbvi_bench.errors import PbviError
-from pbvi_bench.experts import CHECKPOINT_DIR, REPLAY_BUFFER, Expert, ExpertConfig, train_expert
+from pbvi_bench.experts import (
+    CHECKPOINT_DIR,
+    EXPERTS_DIR,
+    REPLAY_BUFFER,
+    Expert,
+    ExpertConfig,
+    config_path_for,
+    train_expert,
+)
 
 TINY = ExpertConfig(
     total_timesteps=256,
@@ -104,3 +112,13 @@ def test_ppo_only_options_and_unknown_algorithms_are_refused(tmp_path):
         train_expert(
             "pbvi/Swimmer-v0", dataclasses.replace(SAC_TINY, algorithm="TD3"), tmp_path, progress=False
         )
+
+
+@pytest.mark.parametrize("folder", sorted(p.name for p in EXPERTS_DIR.iterdir() if p.is_dir()))
+def test_each_shipped_expert_was_trained_with_its_committed_recipe(folder):
+    record = json.loads((EXPERTS_DIR / folder / "expert.json").read_text())
+    recipe = ExpertConfig.from_toml(config_path_for(record["task_id"]))
+    assert record["config"] == dataclasses.asdict(recipe)
+    assert Expert.load(EXPERTS_DIR / folder).distribution_kind == (
+        "tanh_gaussian" if recipe.algorithm == "SAC" else "gaussian"
+    )
