@@ -442,13 +442,10 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
             f"no trained expert for {task_id!r} at {str(expert_dir)!r}; run `pbvi-bench experts train`"
         )
     expert = json.loads((expert_dir / "expert.json").read_text())
-    distribution = Expert.load(expert_dir).distribution_kind
-    space = gym.make(task_id).action_space
-    bounds = (
-        {"action_low": space.low.tolist(), "action_high": space.high.tolist()}
-        if distribution == "tanh_gaussian"
-        else {}
-    )
+    policy = Expert.load(expert_dir)
+    distribution = policy.distribution_kind
+    space = policy.model.action_space  # the bounds its squash maps into
+    bounds = {"action_low": space.low.tolist(), "action_high": space.high.tolist()} if policy.squashed else {}
     folder = folder or data_dir()
     (folder / _task_folder(task_id)).mkdir(parents=True, exist_ok=True)
     files = {}

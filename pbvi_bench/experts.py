@@ -268,8 +268,7 @@ def train_expert(
 
     At every evaluation the full training state (model, `VecNormalize` statistics, SAC's replay
     buffer, evaluation history, best return) is saved under `out_dir/checkpoint/`, so a run cut
-    off mid-way goes
-    on with `resume=True`. A resumed run reaches the same step count and keeps the same best
+    off mid-way goes on with `resume=True`. A resumed run reaches the same step count and keeps the same best
     checkpoint rule, but is not bitwise identical to an uninterrupted one: the rollout RNG and the
     environments restart from a fresh seed derived from the step count.
 

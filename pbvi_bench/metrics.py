@@ -254,10 +254,10 @@ def expert_nll(
     if squash_bounds is None:
         return gibbs_nll(expert_mean[None], expert_std[None] ** 2, actions)
     actions = _finite_array("actions", actions)
-    low = np.broadcast_to(np.asarray(squash_bounds[0], np.float64), actions.shape)
-    high = np.broadcast_to(np.asarray(squash_bounds[1], np.float64), actions.shape)
     if actions.shape != expert_mean.shape:
         raise PbviError(f"actions must have shape {expert_mean.shape}, got {actions.shape}")
+    low = np.broadcast_to(np.asarray(squash_bounds[0], np.float64), actions.shape)
+    high = np.broadcast_to(np.asarray(squash_bounds[1], np.float64), actions.shape)
     if np.any(actions < low) or np.any(actions > high):
         raise PbviError("actions lie outside the squash bounds: they cannot come from a squashed expert")
     half_range = (high - low) / 2.0
