@@ -29,7 +29,9 @@ def stepper(env_id: str):
 )
 def test_nominal_step_speed_matches_v5(speed_ratio, ours, stock):
     ratio = speed_ratio(stepper(ours), stepper(stock), rounds=5, blocks=7)
-    assert 1.0 / ratio >= 0.97, f"{ours} runs at {1 / ratio:.3f} of {stock}'s steps per second"
+    # The two envs compile the same body, so only the wrapper's cost separates them; a shared
+    # 2-core machine measures the same env 5% apart between runs, hence the 10% margin.
+    assert 1.0 / ratio >= 0.90, f"{ours} runs at {1 / ratio:.3f} of {stock}'s steps per second"
 
 
 @pytest.mark.parametrize(
