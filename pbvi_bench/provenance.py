@@ -21,15 +21,24 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
-def git_commit() -> str:
-    """The commit of the pbvi-bench checkout (with `+dirty` for local changes), or `unknown`."""
-    root = Path(__file__).resolve().parent.parent
+# What decides a row's numbers. Results (`leaderboard/`) are left out: a sweep rewrites them
+# while it runs, and counting them would mark every row after the first as `+dirty`.
+SOURCE_PATHS = ("pbvi_bench", "tasks", "baselines", "pyproject.toml")
+
+
+def git_commit(root: Path | None = None) -> str:
+    """The commit of the pbvi-bench checkout, or `unknown` outside a git checkout.
+
+    `+dirty` is appended when the code, task specs, configs or packaged data (`SOURCE_PATHS`)
+    differ from that commit; changes elsewhere (leaderboard results) do not count.
+    """
+    root = root or Path(__file__).resolve().parent.parent
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True, timeout=10
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", *SOURCE_PATHS],
             cwd=root,
             capture_output=True,
             text=True,
