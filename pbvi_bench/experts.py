@@ -14,6 +14,7 @@ import json
 import shutil
 import time
 import tomllib
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -246,6 +247,34 @@ def _normalization_of(vec_env: Any) -> Normalization | None:
 CHECKPOINT_DIR = "checkpoint"
 """Subfolder of an expert's output folder holding the resumable training state."""
 REPLAY_BUFFER = "replay_buffer.pkl"
+_PARTIAL = ".partial"
+_PREVIOUS = ".previous"
+
+
+def _write_checkpoint(checkpoint: Path, write: Callable[[Path], None]) -> None:
+    """Write a checkpoint beside the old one and swap it in whole.
+
+    A run killed while saving (SAC's replay buffer takes seconds to write) keeps the previous
+    complete checkpoint instead of a mix of new and half-written files.
+    """
+    partial = checkpoint.with_name(checkpoint.name + _PARTIAL)
+    previous = checkpoint.with_name(checkpoint.name + _PREVIOUS)
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir()
+    write(partial)
+    shutil.rmtree(previous, ignore_errors=True)
+    if checkpoint.exists():
+        checkpoint.rename(previous)
+    partial.rename(checkpoint)
+    shutil.rmtree(previous, ignore_errors=True)
+
+
+def _recover_checkpoint(checkpoint: Path) -> None:
+    """Undo a swap cut off between its two renames; drop an unfinished write."""
+    previous = checkpoint.with_name(checkpoint.name + _PREVIOUS)
+    if not checkpoint.exists() and (previous / "state.json").exists():
+        previous.rename(checkpoint)
+    shutil.rmtree(checkpoint.with_name(checkpoint.name + _PARTIAL), ignore_errors=True)
 
 
 def _recipe(config: dict[str, Any]) -> dict[str, Any]:
@@ -267,8 +296,8 @@ def train_expert(
     """Train an expert, keep the best checkpoint by stochastic return, and evaluate it.
 
     At every evaluation the full training state (model, `VecNormalize` statistics, SAC's replay
-    buffer, evaluation history, best return) is saved under `out_dir/checkpoint/`, so a run cut
-    off mid-way goes on with `resume=True`. A resumed run reaches the same step count and keeps the same best
+    buffer, evaluation history, best return) is saved under `out_dir/checkpoint/`, written beside
+    it and swapped in whole, so a run cut off mid-way, even while saving, goes on with `resume=True`. A resumed run reaches the same step count and keeps the same best
     checkpoint rule, but is not bitwise identical to an uninterrupted one: the rollout RNG and the
     environments restart from a fresh seed derived from the step count.
 
@@ -300,6 +329,8 @@ def train_expert(
     start = time.time()
 
     state: dict[str, Any] = {"history": [], "best": -np.inf, "best_step": 0, "seconds": 0.0, "timesteps": 0}
+    if resume:
+        _recover_checkpoint(checkpoint)
     resuming = resume and (checkpoint / "state.json").exists()
     if resuming:
         state = json.loads((checkpoint / "state.json").read_text())
@@ -339,20 +370,22 @@ def train_expert(
         )
 
     def save_state(model: Any) -> None:
-        checkpoint.mkdir(exist_ok=True)
-        model.save(checkpoint / "model.zip")
-        if hasattr(model, "replay_buffer"):
-            model.save_replay_buffer(checkpoint / REPLAY_BUFFER)
-        env = model.get_env()
-        if isinstance(env, VecNormalize):
-            env.save(str(checkpoint / "vecnormalize.pkl"))
-        record = {
-            **state,
-            "config": asdict(config),
-            "timesteps": int(model.num_timesteps),
-            "seconds": state["seconds"] + time.time() - start,
-        }
-        (checkpoint / "state.json").write_text(json.dumps(record, indent=2) + "\n")
+        def write(folder: Path) -> None:
+            model.save(folder / "model.zip")
+            if hasattr(model, "replay_buffer"):
+                model.save_replay_buffer(folder / REPLAY_BUFFER)
+            env = model.get_env()
+            if isinstance(env, VecNormalize):
+                env.save(str(folder / "vecnormalize.pkl"))
+            record = {
+                **state,
+                "config": asdict(config),
+                "timesteps": int(model.num_timesteps),
+                "seconds": state["seconds"] + time.time() - start,
+            }
+            (folder / "state.json").write_text(json.dumps(record, indent=2) + "\n")
+
+        _write_checkpoint(checkpoint, write)
 
     class KeepBest(BaseCallback):
         def __init__(self) -> None:

@@ -58,6 +58,30 @@ def test_resume_extends_a_kept_run_and_removes_its_checkpoint(kept_run, tmp_path
     assert not (copy / CHECKPOINT_DIR).exists()
 
 
+def test_a_run_killed_while_saving_resumes_from_the_last_complete_checkpoint(kept_run, tmp_path):
+    import shutil
+
+    out, _ = kept_run
+    copy = tmp_path / "expert"
+    shutil.copytree(out, copy)
+    # Killed mid-write: a half-written next checkpoint beside the complete one.
+    partial = copy / (CHECKPOINT_DIR + ".partial")
+    partial.mkdir()
+    (partial / "model.zip").write_bytes(b"PK\x03\x04 truncated")
+    longer = dataclasses.replace(TINY, total_timesteps=384)
+    record = train_expert("pbvi/Swimmer-v0", longer, copy, progress=False, resume=True, keep_checkpoint=True)
+    assert record["resumed"] is True
+    assert [entry["timesteps"] for entry in record["eval_history"]] == [128, 256, 384]
+    assert sorted(p.name for p in copy.iterdir() if p.is_dir()) == [CHECKPOINT_DIR]
+    # Killed between the swap's two renames: only the previous checkpoint is on disk.
+    (copy / CHECKPOINT_DIR).rename(copy / (CHECKPOINT_DIR + ".previous"))
+    record = train_expert(
+        "pbvi/Swimmer-v0", dataclasses.replace(TINY, total_timesteps=512), copy, progress=False, resume=True
+    )
+    assert record["resumed"] is True
+    assert [entry["timesteps"] for entry in record["eval_history"]] == [128, 256, 384, 512]
+
+
 def test_resume_refuses_a_checkpoint_of_another_recipe(kept_run):
     out, _ = kept_run
     other = dataclasses.replace(
