@@ -297,8 +297,9 @@ def train_expert(
 
     At every evaluation the full training state (model, `VecNormalize` statistics, SAC's replay
     buffer, evaluation history, best return) is saved under `out_dir/checkpoint/`, written beside
-    it and swapped in whole, so a run cut off mid-way, even while saving, goes on with `resume=True`. A resumed run reaches the same step count and keeps the same best
-    checkpoint rule, but is not bitwise identical to an uninterrupted one: the rollout RNG and the
+    it and swapped in whole, so a run cut off mid-way, even while saving, goes on with
+    `resume=True`. A resumed run reaches the same step count and keeps the same best checkpoint
+    rule, but is not bitwise identical to an uninterrupted one: the rollout RNG and the
     environments restart from a fresh seed derived from the step count.
 
     Args:
@@ -405,10 +406,14 @@ def train_expert(
                 if returns.mean() > state["best"]:
                     state["best"] = float(returns.mean())
                     state["best_step"] = int(self.num_timesteps)
-                    self.model.save(out_dir / "model.zip")
+                    # Written under a temporary name and renamed, so a kill mid-write leaves
+                    # the previous best expert whole.
+                    self.model.save(out_dir / "model.partial.zip")
                     norm = candidate.normalization
                     if norm is not None:
-                        norm.save(out_dir / "normalization.npz")
+                        norm.save(out_dir / "normalization.partial.npz")
+                        (out_dir / "normalization.partial.npz").replace(out_dir / "normalization.npz")
+                    (out_dir / "model.partial.zip").replace(out_dir / "model.zip")
                 save_state(self.model)
             return True
 
