@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from pbvi_bench.errors import PbviError
+from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
 
 app = typer.Typer(help="pbvi-bench: generalization and certified uncertainty of learned MuJoCo controllers.")
 datasets_app = typer.Typer(help="Shipped expert demonstrations: list, verify, re-collect.")
@@ -231,12 +232,19 @@ def experts_list() -> None:
 
 
 def _parse_sets(values: list[str]) -> dict[str, object]:
-    """`key=value` pairs; values are parsed as JSON where they can be (numbers, booleans, lists)."""
+    """`key=value` pairs; a value is JSON where it parses (numbers, booleans, lists), else a string.
+
+    Integers stay integers and `2.5` stays a float, so a config check refuses `epochs=2.5`
+    instead of truncating it; a repeated key is an error.
+    """
     parsed: dict[str, object] = {}
     for item in values:
         key, sep, raw = item.partition("=")
+        key = key.strip()
         if not sep or not key:
             raise PbviError(f"--set expects key=value, got {item!r}")
+        if key in parsed:
+            raise PbviError(f"--set {key} is given twice ({parsed[key]!r} and {raw!r})")
         try:
             parsed[key] = json.loads(raw)
         except json.JSONDecodeError:
@@ -245,40 +253,61 @@ def _parse_sets(values: list[str]) -> dict[str, object]:
 
 
 def _parse_seeds(text: str) -> tuple[int, ...]:
-    try:
-        seeds = tuple(int(part) for part in text.split(",") if part.strip())
-    except ValueError:
-        raise PbviError(f"--seeds expects comma-separated integers like 0,1,2, got {text!r}") from None
-    if not seeds:
-        raise PbviError(f"--seeds expects at least one seed, got {text!r}")
+    """`0,1,2` -> (0, 1, 2): non-negative integers written as such, each once."""
+    parts = [part.strip() for part in text.split(",")]
+    if not text.strip() or any(not part.isdigit() for part in parts):
+        raise PbviError(f"--seeds expects comma-separated integers >= 0 like 0,1,2, got {text!r}")
+    seeds = tuple(int(part) for part in parts)
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise PbviError(f"--seeds lists seed {repeated[0]} more than once ({text!r}); each seed runs once")
     return seeds
 
 
+def _pin_threads(threads: int) -> None:
+    """One torch intra-op thread per process by default: on a busy machine more threads run slower."""
+    import torch
+
+    if threads < 1:
+        raise PbviError(f"--threads must be an integer >= 1, got {threads}")
+    torch.set_num_threads(threads)
+
+
+THREADS_HELP = "Torch intra-op threads of this process (1: fastest when other work shares the cores)."
+
 SUMMARY_COLUMNS = (
-    ("env", "env"), ("seed", "seed"), ("return", "return_mean"), ("score", "normalized_score"),
-    ("NLL gibbs", "nll_gibbs"), ("NLL expert", "nll_expert"), ("cov90", "coverage90"),
-    ("paper bound", "paper_bound"), ("holds", "paper_bound_holds"), ("cert bound", "cert_bound"),
-    ("val risk", "cert_risk_val"), ("holds", "cert_bound_holds"),
+    ("env", "env"), ("seed", "seed"), ("return", "return_mean"), ("failed", "failed_episodes"),
+    ("score", "normalized_score"), ("NLL gibbs", "nll_gibbs"), ("NLL expert", "nll_expert"),
+    ("cov90", "coverage90"), ("paper bound", "paper_bound"), ("holds", "paper_bound_holds"),
+    ("cert bound", "cert_bound"), ("val risk", "cert_risk_val"), ("holds", "cert_bound_holds"),
 )  # fmt: skip
 
 
 def _cell(value: object) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
+    if value is None or value is pd_na() or (isinstance(value, float) and math.isnan(value)):
         return "-"
     if isinstance(value, float):
         return f"{value:.4g}"
     return str(value)
 
 
+def pd_na() -> object:
+    """pandas' missing-value marker (imported lazily: pandas is slow to import)."""
+    import pandas as pd
+
+    return pd.NA
+
+
 @app.command()
 def run(
     task: Annotated[str, typer.Option(help="Nominal task to train on, e.g. pbvi/Swimmer-v0.")],
     policy: Annotated[
-        str,
+        str | None,
         typer.Option(
-            help="bvi | dnn | mcdropout | ensemble | expert | module:Class | file.py:Class | sb3:model.zip"
+            help="bvi | dnn | mcdropout | ensemble | expert | module:Class | file.py:Class | sb3:model.zip "
+            "(with --checkpoint: the checkpoint's own)"
         ),
-    ],
+    ] = None,
     config: Annotated[
         str | None, typer.Option(help="Named config (e.g. C3) or a TOML file of overrides.")
     ] = None,
@@ -292,16 +321,21 @@ def run(
         Path | None, typer.Option(help="Evaluate a saved policy folder instead of training.")
     ] = None,
     out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
-    leaderboard: Annotated[Path, typer.Option(help="Leaderboard folder the rows are appended to.")] = Path(
-        "leaderboard"
-    ),
+    leaderboard: Annotated[
+        Path, typer.Option(help="Leaderboard folder the rows are appended to (the reference: leaderboard).")
+    ] = Path(DEFAULT_LEADERBOARD),
     quick: Annotated[bool, typer.Option(help="A small real run: few epochs, few rollouts.")] = False,
+    strict: Annotated[
+        bool, typer.Option(help="Fail (exit 1, no rows written) when any episode fails.")
+    ] = False,
+    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
 ) -> None:
     """Train a policy on a task's demonstrations, score it on the task and its shifts, record rows."""
-    from pbvi_bench.harness import RunSpec
+    from pbvi_bench.harness import RunFailed, RunInterrupted, RunSpec, failures_of
     from pbvi_bench.harness import run as run_harness
 
     try:
+        _pin_threads(threads)
         spec = RunSpec(
             task_id=task,
             policy=policy,
@@ -314,40 +348,81 @@ def run(
             out_dir=str(out),
             leaderboard_dir=str(leaderboard),
             quick=quick,
+            strict=strict,
         )
         results = run_harness(spec)
+    except RunInterrupted as interrupted:
+        where = f" in {leaderboard}" if interrupted.kept else ""
+        Console(stderr=True).print(f"[bold yellow]{interrupted}[/]{where}", highlight=False, soft_wrap=True)
+        raise typer.Exit(code=130) from None
+    except RunFailed as error:
+        Console(stderr=True).print(f"[bold red]failed:[/] {error}", highlight=False, soft_wrap=True)
+        raise typer.Exit(code=1) from None
     except PbviError as error:
         raise fail(error) from None
     rows = [[_cell(getattr(r, column)) for _, column in SUMMARY_COLUMNS] for r in results]
+    first = results[0]
     _print_table(
-        f"{policy} on {task} (run {results[0].run_id})", [title for title, _ in SUMMARY_COLUMNS], rows
+        f"{first.policy} ({first.config}) on {task} (run {first.run_id})",
+        [title for title, _ in SUMMARY_COLUMNS],
+        rows,
     )
-    console.print(f"rows appended to {leaderboard}; artefacts in {out / results[0].run_id}")
-    if results[0].paper_bound is not None:
+    console.print(f"protocol {first.protocol_hash}: {first.protocol}", highlight=False)
+    console.print(f"rows appended to {leaderboard}; artefacts in {out / first.run_id}")
+    if first.paper_bound is not None:
         console.print(
             "paper bound: the paper's equation 9 with a guessed s² = β + λ; a heuristic, not a certificate"
         )
-    if results[0].cert_assumption:
-        console.print(f"certified bound assumes: {results[0].cert_assumption}", highlight=False)
+    if first.cert_assumption:
+        console.print(f"certified bound assumes: {first.cert_assumption}", highlight=False)
+    for line in failures_of(results):
+        Console(stderr=True).print(f"[bold yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
 
 
 @app.command("leaderboard")
 def leaderboard_command(
     task: Annotated[list[str] | None, typer.Option(help="Task id(s) to show (default: all).")] = None,
+    env: Annotated[list[str] | None, typer.Option(help="Evaluated env id(s) to show (default: all).")] = None,
     metric: Annotated[str, typer.Option(help="Column to aggregate across seeds.")] = "return_mean",
     format_: Annotated[str, typer.Option("--format", help="table | markdown | csv")] = "table",
-    leaderboard: Annotated[Path, typer.Option(help="Leaderboard folder.")] = Path("leaderboard"),
+    leaderboard: Annotated[
+        list[Path] | None,
+        typer.Option(help=f"Leaderboard folder(s) to rank (repeatable; default {DEFAULT_LEADERBOARD})."),
+    ] = None,
+    against: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="Reference folder(s) ranked beside them, rows marked reference (e.g. leaderboard)."
+        ),
+    ] = None,
+    migrate: Annotated[
+        bool, typer.Option(help="Rewrite the folders' files of an older schema version in the current one.")
+    ] = False,
 ) -> None:
-    """Aggregate a metric across seeds: mean, 95% bootstrap CI, IQM (≥ 5 seeds) and rank."""
+    """Aggregate a metric across seeds: mean, 95% bootstrap CI and rank (n >= 2), IQM (n >= 5)."""
     from pbvi_bench import leaderboard as board
 
+    folders = leaderboard or ([] if against else [Path(DEFAULT_LEADERBOARD)])
     try:
         if format_ not in ("table", "markdown", "csv"):
             raise PbviError(f"--format must be one of table, markdown, csv; got {format_!r}")
-        frames = [board.read(leaderboard, t) for t in task] if task else [board.read(leaderboard)]
-        import pandas as pd
-
-        summary = board.aggregate(pd.concat(frames, ignore_index=True), metric)
+        if migrate:
+            for folder in [*folders, *(against or [])]:
+                for path, version in board.migrate(folder):
+                    typer.echo(f"{path}: schema {version} -> {board.SCHEMA_VERSION}")
+            return
+        for folder in [*folders, *(against or [])]:
+            if not folder.is_dir():
+                hint = " (run `pbvi-bench run ...` first, or pass --leaderboard leaderboard)"
+                raise PbviError(f"leaderboard folder {str(folder)!r} does not exist{hint}")
+        frame = board.read_many(folders, references=against or [])
+        for name, wanted in (("task", task), ("env", env)):
+            if wanted:
+                unknown = sorted(set(wanted) - set(frame[name]))
+                if unknown:
+                    raise board.unknown_name(f"{name} in these leaderboards", unknown[0], set(frame[name]))
+                frame = frame[frame[name].isin(wanted)]
+        summary = board.aggregate(frame, metric)
     except PbviError as error:
         raise fail(error) from None
     if format_ == "csv":
@@ -370,7 +445,9 @@ def sweep(
         int | None, typer.Option(help="Local worker processes (default: the machine's cores).")
     ] = None,
     out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
-    leaderboard: Annotated[Path, typer.Option(help="Leaderboard folder.")] = Path("leaderboard"),
+    leaderboard: Annotated[
+        Path, typer.Option(help="Leaderboard folder (the reference: leaderboard).")
+    ] = Path(DEFAULT_LEADERBOARD),
 ) -> None:
     """Run a grid of (task × policy × config × seed); runs already in the leaderboard are skipped."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn

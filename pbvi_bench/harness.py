@@ -15,8 +15,10 @@ checkpoint), then evaluated on the task and on each shift:
 from __future__ import annotations
 
 import dataclasses
-import hashlib
+import inspect
 import json
+import random
+import shutil
 import time
 import uuid
 from collections.abc import Callable, Sequence
@@ -26,12 +28,22 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from pbvi_bench import bounds, datasets, metrics
 from pbvi_bench.datasets import Demonstrations
 from pbvi_bench.errors import PbviError, UnknownNameError, unknown_name
-from pbvi_bench.leaderboard import ScoreResult, append_rows, csv_path, read
+from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD, ScoreResult, append_rows, csv_path, read
+from pbvi_bench.policies.identity import (
+    IDENTITY_FILE,
+    PolicyIdentity,
+    checkpoint_identity,
+    expert_identity,
+    learner_identity,
+    plugin_identity,
+)
+from pbvi_bench.protocol import QUICK, Protocol
 from pbvi_bench.provenance import git_commit, package_versions
 from pbvi_bench.tasks import TaskSpec, get_task, shifts_of
 
@@ -39,8 +51,6 @@ EVAL_SEED = 10_000
 """Reset seed of the first evaluation episode (episode i uses EVAL_SEED + i)."""
 CERT_SEED = 777
 """Seed of the posterior samples drawn for the certificate (validation uses CERT_SEED + 1)."""
-QUICK = {"epochs": 30, "episodes": 2, "posterior_samples": 20, "trace_points": 10}
-"""What `--quick` changes: few epochs, few rollouts, few posterior samples."""
 
 
 @dataclass(frozen=True)
@@ -50,25 +60,28 @@ class RunSpec:
     Attributes:
         task_id: the nominal task trained on, e.g. `pbvi/Swimmer-v0`.
         policy: a registered learner (`bvi`, `dnn`, `mcdropout`, `ensemble`), `expert` (the task's
-            committed SB3 expert) or a plug-in spec (`module:Class`, `file.py:Class`, `sb3:model.zip`).
+            committed SB3 expert) or a plug-in spec (`module:Class`, `file.py:Class`,
+            `sb3:model.zip`); None with a checkpoint (its own policy is used).
         config: a named config of the learner's TOML (`C3`), a TOML file of overrides, or None.
-        overrides: config keys set on top (`--set key=value`).
-        seeds: training seeds; each gives its own rows.
+        overrides: config keys set on top (`--set key=value`); for a plug-in, its constructor's
+            keyword arguments.
+        seeds: training seeds, distinct; each gives its own rows.
         episodes: reward rollouts per evaluated env.
         shifts: `default` (the task's paper shifts and ladder), `none`, or a list of ids.
         checkpoint: a saved policy folder to evaluate instead of training.
         out_dir: run artefacts go to `out_dir/<run_id>/`.
         leaderboard_dir: leaderboard folder the rows are appended to (None: write no rows).
-        quick: a small real run (see `QUICK`).
+        quick: a small real run (see `protocol.QUICK`).
         delta: confidence of the certified bound (1 - delta), split between its two steps.
         posterior_samples: posterior samples m for the certificate's Monte-Carlo risk estimate.
         loss: the bounded NLL the certificate speaks of.
-        trace_points: how many epochs of training get a certified bound in the trace.
+        trace_points: how many epochs of training get a monitored bound in the trace.
+        strict: a failed episode (unusable action) fails the run and no row is written.
         progress: show progress bars.
     """
 
     task_id: str
-    policy: str
+    policy: str | None
     config: str | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
     seeds: tuple[int, ...] = (0,)
@@ -76,12 +89,13 @@ class RunSpec:
     shifts: str | tuple[str, ...] = "default"
     checkpoint: str | None = None
     out_dir: str = "runs"
-    leaderboard_dir: str | None = "leaderboard"
+    leaderboard_dir: str | None = DEFAULT_LEADERBOARD
     quick: bool = False
     delta: float = 0.05
     posterior_samples: int = 100
     loss: bounds.BoundedNLL = field(default_factory=bounds.BoundedNLL)
     trace_points: int = 100
+    strict: bool = False
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -90,8 +104,17 @@ class RunSpec:
             raise PbviError(
                 f"train on a nominal task, got {self.task_id!r}; its nominal task is {task.nominal!r}"
             )
+        if self.policy is None and self.checkpoint is None:
+            raise PbviError("name a policy (--policy) or a checkpoint to evaluate (--checkpoint)")
+        object.__setattr__(self, "seeds", tuple(self.seeds))
         if not self.seeds:
             raise PbviError("seeds must not be empty")
+        for seed in self.seeds:
+            if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+                raise PbviError(f"seeds must be integers >= 0, got {seed!r}")
+        repeated = sorted({s for s in self.seeds if self.seeds.count(s) > 1})
+        if repeated:
+            raise PbviError(f"seeds must be distinct, got {list(self.seeds)!r} (repeated: {repeated})")
         for name in ("episodes", "posterior_samples", "trace_points"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -115,30 +138,67 @@ class RunSpec:
         return [task, *(get_task(env_id) for env_id in self.shifts if env_id != task.id)]
 
 
-def resolve_policy(spec: RunSpec) -> tuple[str, dict[str, Any]]:
-    """The registry name or plug-in spec to build, and its full config (config file + overrides)."""
-    from pbvi_bench import policies
-    from pbvi_bench.experts import EXPERTS_DIR, expert_name
+def identify(spec: RunSpec) -> PolicyIdentity:
+    """What the run's rows will say produced them; validates the policy and its config.
 
+    With a checkpoint, the identity is the checkpoint's: a `--policy`, `--config` or `--set`
+    that contradicts it is an error.
+
+    Raises:
+        PbviError: an unknown policy, a bad config value, or a checkpoint that is not one, was
+            trained for another task, or contradicts the spec.
+    """
+    from pbvi_bench import policies
+
+    if spec.checkpoint:
+        return _checkpoint_identity(spec)
     if spec.policy == "expert":
-        model = EXPERTS_DIR / expert_name(spec.task_id) / "model.zip"
-        if not model.exists():
-            raise PbviError(f"no committed expert for {spec.task_id!r} at {str(model)!r}")
-        return f"sb3:{model}", dict(spec.overrides)
+        return expert_identity(spec.task_id, spec.overrides)
     if spec.policy in policies.available():
-        config = policies.load_config(spec.policy, spec.config, spec.overrides or None)
-        if spec.quick and "epochs" in config:
-            config["epochs"] = min(int(config["epochs"]), QUICK["epochs"])
-        return spec.policy, config
+        return learner_identity(spec.task_id, spec.policy, spec.config, spec.overrides, quick=spec.quick)
     if ":" not in spec.policy:
         raise unknown_name("policy", spec.policy, [*policies.available(), "expert"])
-    return spec.policy, dict(spec.overrides)
+    if spec.config is not None:
+        raise PbviError(f"--config applies to built-in learners; plug-in {spec.policy!r} takes --set values")
+    return plugin_identity(spec.task_id, spec.policy, spec.overrides)
 
 
-def config_hash(policy: str, config: dict[str, Any]) -> str:
-    """Short content hash of a policy and its config, without the seed (rows of one config share it)."""
-    payload = {"policy": policy, "config": {k: v for k, v in sorted(config.items()) if k != "seed"}}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:12]
+def _checkpoint_identity(spec: RunSpec) -> PolicyIdentity:
+    folder = spec.checkpoint
+    identity = checkpoint_identity(folder)
+    if identity.task_id != spec.task_id:
+        raise PbviError(f"checkpoint {folder!r} was trained on {identity.task_id!r}, not {spec.task_id!r}")
+    if spec.policy is not None and spec.policy not in (identity.policy, identity.build):
+        raise PbviError(
+            f"--policy {spec.policy!r} contradicts checkpoint {folder!r}, which holds {identity.policy!r} "
+            "(leave --policy out to use the checkpoint's)"
+        )
+    if spec.config is not None and spec.config != identity.config_name:
+        raise PbviError(
+            f"--config {spec.config!r} contradicts checkpoint {folder!r}, trained with config "
+            f"{identity.config_name!r} (leave --config out)"
+        )
+    contradicting = {k: v for k, v in spec.overrides.items() if identity.config.get(k, object()) != v}
+    if contradicting:
+        raise PbviError(
+            f"--set {contradicting!r} contradicts checkpoint {folder!r}, trained with config "
+            f"{identity.config_name!r} and overrides {identity.overrides or 'none'!r} (leave --set out)"
+        )
+    return identity
+
+
+def protocol_of(spec: RunSpec, identity: PolicyIdentity) -> Protocol:
+    """The run's protocol: the identity's training overrides and the spec's evaluation settings."""
+    return Protocol(
+        training=identity.overrides,
+        quick=spec.quick,
+        episodes=spec.episodes,
+        envs=tuple(env.id for env in spec.evaluated_envs()),
+        posterior_samples=spec.posterior_samples,
+        delta=spec.delta,
+        loss=(spec.loss.sigma_min, spec.loss.sigma_max, spec.loss.z_max),
+        trace_points=spec.trace_points,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -153,17 +213,32 @@ class RolloutResult:
         returns: (episodes,) float64 undiscounted returns (a failed episode keeps what it earned).
         failed: (episodes,) bool, episodes ended because the policy's action was unusable.
         lengths: (episodes,) int64 steps taken.
+        causes: per episode, why it failed (`NaN or infinite action`, `wrong action shape ...`,
+            `act raised ...`), or None.
     """
 
     returns: np.ndarray
     failed: np.ndarray
     lengths: np.ndarray
+    causes: tuple[str | None, ...] = ()
+
+    @property
+    def first_failure(self) -> str | None:
+        """`episode i, step t: cause` of the failure at the earliest step, or None."""
+        failed = [i for i in range(len(self.failed)) if self.failed[i]]
+        if not failed:
+            return None
+        first = min(failed, key=lambda i: (self.lengths[i], i))
+        return f"episode {first}, step {int(self.lengths[first])}: {self.causes[first]}"
 
 
 def rollout(
     act: Callable[[np.ndarray], np.ndarray], env_id: str, *, episodes: int, seed: int = EVAL_SEED
 ) -> RolloutResult:
     """Run `episodes` episodes of `env_id` at once with batched calls of `act`.
+
+    An exception raised by `act`, an action batch of the wrong shape or a NaN/infinite action
+    ends the affected episodes (all of them for the first two), recorded in `causes`.
 
     Args:
         act: maps observations (episodes, obs_dim) float64 to actions (episodes, act_dim).
@@ -178,15 +253,21 @@ def rollout(
     returns = np.zeros(episodes)
     lengths = np.zeros(episodes, dtype=np.int64)
     failed = np.zeros(episodes, dtype=bool)
+    causes: list[str | None] = [None] * episodes
     active = np.ones(episodes, dtype=bool)
     while active.any():
+        cause = None
         try:
             actions = np.asarray(act(obs), dtype=np.float64)
-        except (TypeError, ValueError):
-            actions = np.full(act_shape, np.nan)
-        if actions.shape != act_shape:
+            if actions.shape != act_shape:
+                cause = f"wrong action shape {actions.shape}, expected {act_shape}"
+        except Exception as error:  # a plug-in's bug must not lose the run: it fails the episodes
+            cause = f"act raised {type(error).__name__}: {error}"
+        if cause is not None:
             actions = np.full(act_shape, np.nan)
         bad = ~np.isfinite(actions).all(axis=1) & active
+        for i in np.flatnonzero(bad):
+            causes[i] = cause or "NaN or infinite action"
         failed |= bad
         active &= ~bad
         actions = np.where(np.isfinite(actions), actions, 0.0)
@@ -195,7 +276,7 @@ def rollout(
         lengths += active
         active &= ~(terminated | truncated)
     envs.close()
-    return RolloutResult(returns, failed, lengths)
+    return RolloutResult(returns, failed, lengths, tuple(causes))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -410,64 +491,82 @@ def _validation(env: TaskSpec) -> Demonstrations | None:
         return None
 
 
-def check_checkpoint(folder: str | Path, task_id: str) -> Path:
-    """A run checkpoint folder, refused when it is not one or was trained for another task."""
-    folder = Path(folder)
-    info_path = folder / "task.json"
-    if not info_path.exists():
-        raise PbviError(f"checkpoint {str(folder)!r} has no task.json (not a pbvi-bench run checkpoint)")
-    trained_on = json.loads(info_path.read_text())["task_id"]
-    if trained_on != task_id:
-        raise PbviError(f"checkpoint {str(folder)!r} was trained on {trained_on!r}, not {task_id!r}")
-    return folder
+def _seed_everything(seed: int) -> None:
+    """Seed Python's, numpy's and torch's global generators (what an unseeded plug-in draws from)."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
 
 
-def load_checkpoint(folder: str | Path, task_id: str) -> Any:
-    """Load a run checkpoint after `check_checkpoint`."""
+def _fit_keywords(fit: Callable[..., Any], offered: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of `offered` that `fit`'s signature accepts (all of them with **kwargs)."""
+    try:
+        parameters = inspect.signature(fit).parameters.values()
+    except (TypeError, ValueError):
+        return {}
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+        return offered
+    names = {p.name for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)}
+    return {key: value for key, value in offered.items() if key in names}
+
+
+def build_policy(
+    spec: RunSpec, identity: PolicyIdentity, seed: int, train: Demonstrations, seed_dir: Path
+) -> Any:
+    """The seed's policy: loaded from the checkpoint, or built (RNGs seeded first) and fitted.
+
+    A built-in learner gets `seed` in its config; a plug-in is called as `Class(**overrides)`
+    and its `fit(demonstrations, ...)` gets those of `on_epoch`, `progress`, `seed` it accepts.
+    A fitted policy with `save` is saved to `seed_dir/checkpoint` with its identity.
+    """
     from pbvi_bench import policies
 
-    return policies.load(check_checkpoint(folder, task_id))
-
-
-def score_seed(
-    spec: RunSpec, seed: int, run_id: str, run_dir: Path, train: Demonstrations
-) -> list[ScoreResult]:
-    """Train (or load) one seed's policy and evaluate it on every env of the run."""
-    from pbvi_bench import policies
-
-    start = time.time()
-    name, config = resolve_policy(spec)
-    seed_dir = run_dir / f"seed{seed}"
-    seed_dir.mkdir(parents=True, exist_ok=True)
     if spec.checkpoint:
-        policy = load_checkpoint(spec.checkpoint, spec.task_id)
-    else:
-        policy = policies.make(name, **({**config, "seed": seed} if name in policies.available() else config))
-        if callable(getattr(policy, "fit", None)):
-            epochs = int(config.get("epochs", 1))
-            policy.fit(train, on_epoch=trace_callback(policy, train, spec, epochs), progress=spec.progress)
-        if callable(getattr(policy, "save", None)):
-            policy.save(seed_dir / "checkpoint")
-            (seed_dir / "checkpoint" / "task.json").write_text(json.dumps({"task_id": spec.task_id}) + "\n")
-
-    trace = finish_trace(policy, train)
-    save_trace(trace, seed_dir)
-    can_predict = callable(getattr(policy, "predictive", None))
-    paper = paper_terms(policy, train) if can_predict else None
-    cert = certificate(policy, train, spec) if can_predict and has_posterior(policy) else None
-    versions = package_versions()
-    common = {
-        "run_id": run_id,
-        "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "task": spec.task_id,
-        "policy": spec.policy,
-        "config": spec.config or "default",
-        # `quick` leads so a quick row never pools with a full-protocol one.
-        "overrides": ";".join(
-            (["quick"] if spec.quick else []) + [f"{k}={v}" for k, v in sorted(spec.overrides.items())]
-        ),
-        "config_hash": config_hash(spec.policy, config),
+        return policies.load(spec.checkpoint)
+    _seed_everything(seed)
+    config = dict(identity.config)
+    if identity.build in policies.available():
+        config["seed"] = seed
+    policy = policies.make(identity.build, **config)
+    if not identity.trained:
+        return policy
+    epochs = int(config.get("epochs", 1))
+    offered = {
+        "on_epoch": trace_callback(policy, train, spec, epochs),
+        "progress": spec.progress,
         "seed": seed,
+    }
+    try:
+        policy.fit(train, **_fit_keywords(policy.fit, offered))
+    except PbviError:
+        raise
+    except Exception as error:
+        if identity.build in policies.available():
+            raise
+        raise PbviError(f"plug-in {identity.policy!r}: fit raised {type(error).__name__}: {error}") from error
+    if callable(getattr(policy, "save", None)):
+        checkpoint = seed_dir / "checkpoint"
+        policy.save(checkpoint)
+        if not (checkpoint / "config.json").exists():
+            (checkpoint / "config.json").write_text(
+                json.dumps({"name": identity.build, "config": identity.config}, indent=2, default=str) + "\n"
+            )
+        (checkpoint / IDENTITY_FILE).write_text(json.dumps(identity.record(), indent=2, default=str) + "\n")
+    return policy
+
+
+def _provenance(spec: RunSpec, identity: PolicyIdentity, protocol: Protocol, train: Demonstrations) -> dict:
+    versions = package_versions()
+    return {
+        "task": spec.task_id,
+        "policy": identity.policy,
+        "config": identity.config_name,
+        "overrides": identity.overrides,
+        "config_hash": identity.config_hash,
+        "policy_hash": identity.policy_hash,
+        "trained": identity.trained,
+        "protocol": protocol.describe(),
+        "protocol_hash": protocol.hash,
         "pbvi_bench_version": versions["pbvi-bench"],
         "git_commit": git_commit(),
         "gymnasium_version": versions["gymnasium"],
@@ -475,56 +574,104 @@ def score_seed(
         "torch_version": versions["torch"],
         "dataset_sha256": train.metadata.get("sha256", ""),
     }
+
+
+def reward_columns(policy: Any, env: TaskSpec, episodes: int) -> tuple[dict[str, Any], RolloutResult]:
+    """Rollout columns of one evaluated env: returns, failures, normalized score."""
+    outcome = rollout(policy.act, env.id, episodes=episodes)
+    references = _references(env)
+    mean = float(outcome.returns.mean())
+    columns = {
+        "env": env.id,
+        "env_role": env.role,
+        "shift_value": env.shift_value,
+        "episodes": episodes,
+        "failed_episodes": int(outcome.failed.sum()),
+        "failure": outcome.first_failure,
+        "return_mean": mean,
+        "return_std": float(outcome.returns.std()),
+        "returns": ";".join(repr(float(r)) for r in outcome.returns),
+        "normalized_score": metrics.normalized_score(mean, references[0], references[1])
+        if references
+        else None,
+        "score_reference": references[2] if references else None,
+    }
+    return columns, outcome
+
+
+def bound_columns(
+    policy: Any,
+    validation: Demonstrations,
+    spec: RunSpec,
+    paper: dict[str, Any] | None,
+    cert: tuple[bounds.BoundResult, bounds.BoundResult] | None,
+) -> dict[str, Any]:
+    """Validation NLL, the held-out test-set bound, the paper's bound and the certificate's columns."""
+    columns = nll_metrics(policy, validation)
+    columns["heldout_bound"] = _heldout_bound(policy, validation, spec)
+    if paper is not None:
+        nll_paper = metrics.nll_to_standardized_units(columns["nll_gibbs"], paper["action_std"])
+        columns.update(
+            nll_paper_units=nll_paper,
+            paper_bound=paper["bound"],
+            paper_bound_holds=bool(nll_paper <= paper["bound"]),
+            paper_bound_margin=paper["bound"] - nll_paper,
+        )
+    if cert is not None:
+        per_step, per_episode = cert
+        risk_val = float(
+            sample_risks(
+                policy, validation, spec.loss, num_samples=spec.posterior_samples, seed=CERT_SEED + 1
+            ).mean()
+        )
+        columns.update(
+            cert_bound=per_step.bound,
+            cert_bound_episodes=per_episode.bound,
+            cert_risk_train=per_step.empirical_risk,
+            cert_risk_val=risk_val,
+            cert_bound_holds=bool(risk_val <= per_step.bound),
+            cert_gap=per_step.bound - risk_val,
+            cert_kl=per_step.kl,
+            cert_assumption=per_step.assumption,
+        )
+    return columns
+
+
+def score_seed(
+    spec: RunSpec,
+    seed: int,
+    run_id: str,
+    run_dir: Path,
+    train: Demonstrations,
+    identity: PolicyIdentity | None = None,
+) -> list[ScoreResult]:
+    """Train (or load) one seed's policy and evaluate it on every env of the run."""
+    start = time.time()
+    identity = identity or identify(spec)
+    protocol = protocol_of(spec, identity)
+    seed_dir = run_dir / f"seed{seed}"
+    seed_dir.mkdir(parents=True, exist_ok=True)
+    policy = build_policy(spec, identity, seed, train, seed_dir)
+    trace = finish_trace(policy, train)
+    save_trace(trace, seed_dir)
+    can_predict = callable(getattr(policy, "predictive", None))
+    paper = paper_terms(policy, train) if can_predict else None
+    cert = certificate(policy, train, spec) if can_predict and has_posterior(policy) else None
+    common = {
+        "run_id": run_id,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "seed": seed,
+        **_provenance(spec, identity, protocol, train),
+    }
     results = []
-    envs = spec.evaluated_envs()
-    for env in tqdm(envs, desc=f"evaluate seed {seed}", unit="env", disable=not spec.progress):
-        outcome = rollout(policy.act, env.id, episodes=spec.episodes)
-        references = _references(env)
-        row: dict[str, Any] = {
-            **common,
-            "env": env.id,
-            "env_role": env.role,
-            "shift_value": env.shift_value,
-            "episodes": spec.episodes,
-            "failed_episodes": int(outcome.failed.sum()),
-            "return_mean": float(outcome.returns.mean()),
-            "return_std": float(outcome.returns.std()),
-            "normalized_score": metrics.normalized_score(
-                float(outcome.returns.mean()), references[0], references[1]
-            )
-            if references
-            else None,
-            "score_reference": references[2] if references else None,
-        }
+    for env in tqdm(
+        spec.evaluated_envs(), desc=f"evaluate seed {seed}", unit="env", disable=not spec.progress
+    ):
+        row, _ = reward_columns(policy, env, spec.episodes)
+        row.update(common)
         validation = _validation(env) if can_predict else None
         if validation is not None:
-            row.update(nll_metrics(policy, validation))
-            row.update(heldout_bound=_heldout_bound(policy, validation, spec))
-            if paper is not None:
-                nll_paper = metrics.nll_to_standardized_units(row["nll_gibbs"], paper["action_std"])
-                row.update(
-                    nll_paper_units=nll_paper,
-                    paper_bound=paper["bound"],
-                    paper_bound_holds=bool(nll_paper <= paper["bound"]),
-                    paper_bound_margin=paper["bound"] - nll_paper,
-                )
-            if cert is not None:
-                per_step, per_episode = cert
-                risk_val = float(
-                    sample_risks(
-                        policy, validation, spec.loss, num_samples=spec.posterior_samples, seed=CERT_SEED + 1
-                    ).mean()
-                )
-                row.update(
-                    cert_bound=per_step.bound,
-                    cert_bound_episodes=per_episode.bound,
-                    cert_risk_train=per_step.empirical_risk,
-                    cert_risk_val=risk_val,
-                    cert_bound_holds=bool(risk_val <= per_step.bound),
-                    cert_gap=per_step.bound - risk_val,
-                    cert_kl=per_step.kl,
-                    cert_assumption=per_step.assumption,
-                )
+            row.update(bound_columns(policy, validation, spec, paper, cert))
         row.update(trace_correlations(trace))
         row["wall_seconds"] = round(time.time() - start, 2)
         results.append(ScoreResult(**row))
@@ -532,9 +679,11 @@ def score_seed(
         json.dumps(
             {
                 "rows": [r.to_dict() for r in results],
+                "returns": {r.env: [float(v) for v in r.returns.split(";")] for r in results},
                 "certificate": [c.to_dict() for c in cert] if cert else None,
-                "config": config,
-                "versions": versions,
+                "identity": identity.record(),
+                "protocol": protocol.to_dict(),
+                "versions": package_versions(),
             },
             indent=2,
             default=str,
@@ -545,50 +694,110 @@ def score_seed(
 
 
 def _heldout_bound(policy: Any, validation: Demonstrations, spec: RunSpec) -> float:
-    """kl⁻¹ test-set bound on the bounded Gibbs risk from the validation steps (any policy)."""
+    """kl⁻¹ test-set bound on the bounded Gibbs risk from the validation steps (any policy).
+
+    Assumes the validation steps are i.i.d. draws (they are not: steps of an episode depend on
+    each other), like the per-step certificate.
+    """
     means, variances = policy.predictive(validation.observations)
     risk = float(spec.loss(means, variances, validation.actions.astype(np.float64)).mean())
     return bounds.test_set_bound(risk, validation.num_steps, spec.delta)
 
 
+class RunInterrupted(PbviError):
+    """A run stopped by Ctrl-C; `kept` are the rows of the seeds that finished (already appended)."""
+
+    def __init__(self, kept: list[ScoreResult], lost_seed: int | None, run_dir: Path) -> None:
+        self.kept, self.lost_seed, self.run_dir = kept, lost_seed, run_dir
+        seeds = sorted({row.seed for row in kept})
+        super().__init__(
+            f"interrupted during seed {lost_seed}: kept {len(kept)} rows of seeds {seeds or 'none'}"
+            + (f", artefacts in {run_dir}" if run_dir.exists() else "")
+        )
+
+
+class RunFailed(PbviError):
+    """A `--strict` run in which some episode failed; no row was written."""
+
+
+def failures_of(rows: Sequence[ScoreResult]) -> list[str]:
+    """`env seed k: N failed episodes (first: episode i, step t: cause)` for each row with failures."""
+    return [
+        f"{row.env} seed {row.seed}: {row.failed_episodes} of {row.episodes} episodes failed ({row.failure})"
+        for row in rows
+        if row.failed_episodes
+    ]
+
+
 def run(spec: RunSpec) -> list[ScoreResult]:
-    """Run every seed, then append all rows to the leaderboard at once (a failed run writes none).
+    """Run every seed; each finished seed's rows are appended to the leaderboard at once.
+
+    With `spec.strict`, rows are appended only after every seed finished without a failed
+    episode; a failure raises `RunFailed` and writes none. A Ctrl-C raises `RunInterrupted`
+    after removing the unfinished seed's folder (and the run folder when nothing was kept).
 
     Returns:
         The rows, one per (seed, evaluated env).
     """
-    if spec.checkpoint:
-        check_checkpoint(spec.checkpoint, spec.task_id)
+    identity = identify(spec)  # fails on a bad policy, config or checkpoint before any training
+    spec.evaluated_envs()
     train = datasets.load(spec.task_id, "train")
+    if spec.leaderboard_dir is not None and csv_path(spec.leaderboard_dir, spec.task_id).exists():
+        read(spec.leaderboard_dir, spec.task_id)  # a malformed leaderboard fails now, not after training
     run_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
     run_dir = Path(spec.out_dir) / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
-    resolve_policy(spec)  # fail on a bad policy or config before any training
-    spec.evaluated_envs()
-    if spec.leaderboard_dir is not None and csv_path(spec.leaderboard_dir, spec.task_id).exists():
-        read(spec.leaderboard_dir, spec.task_id)  # a malformed leaderboard fails now, not after training
     (run_dir / "run.json").write_text(
         json.dumps(
-            {"spec": dataclasses.asdict(spec), "versions": package_versions(), "git_commit": git_commit()},
+            {
+                "spec": dataclasses.asdict(spec),
+                "identity": identity.record(),
+                "protocol": protocol_of(spec, identity).to_dict(),
+                "versions": package_versions(),
+                "git_commit": git_commit(),
+            },
             indent=2,
             default=str,
         )
         + "\n"
     )
     results: list[ScoreResult] = []
-    for seed in spec.seeds:
-        results.extend(score_seed(spec, seed, run_id, run_dir, train))
-    if spec.leaderboard_dir is not None:
+    seed: int | None = None
+    try:
+        for seed in spec.seeds:
+            rows = score_seed(spec, seed, run_id, run_dir, train, identity)
+            if spec.strict and failures_of(rows):
+                raise RunFailed(f"--strict: {'; '.join(failures_of(rows))}; no rows written")
+            if spec.leaderboard_dir is not None and not spec.strict:
+                append_rows(spec.leaderboard_dir, spec.task_id, rows)
+                publish_traces(run_dir, Path(spec.leaderboard_dir), seeds=[seed])
+            results.extend(rows)
+        seed = None
+    except KeyboardInterrupt:
+        _discard(run_dir, seed, keep_run=bool(results) and not spec.strict)
+        raise RunInterrupted([] if spec.strict else results, seed, run_dir) from None
+    except BaseException:
+        _discard(run_dir, seed, keep_run=bool(results) and not spec.strict)
+        raise
+    if spec.leaderboard_dir is not None and spec.strict:
         append_rows(spec.leaderboard_dir, spec.task_id, results)
-        publish_traces(run_dir, Path(spec.leaderboard_dir))
+        publish_traces(run_dir, Path(spec.leaderboard_dir), seeds=list(spec.seeds))
     return results
 
 
-def publish_traces(run_dir: Path, leaderboard_dir: Path) -> None:
-    """Copy each seed's `trace.csv` to `<leaderboard>/traces/<run_id>-<seed folder>.csv` (for the report)."""
-    import shutil
+def _discard(run_dir: Path, seed: int | None, *, keep_run: bool) -> None:
+    """Remove an unfinished seed's folder, and the whole run folder when none of it is kept."""
+    if not keep_run:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    elif seed is not None:
+        shutil.rmtree(run_dir / f"seed{seed}", ignore_errors=True)
 
+
+def publish_traces(run_dir: Path, leaderboard_dir: Path, seeds: Sequence[int] | None = None) -> None:
+    """Copy each seed's `trace.csv` to `<leaderboard>/traces/<run_id>-seed<k>.csv` (for the report)."""
     for trace in sorted(run_dir.glob("seed*/trace.csv")):
+        if seeds is not None and trace.parent.name not in {f"seed{s}" for s in seeds}:
+            continue
         target = leaderboard_dir / "traces" / f"{run_dir.name}-{trace.parent.name}.csv"
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(trace, target)

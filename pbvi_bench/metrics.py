@@ -12,6 +12,8 @@ Every function rejects NaN or infinite inputs and inconsistent shapes with a `Pb
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
 
 import numpy as np
@@ -39,16 +41,35 @@ __all__ = [
 ]
 
 
+def _short_repr(value: object, limit: int = 80) -> str:
+    """`repr(value)` on one line, cut to about `limit` characters, for error messages."""
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _finite_array(name: str, value: ArrayLike) -> np.ndarray:
-    """`value` as a float64 array; a `PbviError` naming `name` if it is not numeric or not finite."""
+    """`value` as a float64 array; a `PbviError` naming `name` if it is not numeric or not finite.
+
+    The message of a non-finite array names its first bad entry, that entry's index, the array's
+    shape and how many entries are bad.
+    """
     try:
         array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise PbviError(f"{name} must be an array of numbers, got {value!r}") from error
-    if not np.all(np.isfinite(array)):
-        bad = array[~np.isfinite(array)].ravel()[:3]
-        raise PbviError(f"{name} must be finite (no NaN or inf), got {bad.tolist()!r}")
-    return array
+    except (TypeError, ValueError, OverflowError) as error:
+        raise PbviError(f"{name} must be an array of numbers, got {_short_repr(value)}") from error
+    bad = ~np.isfinite(array)
+    if not bad.any():
+        return array
+    if array.ndim == 0:
+        # None and strings such as "nan" convert silently; name what the caller passed
+        shown = repr(float(array)) if isinstance(value, float | int | np.number) else _short_repr(value)
+        raise PbviError(f"{name} must be finite (no NaN or inf), got {shown}")
+    index = np.unravel_index(int(np.argmax(bad)), array.shape)
+    where = int(index[0]) if array.ndim == 1 else tuple(int(i) for i in index)
+    raise PbviError(
+        f"{name} must be finite (no NaN or inf), got {float(array[index])!r} at index {where} of an array "
+        f"of shape {array.shape} ({int(bad.sum())} of {array.size} entries are NaN or inf)"
+    )
 
 
 def _finite_scalar(name: str, value: float) -> float:
@@ -342,37 +363,106 @@ def normalized_score(returns: ArrayLike, random_return: float, expert_return: fl
     return float(normalized) if normalized.ndim == 0 else normalized
 
 
-def bootstrap_ci(
-    values: ArrayLike, *, level: float = 0.95, reps: int = 2000, seed: int = 0
-) -> tuple[float, float]:
-    """Percentile bootstrap confidence interval of the mean.
+_EXACT_BOOTSTRAP_MAX_N = 6
+"""Up to this many values `bootstrap_ci` enumerates the bootstrap distribution (462 multisets at 6)."""
 
-    Draws `reps` resamples of the values with replacement from `np.random.default_rng(seed)`,
-    and returns the (1 - level)/2 and (1 + level)/2 quantiles of their means.
+_MIN_BOOTSTRAP_REPS = 10_000
+"""The fewest resamples `bootstrap_ci` accepts for its Monte-Carlo branch."""
+
+
+@functools.cache
+def _bootstrap_multisets(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every multiset of `n` draws with replacement from `range(n)`, and how many draws give each.
+
+    Returns:
+        (M, n) intp, one multiset per row as non-decreasing indices, and (M,) int64, its
+        multinomial coefficient n! / prod_i k_i! (k_i: how often index i occurs), the number of
+        the n^n ordered draws that give it; the coefficients sum to n^n. Both are read-only.
+    """
+    rows = np.array(list(itertools.combinations_with_replacement(range(n), n)), dtype=np.intp)
+    occurrences = (rows[:, :, None] == np.arange(n)).sum(axis=1)  # (M, n): k_i of each row
+    ways = np.array(
+        [math.factorial(n) // math.prod(math.factorial(k) for k in row) for row in occurrences.tolist()],
+        dtype=np.int64,
+    )
+    rows.setflags(write=False)
+    ways.setflags(write=False)
+    return rows, ways
+
+
+def _exact_bootstrap_ci(values: np.ndarray, level: float) -> tuple[float, float]:
+    """The percentile interval of the exact bootstrap distribution of the mean of sorted `values`."""
+    n = values.shape[0]
+    rows, ways = _bootstrap_multisets(n)
+    means = values[rows].mean(axis=1)
+    order = np.argsort(means, kind="stable")
+    means, ways = means[order], ways[order]
+    # tail mass alpha as a count of the n^n equally likely ordered draws
+    tail = (1.0 - level) / 2.0 * n**n
+    at_most = np.cumsum(ways)  # draws whose mean is <= means[i]
+    at_least = n**n - at_most + ways  # draws whose mean is >= means[i]
+    lower = means[int(np.argmax(at_most >= tail))]
+    upper = means[means.shape[0] - 1 - int(np.argmax(at_least[::-1] >= tail))]
+    return float(lower), float(upper)
+
+
+def bootstrap_ci(
+    values: ArrayLike, *, level: float = 0.95, reps: int = _MIN_BOOTSTRAP_REPS, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap confidence interval of the mean, e.g. over one score per training seed.
+
+    The values are sorted first, so that any order of the same values gives a bit-identical
+    interval. With alpha = (1 - level)/2 and X the mean of n draws with replacement from the
+    values:
+
+    - n <= 6: the exact bootstrap distribution of X, by enumerating the multisets of n draws
+      (each with probability multinomial(n; k) / n^n). The interval is [lower, upper] with
+      lower the smallest atom m with P(X <= m) >= alpha (the inverse of the CDF) and upper the
+      largest atom m with P(X >= m) >= alpha (the same rule from the top, so negated values
+      give (-upper, -lower)). Both are resample means, not interpolations; `reps` and `seed`
+      are unused.
+    - n > 6: `scipy.stats.bootstrap` with `method="percentile"`, `reps` resamples from
+      `np.random.default_rng(seed)` (quantiles by linear interpolation).
 
     Args:
         values: (N,) float64, e.g. one score per seed.
         level: confidence level, in (0, 1).
-        reps: number of bootstrap resamples, >= 1.
-        seed: seed of the resampling generator; the same seed gives the same interval.
+        reps: number of bootstrap resamples for n > 6, an integer >= 10_000 (checked for any n).
+        seed: seed of the resampling generator for n > 6, an integer >= 0; the same seed gives
+            the same interval.
 
     Returns:
-        (lower, upper); (v, v) for a single value v.
+        (lower, upper); (nan, nan) for a single value (no interval from one value), (v, v) when
+        every value is v.
 
     Raises:
-        PbviError: on empty or non-1-D values, NaN/inf, `level` outside (0, 1) or `reps` < 1.
+        PbviError: on empty or non-1-D values, NaN/inf, `level` outside (0, 1), `reps` < 10_000
+            or a negative `seed`.
     """
     values = _one_dimensional("values", values)
     level = _unit_interval_open("level", level)
-    if isinstance(reps, bool) or not isinstance(reps, int | np.integer) or reps < 1:
-        raise PbviError(f"reps must be an integer >= 1, got {reps!r}")
-    if values.shape[0] == 1:
+    if isinstance(reps, bool) or not isinstance(reps, int | np.integer) or reps < _MIN_BOOTSTRAP_REPS:
+        raise PbviError(f"reps must be an integer >= {_MIN_BOOTSTRAP_REPS}, got {reps!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise PbviError(f"seed must be an integer >= 0, got {seed!r}")
+    if values.shape[0] < 2:
+        return math.nan, math.nan
+    # + 0.0 turns -0.0 into 0.0: equal values must be identical bits for the sort to fix the order
+    values = np.sort(values + 0.0)
+    if values[0] == values[-1]:
         return float(values[0]), float(values[0])
-    rng = np.random.default_rng(seed)
-    indices = rng.integers(0, values.shape[0], size=(int(reps), values.shape[0]))
-    resampled_means = values[indices].mean(axis=1)
-    lower, upper = np.quantile(resampled_means, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
-    return float(lower), float(upper)
+    if values.shape[0] <= _EXACT_BOOTSTRAP_MAX_N:
+        return _exact_bootstrap_ci(values, level)
+    result = scipy.stats.bootstrap(
+        (values,),
+        np.mean,
+        n_resamples=int(reps),
+        method="percentile",
+        confidence_level=level,
+        rng=np.random.default_rng(int(seed)),
+        vectorized=True,
+    )
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def iqm(values: ArrayLike) -> float:

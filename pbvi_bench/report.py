@@ -179,18 +179,20 @@ class Estimate:
     seeds: int
 
     def overlaps(self, other: Estimate) -> bool:
-        """Whether the two intervals share a point."""
+        """Whether the two intervals share a point; an estimate without an interval (n < 2) overlaps all."""
+        if any(math.isnan(v) for v in (self.low, self.high, other.low, other.high)):
+            return True
         return self.low <= other.high and other.low <= self.high
 
 
 def _estimate(rows: pd.DataFrame, column: str) -> Estimate | None:
-    """The mean and bootstrap interval of `column` over `rows`, or None without values."""
+    """The mean and bootstrap interval of `column` over `rows` (one value per seed), or None without values."""
     present = rows[pd.to_numeric(rows[column], errors="coerce").notna()]
     if present.empty:
         return None
-    values = present[column].to_numpy(dtype=float)
+    values, seeds = leaderboard.seed_values(present, column)
     low, high = bootstrap_ci(values, seed=BOOTSTRAP_SEED)
-    return Estimate(float(values.mean()), low, high, int(values.size), int(present["seed"].nunique()))
+    return Estimate(float(values.mean()), low, high, int(values.size), seeds)
 
 
 def format_number(value: float | None) -> str:
@@ -212,11 +214,12 @@ def format_number(value: float | None) -> str:
 
 
 def format_estimate(estimate: Estimate | None) -> str:
-    """`mean [low, high]`, `value (1 seed)` for a single value, `–` for None."""
+    """`mean [low, high]`; `value (1 seed)` or `value (same for N seeds)` for a single value; `–` for None."""
     if estimate is None:
         return DASH
     if estimate.count == 1:
-        return f"{format_number(estimate.mean)} (1 seed)"
+        seeds = "1 seed" if estimate.seeds <= 1 else f"same for {estimate.seeds} seeds"
+        return f"{format_number(estimate.mean)} ({seeds})"
     return f"{format_number(estimate.mean)} [{format_number(estimate.low)}, {format_number(estimate.high)}]"
 
 
@@ -255,7 +258,7 @@ def _load(folder: Path) -> pd.DataFrame:
         raise PbviError(
             f"leaderboard folder {str(folder)!r} does not exist (run `pbvi-bench run` to fill it)"
         )
-    frame = leaderboard.read(folder)
+    frame = leaderboard.fill_legacy(leaderboard.read(folder))
     if frame.empty:
         raise PbviError(
             f"leaderboard folder {str(folder)!r} has no rows: expected <Task>-v<N>.csv files written by `pbvi-bench run`"
@@ -274,7 +277,7 @@ def _count(number: int, noun: str) -> str:
 
 
 def _one_protocol(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
-    """Keep one protocol (`overrides` value) per (task, policy, config), so no cell pools two.
+    """Keep one protocol (config hash and protocol hash) per (task, policy, config), so no cell pools two.
 
     The protocol with the most seeds is kept; on a tie, the one without overrides (the config's
     own values). Returns the kept rows and a line per (task, policy, config, protocol) left out.
@@ -282,12 +285,20 @@ def _one_protocol(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     kept, left_out = [], []
     for (task, policy, config), rows in frame.groupby(["task", "policy", "config"], sort=True):
         protocols = sorted(
-            rows.groupby("overrides", sort=True),
-            key=lambda item: (-item[1]["seed"].nunique(), item[0] != "", item[0]),
+            rows.groupby(["config_hash", "protocol_hash"], sort=True, dropna=False),
+            key=lambda item: (
+                -item[1]["seed"].nunique(),
+                item[1]["overrides"].iloc[0] != "",
+                item[1]["overrides"].iloc[0],
+                str(item[0]),
+            ),
         )
         kept.append(protocols[0][1])
-        for overrides, dropped in protocols[1:]:
+        for _, dropped in protocols[1:]:
+            overrides = dropped["overrides"].iloc[0]
             label = f"`{overrides}`" if overrides else "the config's own values"
+            if overrides == protocols[0][1]["overrides"].iloc[0]:
+                label += f" under protocol `{dropped['protocol'].iloc[0]}`"
             left_out.append(
                 f"{_short(task)} {policy} {config} with {label} ({_count(dropped['seed'].nunique(), 'seed')})"
             )
@@ -331,7 +342,9 @@ def _header(frame: pd.DataFrame, left_out: Sequence[str] = ()) -> list[str]:
         "A reproduction of Thakur et al., *Unifying Variational Inference and PAC-Bayes for Supervised "
         "Learning that Scales* (CoRL 2019), read from the leaderboard CSVs of this folder: "
         f"{files}. Our numbers are the mean across seeds with a 95% percentile-bootstrap interval of the mean "
-        f"(2000 resamples, seed {BOOTSTRAP_SEED}), written `mean [low, high]`; `–` marks a cell without data. "
+        "(one value per seed; the exact bootstrap distribution up to 6 seeds, else 10,000 resamples with seed "
+        f"{BOOTSTRAP_SEED}), written `mean [low, high]`; a single value has no interval; `–` marks a cell "
+        "without data. "
         "The paper's numbers are copied from its tables.",
     ]
     runs = frame.drop_duplicates("run_id")
@@ -673,7 +686,8 @@ def _leaderboard_section(frame: pd.DataFrame) -> list[str]:
         "Per (env, policy, config): episode return and the validation Gibbs NLL (nats per step, action units), "
         "each `mean [95% CI]` with its rank within the env (1 = best).",
     ]
-    merged = returns.merge(nlls, on=leaderboard.GROUP_KEYS, how="outer", suffixes=("_return", "_nll"))
+    keys = [*leaderboard.GROUP_KEYS, "overrides", "protocol"]
+    merged = returns.merge(nlls, on=keys, how="outer", suffixes=("_return", "_nll"))
     merged["nominal_last"] = merged["env"] != merged["task"]
     merged = merged.sort_values(
         ["task", "nominal_last", "env", "rank_return", "policy", "config"], kind="mergesort"
@@ -689,10 +703,12 @@ def _leaderboard_section(frame: pd.DataFrame) -> list[str]:
                     "config": row.config,
                     "overrides": row.overrides or DASH,
                     "seeds": int(seeds),
-                    "return": _aggregate_cell(row.mean_return, row.ci_low_return, row.ci_high_return, seeds),
+                    "return": _aggregate_cell(
+                        row.mean_return, row.ci_low_return, row.ci_high_return, row.n_return, seeds
+                    ),
                     "return rank": DASH if pd.isna(row.rank_return) else int(row.rank_return),
                     "validation NLL": _aggregate_cell(
-                        row.mean_nll, row.ci_low_nll, row.ci_high_nll, row.seeds_nll
+                        row.mean_nll, row.ci_low_nll, row.ci_high_nll, row.n_nll, row.seeds_nll
                     ),
                     "NLL rank": DASH if pd.isna(row.rank_nll) else int(row.rank_nll),
                 }
@@ -701,10 +717,10 @@ def _leaderboard_section(frame: pd.DataFrame) -> list[str]:
     return lines
 
 
-def _aggregate_cell(mean: float, low: float, high: float, seeds: float) -> str:
+def _aggregate_cell(mean: float, low: float, high: float, count: float, seeds: float) -> str:
     if pd.isna(mean):
         return DASH
-    return format_estimate(Estimate(float(mean), float(low), float(high), int(seeds), int(seeds)))
+    return format_estimate(Estimate(float(mean), float(low), float(high), int(count), int(seeds)))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -18,8 +18,9 @@ A grid file (TOML)::
 
 Each (task, policy, config, seed) is one harness run. Workers return their rows; the driver
 alone appends them to the leaderboard, so a sweep never races with itself. A run whose
-(policy, config hash, seed) already has rows in the leaderboard is skipped, so an interrupted
-sweep started again resumes.
+(policy, config hash, protocol hash, seed) already has rows in the leaderboard is skipped, so an
+interrupted sweep started again resumes, and a run under another protocol (fewer episodes, other
+shifts, `--quick`) never stands in for one under the grid's.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from pbvi_bench.errors import PbviError, unknown_name
-from pbvi_bench.harness import RunSpec, config_hash, publish_traces, resolve_policy
+from pbvi_bench.harness import DEFAULT_LEADERBOARD, RunSpec, identify, protocol_of, publish_traces
 from pbvi_bench.leaderboard import ScoreResult, append_rows, completed
 
 EXECUTORS = ("local", "ray")
@@ -42,7 +43,7 @@ RUN_KEYS = {"policy", "configs", "set"}
 
 
 def load_grid(
-    path: str | Path, *, out_dir: str = "runs", leaderboard_dir: str = "leaderboard"
+    path: str | Path, *, out_dir: str = "runs", leaderboard_dir: str = DEFAULT_LEADERBOARD
 ) -> list[RunSpec]:
     """Expand a grid file into one `RunSpec` per (task, policy, config, seed), in file order."""
     path = Path(path)
@@ -82,15 +83,21 @@ def load_grid(
     return specs
 
 
+def run_key(spec: RunSpec) -> tuple[str, str, str, int]:
+    """(policy, config hash, protocol hash, seed): what a finished run of `spec` has in its rows."""
+    identity = identify(spec)
+    return identity.policy, identity.config_hash, protocol_of(spec, identity).hash, spec.seeds[0]
+
+
 def pending(specs: list[RunSpec]) -> list[RunSpec]:
-    """The specs whose (policy, config hash, seed) has no rows yet in its task's leaderboard."""
-    done: dict[str, set[tuple[str, str, int]]] = {}
+    """The specs whose (policy, config hash, protocol hash, seed) has no rows yet in its leaderboard."""
+    done: dict[tuple[str, str], set[tuple[str, str, str, int]]] = {}
     remaining = []
     for spec in specs:
-        if spec.task_id not in done:
-            done[spec.task_id] = completed(spec.leaderboard_dir, spec.task_id)
-        _, config = resolve_policy(spec)
-        if (spec.policy, config_hash(spec.policy, config), spec.seeds[0]) not in done[spec.task_id]:
+        where = (str(spec.leaderboard_dir), spec.task_id)
+        if where not in done:
+            done[where] = completed(spec.leaderboard_dir, spec.task_id)
+        if run_key(spec) not in done[where]:
             remaining.append(spec)
     return remaining
 

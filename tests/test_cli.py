@@ -69,7 +69,9 @@ def test_leaderboard_formats(tmp_path):
     csv = runner.invoke(
         app, ["leaderboard", "--leaderboard", str(tmp_path), "--format", "csv", "--task", "pbvi/Swimmer-v0"]
     )
-    assert csv.output.splitlines()[0].startswith("task,env,policy,config,overrides,seeds,mean")
+    assert csv.output.splitlines()[0].startswith(
+        "task,env,policy,config,overrides,config_hash,protocol_hash,seeds,n,mean"
+    )
     assert len(csv.output.splitlines()) == 3
     bad = runner.invoke(app, ["leaderboard", "--leaderboard", str(tmp_path), "--metric", "reward"])
     assert bad.exit_code == 2 and "unknown metric 'reward'" in bad.output

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 
 import gymnasium as gym
@@ -113,6 +114,56 @@ def test_data_dir_follows_the_environment_variable(tmp_path, monkeypatch):
     assert datasets.data_dir() == tmp_path
     with pytest.raises(PbviError, match="no dataset manifest"):
         datasets.list()
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"", r"is not valid JSON: Expecting value at line 1 column 1"),
+        (b'{"format_version": 1, "datasets": {', r"is not valid JSON: .* at line 1 column 36"),
+        (b"\x89PNG\r\n\x1a\n\x00\xff\xfe junk", r"is not UTF-8 text \(byte 0\)"),
+        (b"[1, 2]", r"must hold a JSON object, got a JSON array"),
+        (b'"manifest"', r"must hold a JSON object, got a JSON string"),
+        (b'{"datasets": {}}', r"unsupported dataset format_version None"),
+        (b'{"format_version": 1}', r'\["datasets"\] must be a JSON object, got nothing'),
+        (b'{"format_version": 1, "datasets": []}', r'\["datasets"\] must be a JSON object, got a JSON array'),
+        (
+            b'{"format_version": 1, "datasets": {"pbvi/Swimmer-v0": 3}}',
+            r'\["datasets"\]\["pbvi/Swimmer-v0"\] must be a JSON object, got a JSON number',
+        ),
+        (
+            b'{"format_version": 1, "datasets": {"pbvi/Swimmer-v0": {"files": null}}}',
+            r'\["pbvi/Swimmer-v0"\]\["files"\] must be a JSON object, got a JSON null',
+        ),
+        (
+            b'{"format_version": 1, "datasets": {"pbvi/Swimmer-v0": {"files": {"train": {"path": "x"}}}}}',
+            r'\["files"\]\["train"\]\["sha256"\] must be a JSON string, got nothing',
+        ),
+    ],
+)
+def test_a_garbage_manifest_is_a_one_line_error_naming_the_file(tmp_path, monkeypatch, content, message):
+    monkeypatch.setenv("PBVI_DATA_DIR", str(tmp_path))
+    manifest = tmp_path / "manifest.json"
+    manifest.write_bytes(content)
+    for call in (read_manifest, datasets.list, datasets.verify, lambda: datasets.load("pbvi/Swimmer-v0")):
+        with pytest.raises(PbviError, match=message) as caught:
+            call()
+        text = str(caught.value)
+        assert str(manifest) in text and "\n" not in text, text
+
+
+def test_a_well_formed_manifest_passes_the_shape_check(tmp_path):
+    entry = {"files": {"train": {"path": "Swimmer-v0/train.npz", "sha256": "0" * 64}}, "other": 1}
+    (tmp_path / "manifest.json").write_text(
+        json.dumps({"format_version": 1, "datasets": {"pbvi/Swimmer-v0": entry}})
+    )
+    assert read_manifest(tmp_path)["datasets"]["pbvi/Swimmer-v0"] == entry
+
+
+def test_an_unreadable_manifest_is_named(tmp_path):
+    (tmp_path / "manifest.json").mkdir()
+    with pytest.raises(PbviError, match=r"manifest.json' cannot be read: Is a directory"):
+        read_manifest(tmp_path)
 
 
 def test_collection_is_deterministic_on_a_short_episode():

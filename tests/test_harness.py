@@ -170,7 +170,9 @@ def test_quick_bvi_run_end_to_end_and_checkpoint_reuse(tmp_path):
     assert result.exit_code == 0, result.output
     frame = read(board, "pbvi/Swimmer-v0")
     assert frame["env"].tolist() == ["pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0", "pbvi/SwimmerTorso2-v0"]
-    assert frame["overrides"].unique().tolist() == ["quick;epochs=3"]  # never pooled with full runs
+    assert frame["overrides"].unique().tolist() == ["epochs=3"]
+    assert frame["protocol_hash"].nunique() == 1  # one protocol per run, never pooled with full runs
+    assert frame["protocol"].iloc[0].startswith("train[epochs=3];quick;episodes=2;envs=3;posterior_samples=20")
     nominal = frame.iloc[0]
     assert 0 <= nominal["cert_risk_train"] <= nominal["cert_bound"] <= 1
     assert nominal["cert_bound_holds"] == (nominal["cert_risk_val"] <= nominal["cert_bound"])

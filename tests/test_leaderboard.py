@@ -24,7 +24,8 @@ def row(
     seed: int, value: float, policy: str = "dnn", env: str = "pbvi/Swimmer-v0", run_id: str = "r1"
 ) -> dict:
     return {"run_id": run_id, "task": "pbvi/Swimmer-v0", "env": env, "policy": policy, "config": "default",
-            "config_hash": "abc", "seed": seed, "return_mean": value, "cert_bound_holds": value > 0}  # fmt: skip
+            "config_hash": "abc", "protocol_hash": "p1", "trained": True, "seed": seed, "return_mean": value,
+            "cert_bound_holds": value > 0}  # fmt: skip
 
 
 def test_rows_round_trip_with_the_schema(tmp_path):
@@ -123,16 +124,30 @@ def test_a_killed_run_leaves_no_partial_row(tmp_path):
     board = tmp_path / "board"
     append_rows(board, "pbvi/Swimmer-v0", [row(0, 1.0)])
     before = csv_path(board, "pbvi/Swimmer-v0").read_bytes()
+    # A SlowZeroPolicy that leaves a mark when it acts: the kill lands inside the rollout (1000 steps
+    # of at least 10 ms), however long the start takes on a busy machine.
+    started = tmp_path / "rollout-started"
+    plugin = tmp_path / "marked_policies.py"
+    plugin.write_text(f"""
+import pathlib, time
+import numpy as np
+class MarkedSlowZeroPolicy:
+    def act(self, observations):
+        pathlib.Path({str(started)!r}).touch()
+        time.sleep(0.01)
+        return np.zeros((observations.shape[0], 2), dtype=np.float32)
+""")
     command = [sys.executable, "-m", "pbvi_bench", "run", "--task", "pbvi/Swimmer-v0", "--policy",
-               "tests/plugins/toy_policies.py:SlowZeroPolicy", "--shifts", "none", "--episodes", "1",
+               f"{plugin}:MarkedSlowZeroPolicy", "--shifts", "none", "--episodes", "1",
                "--leaderboard", str(board), "--out", str(tmp_path / "runs")]  # fmt: skip
     process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while not list((tmp_path / "runs").glob("*/run.json")) and time.time() < deadline:
-        time.sleep(0.2)
-    time.sleep(1.0)  # inside the rollout (1000 steps of 10 ms)
+    deadline = time.monotonic() + 600  # only bounds a hang
+    while not started.exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    in_rollout = started.exists() and process.poll() is None
     process.send_signal(signal.SIGKILL)
     process.wait()
+    assert in_rollout, "the run never reached its rollout"
     assert csv_path(board, "pbvi/Swimmer-v0").read_bytes() == before
     assert not [p for p in board.iterdir() if p.suffix == ".tmp"]
 
@@ -157,7 +172,7 @@ def test_aggregate_refuses_a_text_or_unknown_metric():
 
 def test_completed_lists_finished_runs(tmp_path):
     append_rows(tmp_path, "pbvi/Swimmer-v0", [row(0, 1.0), row(3, 1.0)])
-    assert completed(tmp_path, "pbvi/Swimmer-v0") == {("dnn", "abc", 0), ("dnn", "abc", 3)}
+    assert completed(tmp_path, "pbvi/Swimmer-v0") == {("dnn", "abc", "p1", 0), ("dnn", "abc", "p1", 3)}
     assert completed(tmp_path, "pbvi/Hopper-v0") == set()
 
 
@@ -170,9 +185,11 @@ def read_rows(rows: list[dict]):
 
 
 def test_aggregate_keeps_protocols_apart():
-    reduced = [{**row(s, 10.0 + s), "overrides": "epochs=300"} for s in range(3)]
-    frame = read_rows(reduced + [row(0, 100.0)])
-    summary = aggregate(frame, "return_mean").set_index("overrides")
-    assert summary.loc["epochs=300", "mean"] == pytest.approx(11.0)
-    assert summary.loc["epochs=300", "seeds"] == 3
-    assert summary.loc["", "mean"] == pytest.approx(100.0) and summary.loc["", "seeds"] == 1
+    reduced = [{**row(s, 10.0 + s), "overrides": "epochs=300", "config_hash": "c300"} for s in range(3)]
+    few_episodes = [{**row(s, 50.0 + s), "protocol_hash": "p2"} for s in range(2)]
+    frame = read_rows(reduced + few_episodes + [row(0, 100.0)])
+    summary = aggregate(frame, "return_mean").set_index(["config_hash", "protocol_hash"])
+    assert summary.loc[("c300", "p1"), "mean"] == pytest.approx(11.0)
+    assert summary.loc[("c300", "p1"), "seeds"] == 3
+    assert summary.loc[("abc", "p2"), "mean"] == pytest.approx(50.5)
+    assert summary.loc[("abc", "p1"), "mean"] == pytest.approx(100.0) and summary.loc[("abc", "p1"), "seeds"] == 1

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -187,22 +189,128 @@ def test_normalized_score():
         normalized_score(1.0, random_return=2.0, expert_return=2.0)
 
 
+def _brute_force_bootstrap_ci(values: np.ndarray, level: float) -> tuple[float, float]:
+    """The documented interval from all n^n equally likely ordered index tuples, by brute force."""
+    n = values.shape[0]
+    tuples = np.array(list(itertools.product(range(n), repeat=n)))
+    means = np.sort(values[tuples].mean(axis=1))
+    # the k-th smallest (largest) of the n^n means is the first with P(X <= m) >= alpha (P(X >= m))
+    k = math.ceil((1.0 - level) / 2.0 * n**n)
+    return float(means[k - 1]), float(means[n**n - k])
+
+
+def test_bootstrap_ci_exact_hand_values():
+    # [0, 1]: means 0, 1/2, 1 with probabilities 1/4, 1/2, 1/4
+    assert bootstrap_ci([0.0, 1.0]) == (0.0, 1.0)
+    assert bootstrap_ci([1.0, 0.0], level=0.4) == (0.5, 0.5)  # alpha = 0.3 > 1/4 at either end
+    assert bootstrap_ci([0.0, 1.0], level=0.5) == (0.0, 1.0)  # alpha = 1/4 = P(X = 0) = P(X = 1): kept
+    # [0, 1, 10]: 10 multisets of 3 draws, means (count of the 27 ordered draws):
+    # 0 (1), 1/3 (3), 2/3 (3), 1 (1), 10/3 (3), 11/3 (6), 4 (3), 20/3 (3), 7 (3), 10 (1)
+    # level 0.8: alpha * 27 = 2.7; counts from below 1, 4 -> 1/3; from above 1, 4 -> 7
+    assert bootstrap_ci([10.0, 0.0, 1.0], level=0.8) == pytest.approx((1.0 / 3.0, 7.0), rel=1e-15)
+    # level 0.5: alpha * 27 = 6.75; from below 1, 4, 7 -> 2/3; from above 1, 4, 7 -> 20/3
+    assert bootstrap_ci([0.0, 1.0, 10.0], level=0.5) == pytest.approx((2.0 / 3.0, 20.0 / 3.0), rel=1e-15)
+    assert bootstrap_ci([0.0, 1.0, 10.0], level=0.95) == (0.0, 10.0)  # alpha * 27 = 0.675 < 1
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 6])
+@pytest.mark.parametrize("level", [0.5, 0.8, 0.9, 0.95, 0.99])
+def test_bootstrap_ci_exact_branch_matches_brute_force_enumeration(n, level):
+    for seed in range(3):
+        values = np.random.default_rng([n, seed]).normal(loc=2.0, scale=3.0, size=n)
+        expected = _brute_force_bootstrap_ci(values, level)
+        assert bootstrap_ci(values, level=level) == pytest.approx(expected, rel=1e-12, abs=1e-12)
+
+
+def test_bootstrap_ci_exact_branch_matches_a_large_monte_carlo_bootstrap():
+    rng = np.random.default_rng(9)
+    for values in (rng.normal(size=4), rng.exponential(size=5), np.array([0.0, 0.0, 1.0, 5.0, 5.5, 9.0])):
+        n = values.shape[0]
+        means = values[rng.integers(0, n, size=(400_000, n))].mean(axis=1)
+        for level in (0.8, 0.95):
+            expected = np.quantile(means, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+            spread = values.max() - values.min()
+            assert bootstrap_ci(values, level=level) == pytest.approx(tuple(expected), abs=0.03 * spread)
+
+
+def test_bootstrap_ci_monte_carlo_branch_matches_a_large_monte_carlo_bootstrap():
+    rng = np.random.default_rng(10)
+    values = rng.normal(loc=3.0, size=9)
+    means = values[rng.integers(0, 9, size=(400_000, 9))].mean(axis=1)
+    expected = np.quantile(means, [0.025, 0.975])
+    # each end's Monte-Carlo error is about 0.027 / sqrt(reps / 10_000) standard errors of the mean
+    standard_error = values.std() / 3.0
+    for seed in range(2):
+        interval = bootstrap_ci(values, reps=400_000, seed=seed)
+        assert interval == pytest.approx(tuple(expected), abs=0.05 * standard_error)
+        assert bootstrap_ci(values, seed=seed) == pytest.approx(tuple(expected), abs=0.15 * standard_error)
+
+
+def _bits(interval: tuple[float, float]) -> bytes:
+    """The interval's float64 bits: unlike ==, it tells -0.0 from 0.0."""
+    return np.array(interval, dtype=np.float64).tobytes()
+
+
+@pytest.mark.parametrize(
+    "values",
+    [
+        *(np.random.default_rng(n).normal(size=n) for n in (2, 3, 4, 5, 6, 7, 12, 40)),
+        np.array([3.0, 3.0, -1.0, 0.5, 3.0, 2.0]),  # ties
+        np.array([0.0, -0.0, 0.0, 3.0]),  # the lower end is a mean of zeros
+        np.array([0.0, -0.0, 0.0, -0.0, 0.0, -0.0, 4.0, 1.0]),
+    ],
+    ids=lambda values: f"n={values.shape[0]}",
+)
+def test_bootstrap_ci_does_not_depend_on_the_order_of_the_values(values):
+    rng = np.random.default_rng(values.shape[0])
+    expected = bootstrap_ci(values)
+    assert math.isfinite(expected[0]) and expected[0] < expected[1]
+    for _ in range(100):
+        assert _bits(bootstrap_ci(rng.permutation(values))) == _bits(expected)
+
+
+def test_bootstrap_ci_is_symmetric_under_negation():
+    values = np.random.default_rng(11).normal(size=5)
+    for level in (0.5, 0.9):
+        lower, upper = bootstrap_ci(values, level=level)
+        assert bootstrap_ci(-values, level=level) == pytest.approx((-upper, -lower), rel=1e-12)
+
+
 def test_bootstrap_ci_contains_the_mean_and_is_reproducible():
     values = np.random.default_rng(7).normal(loc=3.0, size=25)
-    lower, upper = bootstrap_ci(values, reps=500, seed=11)
+    lower, upper = bootstrap_ci(values, seed=11)
     assert lower <= values.mean() <= upper
-    assert (lower, upper) == bootstrap_ci(values, reps=500, seed=11)
-    assert (lower, upper) != bootstrap_ci(values, reps=500, seed=12)
-    narrow = bootstrap_ci(values, level=0.5, reps=500, seed=11)
+    assert (lower, upper) == bootstrap_ci(values, seed=11)
+    assert (lower, upper) != bootstrap_ci(values, seed=12)
+    assert (lower, upper) != bootstrap_ci(values, reps=20_000, seed=11)
+    narrow = bootstrap_ci(values, level=0.5, seed=11)
     assert lower <= narrow[0] <= narrow[1] <= upper
+    # the exact branch draws nothing
+    assert bootstrap_ci(values[:6], seed=1) == bootstrap_ci(values[:6], reps=50_000, seed=2)
 
 
-def test_bootstrap_ci_single_value_and_bad_input():
-    assert bootstrap_ci([4.2]) == (4.2, 4.2)
+def test_bootstrap_ci_single_and_constant_values():
+    assert all(math.isnan(end) for end in bootstrap_ci([4.2]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # 0.1 + 0.1 + 0.1 != 0.3: a mean of equal values need not round back to the value
+        for n in (2, 3, 6, 7, 30):
+            assert bootstrap_ci(np.full(n, 0.1)) == (0.1, 0.1)
+
+
+def test_bootstrap_ci_bad_input():
     with pytest.raises(PbviError, match="values must be 1-D"):
         bootstrap_ci([])
-    with pytest.raises(PbviError, match="reps must be an integer >= 1, got 0"):
-        bootstrap_ci([1.0, 2.0], reps=0)
+    with pytest.raises(PbviError, match=r"^reps must be an integer >= 10000, got 9999$"):
+        bootstrap_ci(np.arange(8.0), reps=9999)
+    with pytest.raises(PbviError, match="reps must be an integer >= 10000, got 2000"):
+        bootstrap_ci([1.0, 2.0], reps=2000)
+    with pytest.raises(PbviError, match="reps must be an integer >= 10000, got True"):
+        bootstrap_ci(np.arange(8.0), reps=True)
+    with pytest.raises(PbviError, match="seed must be an integer >= 0, got -1"):
+        bootstrap_ci(np.arange(8.0), seed=-1)
+    with pytest.raises(PbviError, match=r"level must be a number in \(0, 1\), got 1.0"):
+        bootstrap_ci([1.0, 2.0], level=1.0)
 
 
 def test_iqm_hand_value():
@@ -266,6 +374,37 @@ def test_predictive_metrics_reject_bad_input(means, variances, actions, message)
     for metric in (gibbs_nll, predictive_nll, gibbs_nll_per_dim, predictive_nll_per_dim, coverage):
         with pytest.raises(PbviError, match=message):
             metric(means, variances, actions)
+
+
+def test_a_non_finite_entry_is_named_with_its_index_and_the_shape():
+    variances = np.ones((2, 3, 2))
+    variances[1, 0, 1] = math.inf
+    variances[1, 2, 0] = math.nan
+    with pytest.raises(PbviError) as caught:
+        gibbs_nll(np.zeros((2, 3, 2)), variances, np.zeros((3, 2)))
+    assert str(caught.value) == (
+        "variances must be finite (no NaN or inf), got inf at index (1, 0, 1) of an array of shape "
+        "(2, 3, 2) (2 of 12 entries are NaN or inf)"
+    )
+    with pytest.raises(PbviError) as caught:
+        iqm([1.0, 2.0, -math.inf])
+    assert str(caught.value) == (
+        "values must be finite (no NaN or inf), got -inf at index 2 of an array of shape (3,) "
+        "(1 of 3 entries are NaN or inf)"
+    )
+    with pytest.raises(PbviError, match=r"^random_return must be finite \(no NaN or inf\), got nan$"):
+        normalized_score(1.0, random_return=math.nan, expert_return=1.0)
+    with pytest.raises(PbviError, match=r"^random_return must be finite \(no NaN or inf\), got None$"):
+        normalized_score(1.0, random_return=None, expert_return=1.0)  # type: ignore[arg-type]
+
+
+def test_a_non_numeric_input_is_named_on_one_line():
+    with pytest.raises(
+        PbviError, match=r"^means must be an array of numbers, got array\(\[\['a', 'b'\], \['c', 'd'\]\]"
+    ):
+        gibbs_nll(np.array([["a", "b"], ["c", "d"]]), np.ones((2, 2)), np.zeros((2,)))
+    with pytest.raises(PbviError, match=r"^values must be an array of numbers, got \[1, 10000.*\.\.\.$"):
+        iqm([1, 10**400])
 
 
 @pytest.mark.parametrize(

@@ -319,6 +319,16 @@ def test_named_configs_and_override_files(tmp_path):
         policies.load_config("bvi", overrides={"num_sample": 3})
 
 
+@pytest.mark.parametrize("name", ["dnn", "mcdropout", "ensemble"])
+def test_a_named_config_of_a_learner_without_any_says_so(name):
+    message = rf"^{name} has no named configs \(got 'C9'\); pass a TOML file of overrides, or no --config$"
+    with pytest.raises(PbviError, match=message) as caught:
+        policies.load_config(name, "C9")
+    assert not isinstance(caught.value, UnknownNameError)  # no empty "Allowed:" list
+    with pytest.raises(PbviError, match=r"config must be a config name or a TOML file path.*got 3"):
+        policies.load_config(name, 3)  # type: ignore[arg-type]
+
+
 def test_unknown_config_keys_and_bad_values_are_named():
     with pytest.raises(UnknownNameError, match=r"'epoch'.*Did you mean 'epochs'.*hidden.*lr.*minibatches"):
         policies.make("dnn", epoch=3)

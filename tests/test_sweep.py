@@ -87,7 +87,7 @@ def test_committed_grids_name_real_tasks_policies_and_config_keys(name):
     from pathlib import Path
 
     from pbvi_bench import policies
-    from pbvi_bench.harness import resolve_policy
+    from pbvi_bench.harness import identify
     from pbvi_bench.tasks import get_task
 
     grid = Path(__file__).resolve().parents[1] / "baselines" / name
@@ -97,5 +97,5 @@ def test_committed_grids_name_real_tasks_policies_and_config_keys(name):
         get_task(spec.task_id)
         if spec.policy == "expert":
             continue
-        policy, config = resolve_policy(spec)
-        assert set(config) <= set(policies.load_config(policy)), (name, spec)
+        identity = identify(spec)
+        assert set(identity.config) <= set(policies.load_config(identity.policy)), (name, spec)

@@ -140,12 +140,15 @@ def load_config(
 
     Raises:
         UnknownNameError: for an unknown learner, named config or key (the known ones are listed).
-        PbviError: when a file is missing or is not valid TOML.
+        PbviError: when a file is missing or is not valid TOML, or `config` names a config of a
+            learner that has none.
     """
     path = config_path(name)
     values = _read_toml(path)
     named = values.pop("configs", {})
     if config is not None:
+        if not isinstance(config, str):
+            raise PbviError(f"config must be a config name or a TOML file path (a string), got {config!r}")
         if config in named:
             values.update(named[config])
         elif config.endswith(".toml") or Path(config).is_file():
@@ -156,6 +159,10 @@ def load_config(
             if "configs" in extra:
                 raise PbviError(f"{config!r}: an override file holds plain keys, not [configs] tables")
             values.update(extra)
+        elif not named:
+            raise PbviError(
+                f"{name} has no named configs (got {config!r}); pass a TOML file of overrides, or no --config"
+            )
         else:
             raise unknown_name(f"{name} config", config, named)
     values.update(overrides or {})

@@ -1,0 +1,116 @@
+"""The evaluation protocol: everything besides the policy's config and seed that changes what a row means.
+
+Two rows may be pooled across seeds only when they were made under the same protocol: the same
+training overrides, the same number of rollouts on the same evaluated envs, the same posterior
+samples, confidence and bounded loss, the same kind of actions. A `Protocol` is frozen; its
+`hash` is the `protocol_hash` column and `describe()` the readable `protocol` column. The
+leaderboard groups, and the sweep resumes, on (task, env, policy, config_hash, protocol_hash).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+DEFAULT_EPISODES = 10
+DEFAULT_POSTERIOR_SAMPLES = 100
+DEFAULT_DELTA = 0.05
+DEFAULT_LOSS = (0.05, 2.0, 4.0)
+DEFAULT_TRACE_POINTS = 100
+QUICK = {"epochs": 30, "episodes": 2, "posterior_samples": 20, "trace_points": 10}
+"""What `--quick` changes: few epochs, few rollouts, few posterior samples, few traced epochs."""
+
+
+def format_overrides(values: Mapping[str, Any]) -> str:
+    """`{"epochs": 300, "lr": 0.01}` -> `epochs=300;lr=0.01` (sorted keys; the `overrides` column)."""
+    return ";".join(f"{key}={values[key]}" for key in sorted(values))
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """How a row was produced, apart from the policy's config and the seed.
+
+    Attributes:
+        training: the training overrides as resolved (from the checkpoint when one is given):
+            the config keys that differ from the named config's committed values, formatted by
+            `format_overrides` (`epochs=30` for a `--quick` fit); empty for the config's own values.
+        quick: the run was made with `--quick`.
+        episodes: reward rollouts per evaluated env.
+        envs: the evaluated env ids, in order (the task first).
+        posterior_samples: posterior samples m of the certificate's Monte-Carlo step.
+        delta: the certificate's confidence parameter (confidence 1 - delta).
+        loss: the bounded NLL's (sigma_min, sigma_max, z_max).
+        trace_points: epochs of training that get a monitored bound in the trace.
+        deterministic: actions are the policy's deterministic `act` (False: sampled actions).
+    """
+
+    training: str = ""
+    quick: bool = False
+    episodes: int = DEFAULT_EPISODES
+    envs: tuple[str, ...] = ()
+    posterior_samples: int = DEFAULT_POSTERIOR_SAMPLES
+    delta: float = DEFAULT_DELTA
+    loss: tuple[float, float, float] = DEFAULT_LOSS
+    trace_points: int = DEFAULT_TRACE_POINTS
+    deterministic: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "envs", tuple(self.envs))
+        object.__setattr__(self, "loss", tuple(float(v) for v in self.loss))
+        object.__setattr__(self, "delta", float(self.delta))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields (tuples become lists)."""
+        values = asdict(self)
+        values["envs"] = list(self.envs)
+        values["loss"] = list(self.loss)
+        return values
+
+    @property
+    def hash(self) -> str:
+        """A stable 12-hex content hash of every field (the `protocol_hash` column)."""
+        payload = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(payload.encode()).hexdigest()[:12]
+
+    def describe(self) -> str:
+        """A readable one-line form (the `protocol` column); the hash tells protocols apart exactly."""
+        parts = [f"train[{self.training}]" if self.training else "train[config]"]
+        if self.quick:
+            parts.append("quick")
+        sigma_min, sigma_max, z_max = self.loss
+        parts += [
+            f"episodes={self.episodes}",
+            f"envs={len(self.envs)}",
+            f"posterior_samples={self.posterior_samples}",
+            f"delta={self.delta:g}",
+            f"loss=sigma[{sigma_min:g},{sigma_max:g}]z{z_max:g}",
+            f"trace_points={self.trace_points}",
+            "actions=deterministic" if self.deterministic else "actions=stochastic",
+        ]
+        return ";".join(parts)
+
+
+def legacy_protocol(overrides: str, episodes: int, envs: Sequence[str], *, learner: bool) -> Protocol:
+    """The protocol of a schema-1 row, which recorded only `overrides` and `episodes`.
+
+    Schema-1 rows were made with the defaults of their time for everything they do not record
+    (100 posterior samples, delta 0.05, the default bounded loss, 100 trace points, deterministic
+    actions), `--quick` marked as `quick` in `overrides` (30 epochs for a learner, 20 posterior
+    samples, 10 trace points), and the envs of a run are the rows sharing its run id and seed.
+    """
+    tokens = [token for token in (overrides or "").split(";") if token]
+    quick = "quick" in tokens
+    training = {key: value for key, _, value in (t.partition("=") for t in tokens if t != "quick")}
+    if quick and learner:
+        training["epochs"] = str(min(int(training.get("epochs", QUICK["epochs"])), QUICK["epochs"]))
+    return Protocol(
+        training=format_overrides(training),
+        quick=quick,
+        episodes=int(episodes),
+        envs=tuple(envs),
+        posterior_samples=QUICK["posterior_samples"] if quick else DEFAULT_POSTERIOR_SAMPLES,
+        trace_points=QUICK["trace_points"] if quick else DEFAULT_TRACE_POINTS,
+    )
