@@ -76,7 +76,7 @@ class Protocol:
         return hashlib.sha256(payload.encode()).hexdigest()[:12]
 
     def describe(self) -> str:
-        """A readable one-line form (the `protocol` column); the hash tells protocols apart exactly."""
+        """A readable one-line form without commas (the `protocol` column); the hash tells protocols apart exactly."""
         parts = [f"train[{self.training}]" if self.training else "train[config]"]
         if self.quick:
             parts.append("quick")
@@ -86,7 +86,7 @@ class Protocol:
             f"envs={len(self.envs)}",
             f"posterior_samples={self.posterior_samples}",
             f"delta={self.delta:g}",
-            f"loss=sigma[{sigma_min:g},{sigma_max:g}]z{z_max:g}",
+            f"loss=sigma[{sigma_min:g}:{sigma_max:g}]z{z_max:g}",
             f"trace_points={self.trace_points}",
             "actions=deterministic" if self.deterministic else "actions=stochastic",
         ]

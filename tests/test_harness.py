@@ -172,7 +172,9 @@ def test_quick_bvi_run_end_to_end_and_checkpoint_reuse(tmp_path):
     assert frame["env"].tolist() == ["pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0", "pbvi/SwimmerTorso2-v0"]
     assert frame["overrides"].unique().tolist() == ["epochs=3"]
     assert frame["protocol_hash"].nunique() == 1  # one protocol per run, never pooled with full runs
-    assert frame["protocol"].iloc[0].startswith("train[epochs=3];quick;episodes=2;envs=3;posterior_samples=20")
+    assert (
+        frame["protocol"].iloc[0].startswith("train[epochs=3];quick;episodes=2;envs=3;posterior_samples=20")
+    )
     nominal = frame.iloc[0]
     assert 0 <= nominal["cert_risk_train"] <= nominal["cert_bound"] <= 1
     assert nominal["cert_bound_holds"] == (nominal["cert_risk_val"] <= nominal["cert_bound"])
@@ -212,3 +214,127 @@ def test_runspec_validates_its_numbers():
         RunSpec("pbvi/Swimmer-v0", "dnn", episodes=0)
     with pytest.raises(PbviError, match="delta must be in"):
         RunSpec("pbvi/Swimmer-v0", "dnn", delta=1.5)
+
+
+# --- failures are visible, interruptions keep finished work -------------------------------------
+
+
+def test_a_failure_names_its_cause_and_first_step():
+    def raising(obs):
+        raise RuntimeError("boom")
+
+    result = rollout(raising, "pbvi/Swimmer-v0", episodes=2)
+    assert result.failed.all() and result.first_failure == "episode 0, step 0: act raised RuntimeError: boom"
+
+    def nan_late(obs):
+        actions = np.zeros((obs.shape[0], 2))
+        if nan_late.calls == 5:
+            actions[1] = np.nan
+        nan_late.calls += 1
+        return actions
+
+    nan_late.calls = 0
+    late = rollout(nan_late, "pbvi/Swimmer-v0", episodes=2)
+    assert late.failed.tolist() == [False, True]
+    assert late.first_failure == "episode 1, step 5: NaN or infinite action"
+    wrong = rollout(lambda obs: np.zeros((obs.shape[0], 3)), "pbvi/Swimmer-v0", episodes=1)
+    assert wrong.first_failure == "episode 0, step 0: wrong action shape (1, 3), expected (1, 2)"
+
+
+def test_failed_episodes_warn_and_strict_writes_no_row(tmp_path):
+    args = ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:SometimesNaNPolicy", "--episodes", "2",
+            "--shifts", "none", "--out", str(tmp_path / "runs")]  # fmt: skip
+    loose = runner.invoke(app, [*args, "--leaderboard", str(tmp_path / "loose")])
+    assert loose.exit_code == 0
+    assert "warning: pbvi/Swimmer-v0 seed 0: 1 of 2 episodes failed" in loose.output
+    assert "episode 0, step 0: NaN or infinite action" in loose.output
+    row = read(tmp_path / "loose", "pbvi/Swimmer-v0").iloc[0]
+    assert row["failure"] == "episode 0, step 0: NaN or infinite action"
+    assert [float(v) for v in row["returns"].split(";")][0] == 0.0
+    strict = runner.invoke(app, [*args, "--leaderboard", str(tmp_path / "strict"), "--strict"])
+    assert strict.exit_code == 1 and "--strict" in strict.output and "no rows written" in strict.output
+    assert not (tmp_path / "strict").exists()
+
+
+def test_per_episode_returns_are_stored_in_the_row_and_metrics_json(tmp_path):
+    spec = RunSpec("pbvi/Swimmer-v0", "expert", episodes=3, shifts="none", out_dir=str(tmp_path),
+                   leaderboard_dir=str(tmp_path / "b"), progress=False)  # fmt: skip
+    [row] = harness.run(spec)
+    returns = [float(v) for v in row.returns.split(";")]
+    assert len(returns) == 3 and np.mean(returns) == pytest.approx(row.return_mean, rel=1e-12)
+    metrics = json.loads(next(tmp_path.glob("*/seed0/metrics.json")).read_text())
+    assert metrics["returns"]["pbvi/Swimmer-v0"] == returns
+    assert metrics["protocol"]["episodes"] == 3 and metrics["identity"]["policy"] == "expert"
+
+
+def test_ctrl_c_after_seed_0_keeps_its_rows_and_leaves_no_stray_files(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    board, out = tmp_path / "board", tmp_path / "runs"
+    command = [sys.executable, "-m", "pbvi_bench", "run", "--task", "pbvi/Swimmer-v0", "--policy",
+               f"{PLUGINS}:SlowZeroPolicy", "--seeds", "0,1", "--episodes", "1", "--shifts", "none",
+               "--leaderboard", str(board), "--out", str(out)]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    csv = board / "Swimmer-v0.csv"
+    deadline = time.monotonic() + 300  # only bounds a hang: the test waits for seed 0's rows, not a time
+    while not csv.exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert csv.exists(), process.communicate()[0]
+    process.send_signal(signal.SIGINT)
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 130, output
+    assert "interrupted during seed 1: kept 1 rows of seeds [0]" in output
+    assert read(board, "pbvi/Swimmer-v0")["seed"].tolist() == [0]
+    assert sorted(p.name for p in board.iterdir()) == ["Swimmer-v0.csv"]  # no .tmp, no .lock
+    [run_dir] = list(out.iterdir())
+    assert sorted(p.name for p in run_dir.iterdir()) == ["run.json", "seed0"]
+    assert os.listdir(run_dir / "seed0")
+
+
+def test_a_run_interrupted_in_its_first_seed_leaves_no_run_folder(tmp_path, monkeypatch):
+    def interrupt(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(harness, "rollout", interrupt)
+    spec = RunSpec("pbvi/Swimmer-v0", "expert", episodes=1, shifts="none", out_dir=str(tmp_path / "runs"),
+                   leaderboard_dir=str(tmp_path / "b"), progress=False)  # fmt: skip
+    with pytest.raises(harness.RunInterrupted, match="interrupted during seed 0: kept 0 rows"):
+        harness.run(spec)
+    assert not list((tmp_path / "runs").iterdir()) and not (tmp_path / "b").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--set", "epochs=abc"], "epochs must be an integer >= 1, got 'abc'"),
+        (["--set", "epochs=2.5"], "epochs must be an integer >= 1, got 2.5"),
+        (["--set", "epochs=2", "--set", "epochs=3"], "--set epochs is given twice"),
+        (["--seeds", "0,0"], "--seeds lists seed 0 more than once"),
+        (["--seeds", "1.0"], "--seeds expects comma-separated integers >= 0"),
+        (["--seeds", "-1"], "--seeds expects comma-separated integers >= 0"),
+        (["--threads", "0"], "--threads must be an integer >= 1, got 0"),
+        (["--config", "C9"], "dnn has no named configs (got 'C9')"),
+    ],
+)
+def test_bad_values_get_one_line_errors(tmp_path, args, message):
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", "dnn", *args,
+                                 "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path / "r")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "b").exists() and not (tmp_path / "r").exists()
+
+
+def test_run_pins_one_torch_thread_by_default(tmp_path, monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: calls.append(n))
+    calls: list[int] = []
+    for extra in ([], ["--threads", "2"]):
+        runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", "expert", "--episodes", "1",
+                            "--shifts", "none", "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path),
+                            *extra])  # fmt: skip
+    assert calls == [1, 2]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import multiprocessing
 import os
 import signal
@@ -11,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from pbvi_bench import leaderboard
@@ -192,4 +194,129 @@ def test_aggregate_keeps_protocols_apart():
     assert summary.loc[("c300", "p1"), "mean"] == pytest.approx(11.0)
     assert summary.loc[("c300", "p1"), "seeds"] == 3
     assert summary.loc[("abc", "p2"), "mean"] == pytest.approx(50.5)
-    assert summary.loc[("abc", "p1"), "mean"] == pytest.approx(100.0) and summary.loc[("abc", "p1"), "seeds"] == 1
+    assert (
+        summary.loc[("abc", "p1"), "mean"] == pytest.approx(100.0)
+        and summary.loc[("abc", "p1"), "seeds"] == 1
+    )
+
+
+# --- statistics: one value per seed, order-independent, nothing from a single value ------------
+
+
+def test_aggregate_is_the_same_for_any_row_order():
+    rng = np.random.default_rng(0)
+    rows = [
+        {**row(s, float(rng.normal(10 * k, 3)), policy), "run_id": f"r{k}{s}"}
+        for k, policy in enumerate(["dnn", "bvi", "ensemble"])
+        for s in range(int(rng.integers(2, 9)))
+    ]
+    rows += [{**row(0, 1.0, "dnn"), "run_id": "again"}]  # a seed run twice
+    frame = read_rows(rows)
+    reference = aggregate(frame, "return_mean")
+    for trial in range(20):
+        shuffled = frame.sample(frac=1.0, random_state=trial).reset_index(drop=True)
+        result = aggregate(shuffled, "return_mean")
+        assert result.equals(reference), trial
+
+
+def test_each_seed_counts_once():
+    frame = read_rows([row(0, 0.0), {**row(0, 2.0), "run_id": "r2"}, row(1, 5.0)])
+    summary = aggregate(frame, "return_mean").iloc[0]
+    assert summary["mean"] == pytest.approx(3.0)  # mean of the seeds' means 1 and 5, not of 3 rows
+    assert (summary["seeds"], summary["n"]) == (2, 2)
+    assert (summary["ci_low"], summary["ci_high"]) == (1.0, 5.0)  # exact: resamples {1,1},{1,5},{5,5}
+
+
+def test_one_seed_gets_no_interval_and_no_rank():
+    frame = read_rows([row(0, 5.0, "bvi"), row(0, 1.0, "dnn"), row(1, 2.0, "dnn")])
+    summary = aggregate(frame, "return_mean").set_index("policy")
+    assert np.isnan(summary.loc["bvi", "ci_low"]) and pd.isna(summary.loc["bvi", "rank"])
+    assert summary.loc["dnn", "rank"] == 1
+
+
+def test_an_untrained_deterministic_policy_counts_as_one_value():
+    deterministic = "train[config];episodes=10;envs=1;actions=deterministic"
+    expert = [{**row(s, 357.7, "expert"), "trained": False, "protocol": deterministic} for s in range(5)]
+    dnn = [{**row(s, 300.0 + s, "dnn"), "protocol": deterministic} for s in range(5)]
+    summary = aggregate(read_rows(expert + dnn), "return_mean").set_index("policy")
+    assert (summary.loc["expert", "seeds"], summary.loc["expert", "n"]) == (5, 1)
+    assert np.isnan(summary.loc["expert", "ci_low"]) and pd.isna(summary.loc["expert", "rank"])
+    assert summary.loc["dnn", "n"] == 5 and summary.loc["dnn", "rank"] == 1
+
+
+def test_envs_sort_by_the_numbers_in_their_names():
+    envs = [
+        "pbvi/SwimmerTorso10-v0",
+        "pbvi/SwimmerTorso6-v0",
+        "pbvi/SwimmerTorso1.5-v0",
+        "pbvi/SwimmerTorso2-v0",
+    ]
+    frame = read_rows([row(s, 1.0, env=env) for env in envs for s in range(2)])
+    assert aggregate(frame, "return_mean")["env"].tolist() == [
+        "pbvi/SwimmerTorso1.5-v0", "pbvi/SwimmerTorso2-v0", "pbvi/SwimmerTorso6-v0", "pbvi/SwimmerTorso10-v0",
+    ]  # fmt: skip
+
+
+def test_several_folders_rank_together_with_the_reference_marked(tmp_path):
+    append_rows(tmp_path / "mine", "pbvi/Swimmer-v0", [row(0, 9.0), row(1, 11.0)])
+    append_rows(tmp_path / "ref", "pbvi/Swimmer-v0", [row(0, 1.0), row(1, 3.0)])
+    frame = leaderboard.read_many([tmp_path / "mine"], references=[tmp_path / "ref"])
+    summary = aggregate(frame, "return_mean").set_index("source")
+    assert summary.loc[str(tmp_path / "mine"), "rank"] == 1
+    assert summary.loc[f"reference:{tmp_path / 'ref'}", "rank"] == 2
+
+
+# --- schema versions ---------------------------------------------------------------------------
+
+
+def _schema_1_file(folder: Path) -> Path:
+    header = leaderboard.SCHEMAS[1]
+    values = {"run_id": "old", "task": "pbvi/Swimmer-v0", "env": "pbvi/Swimmer-v0", "policy": "dnn", "config": "default",
+              "overrides": "epochs=300", "config_hash": "abc", "seed": "0", "episodes": "10", "failed_episodes": "0",
+              "return_mean": "12.5", "validation_steps": "10000"}  # fmt: skip
+    path = folder / "Swimmer-v0.csv"
+    folder.mkdir(parents=True, exist_ok=True)
+    path.write_text(",".join(header) + "\n" + ",".join(values.get(c, "") for c in header) + "\n")
+    return path
+
+
+def test_an_old_schema_is_read_with_the_new_columns_empty(tmp_path):
+    _schema_1_file(tmp_path)
+    frame = read(tmp_path, "pbvi/Swimmer-v0")
+    assert list(frame.columns) == list(COLUMNS)
+    assert frame["schema_version"].tolist() == [1] and frame["protocol_hash"].isna().all()
+    assert frame["return_mean"].tolist() == [12.5]
+
+
+def test_an_append_migrates_an_old_file_keeping_every_cell(tmp_path):
+    path = _schema_1_file(tmp_path)
+    old_line = next(csv.reader(path.read_text().splitlines()[1:]))
+    append_rows(tmp_path, "pbvi/Swimmer-v0", [row(1, 2.0)])
+    frame = read(tmp_path, "pbvi/Swimmer-v0")
+    assert frame["schema_version"].tolist() == [2, 2]
+    cells = dict(zip(leaderboard.SCHEMAS[1], old_line, strict=True))
+    migrated = next(csv.reader(path.read_text().splitlines()[1:]))
+    assert {c: migrated[COLUMNS.index(c)] for c in cells} == cells  # "10000" stays "10000", not "10000.0"
+    assert frame["protocol"].iloc[0].startswith("train[epochs=300];episodes=10;envs=1")
+    assert frame["trained"].iloc[0] is True or frame["trained"].iloc[0] == True  # noqa: E712
+    assert pd.isna(frame["returns"].iloc[0])  # per-episode returns were never stored: unknown
+    assert leaderboard.migrate(tmp_path) == []
+
+
+def test_a_newer_schema_is_named_and_junk_is_refused(tmp_path):
+    path = tmp_path / "Swimmer-v0.csv"
+    path.write_text(",".join([*COLUMNS, "new_metric"]) + "\n" + ",".join(["3", *[""] * len(COLUMNS)]) + "\n")
+    with pytest.raises(
+        PbviError, match="cannot read leaderboard schema version '3'; this pbvi-bench reads versions 1, 2"
+    ):
+        read(tmp_path, "pbvi/Swimmer-v0")
+    path.write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff\xfe")
+    with pytest.raises(PbviError, match="not a UTF-8 text file"):
+        read(tmp_path, "pbvi/Swimmer-v0")
+    with pytest.raises(PbviError, match="not a UTF-8 text file"):
+        append_rows(tmp_path, "pbvi/Swimmer-v0", [row(0, 1.0)])
+
+
+def test_the_committed_leaderboard_is_the_current_schema():
+    for path in sorted((REPO / "leaderboard").glob("*.csv")):
+        assert path.read_text().splitlines()[0] == ",".join(COLUMNS), path.name

@@ -99,3 +99,27 @@ def test_committed_grids_name_real_tasks_policies_and_config_keys(name):
             continue
         identity = identify(spec)
         assert set(identity.config) <= set(policies.load_config(identity.policy)), (name, spec)
+
+
+def test_a_run_under_another_protocol_does_not_stand_in_for_the_grids(tmp_path):
+    from pbvi_bench import harness
+    from pbvi_bench.harness import RunSpec
+
+    board = str(tmp_path / "b")
+    quick = RunSpec("pbvi/Swimmer-v0", "expert", quick=True, episodes=2, shifts="none",
+                    out_dir=str(tmp_path / "runs"), leaderboard_dir=board, progress=False)  # fmt: skip
+    harness.run(quick)
+    grid = GRID.replace('policy = "dnn"\nset = { epochs = 2 }', 'policy = "expert"').replace("[0, 1]", "[0]")
+    full = load_grid(write_grid(tmp_path, grid), out_dir=str(tmp_path / "runs"), leaderboard_dir=board)
+    assert len(pending(full)) == 1  # the quick two-episode run does not count as the grid's one-episode run
+    assert pending([quick]) == []  # the same protocol does
+
+
+@pytest.mark.parametrize("name", ["paper.toml", "reduced.toml", "reduced-other-tasks.toml"])
+def test_committed_grids_find_their_committed_rows(name):
+    """A change of the protocol value or of a hash would orphan the reference rows: migrate them then."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    specs = load_grid(root / "baselines" / name, leaderboard_dir=str(root / "leaderboard"))
+    assert pending(specs) == []

@@ -29,9 +29,10 @@ def stepper(env_id: str):
 )
 def test_nominal_step_speed_matches_v5(speed_ratio, ours, stock):
     ratio = speed_ratio(stepper(ours), stepper(stock), rounds=5, blocks=7)
-    # The two envs compile the same body, so only the wrapper's cost separates them; a shared
-    # 2-core machine measures the same env 5% apart between runs, hence the 10% margin.
-    assert 1.0 / ratio >= 0.90, f"{ours} runs at {1 / ratio:.3f} of {stock}'s steps per second"
+    # The two envs compile the same body, so only the wrapper's cost separates them. Timed in
+    # thread CPU time, the ratio stayed within 0.974-1.022 over 22 measurements on a shared 2-core
+    # machine, quiet or with both cores saturated (wall time: 0.52-1.13), hence the 5% margin.
+    assert 1.0 / ratio >= 0.95, f"{ours} runs at {1 / ratio:.3f} of {stock}'s steps per second"
 
 
 @pytest.mark.parametrize(
@@ -49,5 +50,8 @@ def test_modified_step_speed_is_reported(speed_ratio, ours, stock):
 )
 def test_make_of_a_modified_id_costs_at_most_twice_vanilla(speed_ratio, ours, stock):
     gym.make(ours).close()  # the first make generates the cached model file
-    ratio = speed_ratio(lambda: gym.make(ours).close(), lambda: gym.make(stock).close(), rounds=15)
+    # MuJoCo's compiler runs worker threads: all of this process's CPU time counts.
+    ratio = speed_ratio(
+        lambda: gym.make(ours).close(), lambda: gym.make(stock).close(), rounds=15, clock="process"
+    )
     assert ratio <= 2.0, f"gymnasium.make({ours!r}) takes {ratio:.2f}x the time of {stock!r}"

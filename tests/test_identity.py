@@ -1,0 +1,278 @@
+"""What a row says produced it: the protocol and its hash, identities from the artefact, the plug-in contract."""
+
+from __future__ import annotations
+
+import json
+import re
+import shlex
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pbvi_bench import harness
+from pbvi_bench.cli import app
+from pbvi_bench.errors import PbviError
+from pbvi_bench.harness import RunSpec, identify, protocol_of
+from pbvi_bench.leaderboard import read
+from pbvi_bench.protocol import Protocol, legacy_protocol
+
+REPO = Path(__file__).resolve().parent.parent
+PLUGINS = "tests/plugins/toy_policies.py"
+runner = CliRunner()
+
+
+def invoke(*args: str):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+# --- the protocol value -----------------------------------------------------------------------
+
+
+def test_every_protocol_field_changes_the_hash():
+    base = Protocol(envs=("pbvi/Swimmer-v0",))
+    changed = [
+        Protocol(training="epochs=30", envs=base.envs),
+        Protocol(quick=True, envs=base.envs),
+        Protocol(episodes=2, envs=base.envs),
+        Protocol(envs=("pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0")),
+        Protocol(posterior_samples=20, envs=base.envs),
+        Protocol(delta=0.1, envs=base.envs),
+        Protocol(loss=(0.05, 2.0, 3.0), envs=base.envs),
+        Protocol(trace_points=10, envs=base.envs),
+        Protocol(deterministic=False, envs=base.envs),
+    ]
+    hashes = {p.hash for p in changed}
+    assert base.hash not in hashes and len(hashes) == len(changed)
+    assert Protocol(envs=["pbvi/Swimmer-v0"]).hash == base.hash  # a list and a tuple are one protocol
+    assert re.fullmatch("[0-9a-f]{12}", base.hash)
+
+
+def test_the_readable_protocol_names_what_changed():
+    text = Protocol(
+        training="epochs=30", quick=True, episodes=2, envs=("a", "b"), posterior_samples=20
+    ).describe()
+    assert text.startswith("train[epochs=30];quick;episodes=2;envs=2;posterior_samples=20;delta=0.05")
+    assert text.endswith("actions=deterministic")
+
+
+def test_a_schema_1_row_gets_the_protocol_a_run_of_its_time_had():
+    envs = ("pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0")
+    spec = RunSpec("pbvi/Swimmer-v0", "bvi", config="C1", overrides={"epochs": 300}, shifts=envs[1:])
+    assert legacy_protocol("epochs=300", 10, envs, learner=True) == protocol_of(spec, identify(spec))
+    quick = RunSpec("pbvi/Swimmer-v0", "bvi", quick=True, shifts=envs[1:])
+    assert legacy_protocol("quick", 2, envs, learner=True) == protocol_of(quick, identify(quick))
+    expert = RunSpec("pbvi/Swimmer-v0", "expert", shifts="none")
+    assert legacy_protocol("", 10, envs[:1], learner=False) == protocol_of(expert, identify(expert))
+
+
+def test_quick_and_episodes_and_shifts_are_part_of_the_protocol():
+    full = RunSpec("pbvi/Swimmer-v0", "dnn")
+    hashes = {
+        protocol_of(spec, identify(spec)).hash
+        for spec in (
+            full,
+            RunSpec("pbvi/Swimmer-v0", "dnn", episodes=2),
+            RunSpec("pbvi/Swimmer-v0", "dnn", shifts="none"),
+            RunSpec("pbvi/Swimmer-v0", "dnn", quick=True),
+        )
+    }
+    assert len(hashes) == 4
+
+
+# --- identities -------------------------------------------------------------------------------
+
+
+def test_a_learner_identity_lists_only_the_keys_that_differ_from_its_config():
+    same = identify(RunSpec("pbvi/Swimmer-v0", "bvi", config="C3", overrides={"epochs": 5000}))
+    assert same.overrides == "" and same.config_name == "C3"
+    reduced = identify(RunSpec("pbvi/Swimmer-v0", "bvi", config="C1", overrides={"epochs": 300}))
+    assert reduced.overrides == "epochs=300" and reduced.config_hash != same.config_hash
+    assert identify(RunSpec("pbvi/Swimmer-v0", "bvi", quick=True)).overrides == "epochs=30"
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [({"epochs": "abc"}, "epochs must be an integer >= 1, got 'abc'"), ({"epochs": 2.5}, "got 2.5")],
+)
+def test_a_bad_config_value_is_refused_before_training(overrides, message):
+    with pytest.raises(PbviError, match=re.escape(message)):
+        identify(RunSpec("pbvi/Swimmer-v0", "dnn", overrides=overrides))
+    with pytest.raises(PbviError, match=re.escape(message)):
+        identify(RunSpec("pbvi/Swimmer-v0", "dnn", overrides=overrides, quick=True))
+
+
+def _plugin_file(folder: Path, body: str, name: str = "my_policy.py") -> Path:
+    path = folder / name
+    path.write_text("import numpy as np\n\n\nclass Mine:\n" + body)
+    return path
+
+
+ACT = "    def act(self, observations):\n        return np.zeros((len(observations), 2), np.float32)\n"
+
+
+def test_a_plugin_is_named_by_its_declaration_or_file_and_hashed_by_its_source(tmp_path):
+    path = _plugin_file(tmp_path, ACT)
+    first = identify(RunSpec("pbvi/Swimmer-v0", f"{path}:Mine"))
+    assert first.policy == "my_policy.py:Mine"  # not the absolute path
+    assert str(tmp_path) not in first.policy
+    assert re.fullmatch("[0-9a-f]{16}", first.policy_hash)
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    moved = identify(RunSpec("pbvi/Swimmer-v0", f"{_plugin_file(other, ACT)}:Mine"))
+    assert moved.config_hash == first.config_hash  # the same source elsewhere is the same policy
+    edited = _plugin_file(other, "    name = 'zeros'\n" + ACT + "    # edited\n", name="edited.py")
+    identity = identify(RunSpec("pbvi/Swimmer-v0", f"{edited}:Mine"))
+    assert identity.policy == "zeros"
+    assert identity.policy_hash != first.policy_hash and identity.config_hash != first.config_hash
+
+
+def test_a_plugin_may_not_take_a_builtin_name(tmp_path):
+    path = _plugin_file(tmp_path, "    name = 'dnn'\n" + ACT)
+    with pytest.raises(PbviError, match="declares name = 'dnn', a built-in policy's name"):
+        identify(RunSpec("pbvi/Swimmer-v0", f"{path}:Mine"))
+
+
+def test_sb3_and_expert_rows_carry_the_model_hash():
+    expert = identify(RunSpec("pbvi/Swimmer-v0", "expert"))
+    zip_path = REPO / "pbvi_bench" / "data" / "experts" / "Swimmer-v0" / "model.zip"
+    sb3 = identify(RunSpec("pbvi/Swimmer-v0", f"sb3:{zip_path}"))
+    assert expert.policy_hash == sb3.policy_hash and len(sb3.policy_hash) == 16
+    assert sb3.policy == "sb3:model.zip" and not sb3.trained and not expert.trained
+
+
+# --- checkpoints carry their identity ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def quick_checkpoint(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("quick")
+    result = invoke("run", "--task", "pbvi/Swimmer-v0", "--policy", "bvi", "--config", "C3", "--quick",
+                    "--set", "epochs=3", "--shifts", "none", "--leaderboard", str(folder / "board"),
+                    "--out", str(folder / "runs"))  # fmt: skip
+    assert result.exit_code == 0, result.output
+    run_dir = next((folder / "runs").iterdir())
+    return run_dir / "seed0" / "checkpoint", read(folder / "board", "pbvi/Swimmer-v0").iloc[0]
+
+
+def test_a_contradicting_policy_config_or_set_is_refused(quick_checkpoint, tmp_path):
+    checkpoint, _ = quick_checkpoint
+    base = [
+        "run",
+        "--task",
+        "pbvi/Swimmer-v0",
+        "--checkpoint",
+        str(checkpoint),
+        "--leaderboard",
+        str(tmp_path),
+    ]
+    for extra, message in (
+        (["--policy", "dnn"], "--policy 'dnn' contradicts checkpoint"),
+        (["--config", "C1"], "--config 'C1' contradicts checkpoint"),
+        (["--set", "epochs=5000"], "--set {'epochs': 5000} contradicts checkpoint"),
+    ):
+        result = runner.invoke(app, [*base, *extra])
+        assert result.exit_code == 2, result.output
+        assert message in result.output and "Traceback" not in result.output
+    assert not list(tmp_path.glob("*.csv"))
+
+
+def test_a_checkpoint_row_takes_the_checkpoints_identity(quick_checkpoint, tmp_path):
+    checkpoint, trained_row = quick_checkpoint
+    result = invoke("run", "--task", "pbvi/Swimmer-v0", "--checkpoint", str(checkpoint), "--episodes", "2",
+                    "--shifts", "none", "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path / "r"))  # fmt: skip
+    assert result.exit_code == 0, result.output
+    row = read(tmp_path / "b", "pbvi/Swimmer-v0").iloc[0]
+    assert (row["policy"], row["config"], row["overrides"]) == ("bvi", "C3", "epochs=3")
+    assert row["config_hash"] == trained_row["config_hash"]
+    assert row["protocol"].startswith("train[epochs=3];episodes=2")  # evaluated without --quick
+    assert row["protocol_hash"] != trained_row["protocol_hash"]
+
+
+def test_a_checkpoint_without_an_identity_record_gets_the_closest_named_config(quick_checkpoint, tmp_path):
+    import shutil
+
+    checkpoint, trained_row = quick_checkpoint
+    old = tmp_path / "old"
+    shutil.copytree(checkpoint, old)
+    (old / "task.json").write_text(json.dumps({"task_id": "pbvi/Swimmer-v0"}) + "\n")
+    identity = identify(RunSpec("pbvi/Swimmer-v0", None, checkpoint=str(old)))
+    # C3 is bvi's default: on a tie the default is named
+    assert (identity.policy, identity.config_name, identity.overrides) == ("bvi", "default", "epochs=3")
+    assert identity.config_hash == trained_row["config_hash"]
+    config = json.loads((old / "config.json").read_text())
+    config["config"]["likelihood_weight"] = 1e6
+    (old / "config.json").write_text(json.dumps(config))
+    c2 = identify(RunSpec("pbvi/Swimmer-v0", None, checkpoint=str(old)))
+    assert (c2.config_name, c2.overrides) == ("C2", "epochs=3")
+
+
+# --- the plug-in contract ---------------------------------------------------------------------
+
+
+class RecordingPolicy:
+    """Records what the harness gives it."""
+
+    name = "recording"
+    seen: list = []
+
+    def __init__(self, offset: float = 0.0):
+        self.offset = offset
+
+    def fit(self, demonstrations):  # the README's minimal signature: no on_epoch, progress, seed
+        RecordingPolicy.seen.append((self.offset, float(np.random.random())))
+
+    def act(self, observations):
+        return np.full((len(observations), 2), self.offset, np.float32)
+
+
+def test_fit_gets_only_the_keywords_its_signature_names():
+    def plain(demonstrations): ...
+    def some(demonstrations, *, seed=0, progress=True): ...
+    def anything(demonstrations, **kwargs): ...
+
+    offered = {"on_epoch": None, "progress": False, "seed": 3}
+    assert harness._fit_keywords(plain, offered) == {}
+    assert harness._fit_keywords(some, offered) == {"seed": 3, "progress": False}
+    assert harness._fit_keywords(anything, offered) == offered
+
+
+def test_a_plugin_is_built_with_its_set_values_and_seeded_per_seed(tmp_path, monkeypatch):
+    monkeypatch.setattr(RecordingPolicy, "seen", [])
+    import dataclasses
+
+    spec = RunSpec("pbvi/Swimmer-v0", f"{__name__}:RecordingPolicy", overrides={"offset": 0.5}, seeds=(0, 1),
+                   episodes=1, shifts="none", leaderboard_dir=None, out_dir=str(tmp_path), progress=False)  # fmt: skip
+    with pytest.raises(PbviError, match=re.escape("seeds must be distinct, got [0, 1, 0]")):
+        dataclasses.replace(spec, seeds=(0, 1, 0))
+
+    rows = harness.run(dataclasses.replace(spec, seeds=(0, 1)))
+    rows += harness.run(dataclasses.replace(spec, seeds=(0,)))
+    offsets, draws = zip(*RecordingPolicy.seen, strict=True)
+    assert offsets == (0.5, 0.5, 0.5)
+    assert draws[0] == draws[2] != draws[1]  # numpy's global generator is seeded per seed
+    assert rows[0].policy == "recording" and rows[0].trained is True
+
+
+def _readme_block(marker: str) -> str:
+    text = (REPO / "README.md").read_text()
+    match = re.search(re.escape(f"<!-- {marker} -->") + r"\n```(?:python|bash)\n(.*?)```", text, re.DOTALL)
+    assert match, f"README has no fenced block after <!-- {marker} -->"
+    return match.group(1)
+
+
+def test_the_readme_plugin_example_runs_as_written(tmp_path, monkeypatch):
+    code, command = _readme_block("plugin-example"), _readme_block("plugin-command").strip()
+    assert len(code.strip().splitlines()) <= 25
+    args = shlex.split(command)
+    assert args[0] == "pbvi-bench"
+    file_name = next(a for a in args if ".py:" in a).split(":")[0]
+    monkeypatch.chdir(tmp_path)
+    Path(file_name).write_text(code)
+    result = runner.invoke(app, args[1:], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    frame = read(tmp_path / "runs" / "leaderboard", "pbvi/Swimmer-v0")  # the default folder, not leaderboard/
+    assert not (tmp_path / "leaderboard").exists()
+    assert frame["failed_episodes"].eq(0).all()
+    assert frame["nll_gibbs"].notna().all() and frame["policy_hash"].notna().all()
