@@ -29,6 +29,18 @@ def fail(error: Exception) -> typer.Exit:
     return typer.Exit(code=2)
 
 
+def _pin_threads(threads: int) -> None:
+    """One torch intra-op thread per process by default: on a busy machine more threads run slower."""
+    import torch
+
+    if threads < 1:
+        raise PbviError(f"--threads must be an integer >= 1, got {threads}")
+    torch.set_num_threads(threads)
+
+
+THREADS_HELP = "Torch intra-op threads of this process (1: fastest when other work shares the cores)."
+
+
 def _print_table(title: str, columns: list[str], rows: list[list[str]]) -> None:
     table = Table(title=title)
     for column in columns:
@@ -185,6 +197,7 @@ def experts_train(
     keep_checkpoint: Annotated[
         bool, typer.Option(help="Keep checkpoint/ after training, to extend the run later.")
     ] = False,
+    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
 ) -> None:
     """Train a task's expert (PPO or SAC) from its committed config, with a progress bar."""
     import dataclasses
@@ -192,6 +205,7 @@ def experts_train(
     from pbvi_bench.experts import EXPERTS_DIR, ExpertConfig, config_path_for, expert_name, train_expert
 
     try:
+        _pin_threads(threads)
         recipe = ExpertConfig.from_toml(config or config_path_for(task))
         if timesteps is not None:
             recipe = dataclasses.replace(
@@ -263,17 +277,6 @@ def _parse_seeds(text: str) -> tuple[int, ...]:
         raise PbviError(f"--seeds lists seed {repeated[0]} more than once ({text!r}); each seed runs once")
     return seeds
 
-
-def _pin_threads(threads: int) -> None:
-    """One torch intra-op thread per process by default: on a busy machine more threads run slower."""
-    import torch
-
-    if threads < 1:
-        raise PbviError(f"--threads must be an integer >= 1, got {threads}")
-    torch.set_num_threads(threads)
-
-
-THREADS_HELP = "Torch intra-op threads of this process (1: fastest when other work shares the cores)."
 
 SUMMARY_COLUMNS = (
     ("env", "env"), ("seed", "seed"), ("return", "return_mean"), ("failed", "failed_episodes"),

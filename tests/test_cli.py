@@ -77,3 +77,42 @@ def test_leaderboard_formats(tmp_path):
     assert bad.exit_code == 2 and "unknown metric 'reward'" in bad.output
     missing = runner.invoke(app, ["leaderboard", "--leaderboard", str(tmp_path), "--task", "pbvi/Hopper-v0"])
     assert missing.exit_code == 2 and "pbvi/Swimmer-v0" in missing.output
+
+
+def _rows(policy: str, env: str, values: list[float]) -> list[dict]:
+    return [{"run_id": f"r-{policy}", "task": "pbvi/Swimmer-v0", "env": env, "policy": policy, "config": "default",
+             "config_hash": "h", "protocol_hash": "p", "seed": s, "return_mean": v} for s, v in enumerate(values)]  # fmt: skip
+
+
+def test_leaderboard_ranks_your_rows_against_the_reference_and_filters_envs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    missing = runner.invoke(app, ["leaderboard"])
+    assert missing.exit_code == 2 and "'runs/leaderboard' does not exist" in missing.output
+    append_rows("runs/leaderboard", "pbvi/Swimmer-v0", _rows("mine", "pbvi/Swimmer-v0", [9.0, 11.0]))
+    append_rows("runs/leaderboard", "pbvi/Swimmer-v0", _rows("mine", "pbvi/SwimmerHeavy-v0", [1.0, 2.0]))
+    append_rows("ref", "pbvi/Swimmer-v0", _rows("dnn", "pbvi/Swimmer-v0", [1.0, 3.0]))
+    result = runner.invoke(
+        app, ["leaderboard", "--against", "ref", "--leaderboard", "runs/leaderboard", "--env", "pbvi/Swimmer-v0",
+              "--format", "csv"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert lines[0].startswith("source,task,env,policy")
+    assert [line.split(",")[0] for line in lines[1:]] == ["runs/leaderboard", "reference:ref"]
+    bad_env = runner.invoke(app, ["leaderboard", "--env", "pbvi/SwimmerHeavy"])
+    assert bad_env.exit_code == 2 and "Did you mean 'pbvi/SwimmerHeavy-v0'" in bad_env.output
+
+
+def test_leaderboard_migrate_rewrites_an_old_file(tmp_path):
+    from pbvi_bench.leaderboard import SCHEMAS
+
+    header = SCHEMAS[1]
+    cells = {"run_id": "r", "task": "pbvi/Swimmer-v0", "env": "pbvi/Swimmer-v0", "policy": "dnn", "seed": "0",
+             "episodes": "10", "return_mean": "1.5", "config_hash": "h"}  # fmt: skip
+    path = tmp_path / "Swimmer-v0.csv"
+    path.write_text(",".join(header) + "\n" + ",".join(cells.get(c, "") for c in header) + "\n")
+    result = runner.invoke(app, ["leaderboard", "--migrate", "--leaderboard", str(tmp_path)])
+    assert result.exit_code == 0 and "schema 1 -> 2" in result.output
+    assert path.read_text().startswith("schema_version,")
+    again = runner.invoke(app, ["leaderboard", "--migrate", "--leaderboard", str(tmp_path)])
+    assert again.exit_code == 0 and again.output == ""
