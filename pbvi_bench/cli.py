@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from pbvi_bench.errors import PbviError
@@ -25,7 +26,7 @@ console = Console(width=None if sys.stdout.isatty() else 200)  # no wrapping whe
 
 def fail(error: Exception) -> typer.Exit:
     """Print a one-line error and return the exit to raise (status 2)."""
-    Console(stderr=True).print(f"[bold red]error:[/] {error}", highlight=False, soft_wrap=True)
+    Console(stderr=True).print(f"[bold red]error:[/] {escape(str(error))}", highlight=False, soft_wrap=True)
     return typer.Exit(code=2)
 
 
@@ -356,10 +357,14 @@ def run(
         results = run_harness(spec)
     except RunInterrupted as interrupted:
         where = f" in {leaderboard}" if interrupted.kept else ""
-        Console(stderr=True).print(f"[bold yellow]{interrupted}[/]{where}", highlight=False, soft_wrap=True)
+        Console(stderr=True).print(
+            f"[bold yellow]{escape(str(interrupted))}[/]{where}", highlight=False, soft_wrap=True
+        )
         raise typer.Exit(code=130) from None
     except RunFailed as error:
-        Console(stderr=True).print(f"[bold red]failed:[/] {error}", highlight=False, soft_wrap=True)
+        Console(stderr=True).print(
+            f"[bold red]failed:[/] {escape(str(error))}", highlight=False, soft_wrap=True
+        )
         raise typer.Exit(code=1) from None
     except PbviError as error:
         raise fail(error) from None
@@ -370,16 +375,18 @@ def run(
         [title for title, _ in SUMMARY_COLUMNS],
         rows,
     )
-    console.print(f"protocol {first.protocol_hash}: {first.protocol}", highlight=False)
+    console.print(f"protocol {first.protocol_hash}: {first.protocol}", highlight=False, markup=False)
     console.print(f"rows appended to {leaderboard}; artefacts in {out / first.run_id}")
     if first.paper_bound is not None:
         console.print(
             "paper bound: the paper's equation 9 with a guessed s² = β + λ; a heuristic, not a certificate"
         )
     if first.cert_assumption:
-        console.print(f"certified bound assumes: {first.cert_assumption}", highlight=False)
+        console.print(f"certified bound assumes: {first.cert_assumption}", highlight=False, markup=False)
     for line in failures_of(results):
-        Console(stderr=True).print(f"[bold yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
+        Console(stderr=True).print(
+            f"[bold yellow]warning:[/] {escape(line)}", highlight=False, soft_wrap=True
+        )
 
 
 @app.command("leaderboard")

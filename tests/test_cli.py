@@ -116,3 +116,16 @@ def test_leaderboard_migrate_rewrites_an_old_file(tmp_path):
     assert path.read_text().startswith("schema_version,")
     again = runner.invoke(app, ["leaderboard", "--migrate", "--leaderboard", str(tmp_path)])
     assert again.exit_code == 0 and again.output == ""
+
+
+def test_messages_keep_their_brackets():
+    import contextlib
+    import io
+
+    from pbvi_bench.cli import fail
+    from pbvi_bench.errors import PbviError
+
+    buffer = io.StringIO()
+    with contextlib.redirect_stderr(buffer):
+        fail(PbviError("protocol train[epochs=30] differs"))
+    assert "train[epochs=30]" in buffer.getvalue()
