@@ -100,12 +100,13 @@ class RunSpec:
 
     def __post_init__(self) -> None:
         task = get_task(self.task_id)
-        if task.role != "nominal":
-            raise PbviError(
-                f"train on a nominal task, got {self.task_id!r}; its nominal task is {task.nominal!r}"
-            )
         if self.policy is None and self.checkpoint is None:
             raise PbviError("name a policy (--policy) or a checkpoint to evaluate (--checkpoint)")
+        if task.role != "nominal" and not self.evaluates_only:
+            raise PbviError(
+                f"train on a nominal task, got {self.task_id!r}; its nominal task is {task.nominal!r} "
+                "(a shifted task with demonstrations scores a checkpoint, an sb3: model or its expert)"
+            )
         object.__setattr__(self, "seeds", tuple(self.seeds))
         if not self.seeds:
             raise PbviError("seeds must not be empty")
@@ -128,13 +129,19 @@ class RunSpec:
             )
             object.__setattr__(self, "trace_points", min(self.trace_points, QUICK["trace_points"]))
 
+    @property
+    def evaluates_only(self) -> bool:
+        """Whether the run only evaluates (a checkpoint, an `sb3:` model or the expert): no training split needed."""
+        return bool(self.checkpoint) or self.policy == "expert" or str(self.policy).startswith("sb3:")
+
     def evaluated_envs(self) -> list[TaskSpec]:
-        """The task itself, then its shifts."""
+        """The task itself, then its family: the nominal task's shifts (and, for a shifted task, the nominal one)."""
         task = get_task(self.task_id)
-        if self.shifts == "default":
-            return [task, *shifts_of(task.id)]
         if self.shifts == "none":
             return [task]
+        if self.shifts == "default":
+            family = [get_task(task.nominal), *shifts_of(task.nominal)]
+            return [task, *(env for env in family if env.id != task.id)]
         return [task, *(get_task(env_id) for env_id in self.shifts if env_id != task.id)]
 
 
@@ -189,8 +196,10 @@ def _checkpoint_identity(spec: RunSpec) -> PolicyIdentity:
 
 def protocol_of(spec: RunSpec, identity: PolicyIdentity) -> Protocol:
     """The run's protocol: the identity's training overrides and the spec's evaluation settings."""
+    deterministic = identity.config.get("deterministic", True)
     return Protocol(
         training=identity.overrides,
+        deterministic=deterministic if isinstance(deterministic, bool) else True,
         quick=spec.quick,
         episodes=spec.episodes,
         envs=tuple(env.id for env in spec.evaluated_envs()),
@@ -408,11 +417,11 @@ def _subsample(data: Demonstrations, size: int) -> Demonstrations:
     return Demonstrations(**arrays, metadata=data.metadata)
 
 
-def finish_trace(policy: Any, train: Demonstrations) -> list[dict[str, float]]:
+def finish_trace(policy: Any, train: Demonstrations | None) -> list[dict[str, float]]:
     """The policy's per-epoch trace with the paper's bound added where the trace has its terms."""
     trace = [dict(record) for record in getattr(policy, "training_trace", []) or []]
     config = getattr(policy, "config", None)
-    if not trace or not hasattr(config, "likelihood_variance"):
+    if not trace or train is None or not hasattr(config, "likelihood_variance"):
         return trace
     for record in trace:
         if "kl" in record and "nll_train" in record:
@@ -511,9 +520,9 @@ def _fit_keywords(fit: Callable[..., Any], offered: dict[str, Any]) -> dict[str,
 
 
 def build_policy(
-    spec: RunSpec, identity: PolicyIdentity, seed: int, train: Demonstrations, seed_dir: Path
+    spec: RunSpec, identity: PolicyIdentity, seed: int, train: Demonstrations | None, seed_dir: Path
 ) -> Any:
-    """The seed's policy: loaded from the checkpoint, or built (RNGs seeded first) and fitted.
+    """The seed's policy: loaded from the checkpoint, or built (RNGs seeded before and after) and fitted.
 
     A built-in learner gets `seed` in its config; a plug-in is called as `Class(**overrides)`
     and its `fit(demonstrations, ...)` gets those of `on_epoch`, `progress`, `seed` it accepts.
@@ -522,12 +531,15 @@ def build_policy(
     from pbvi_bench import policies
 
     if spec.checkpoint:
-        return policies.load(spec.checkpoint)
+        policy = policies.load(spec.checkpoint)
+        _seed_everything(seed)
+        return policy
     _seed_everything(seed)
     config = dict(identity.config)
     if identity.build in policies.available():
         config["seed"] = seed
     policy = policies.make(identity.build, **config)
+    _seed_everything(seed)  # again: loading an SB3 model re-seeds torch with the model's own seed
     if not identity.trained:
         return policy
     epochs = int(config.get("epochs", 1))
@@ -555,7 +567,9 @@ def build_policy(
     return policy
 
 
-def _provenance(spec: RunSpec, identity: PolicyIdentity, protocol: Protocol, train: Demonstrations) -> dict:
+def _provenance(
+    spec: RunSpec, identity: PolicyIdentity, protocol: Protocol, train: Demonstrations | None
+) -> dict:
     versions = package_versions()
     return {
         "task": spec.task_id,
@@ -572,7 +586,7 @@ def _provenance(spec: RunSpec, identity: PolicyIdentity, protocol: Protocol, tra
         "gymnasium_version": versions["gymnasium"],
         "mujoco_version": versions["mujoco"],
         "torch_version": versions["torch"],
-        "dataset_sha256": train.metadata.get("sha256", ""),
+        "dataset_sha256": (train or datasets.load(spec.task_id, "validation")).metadata.get("sha256", ""),
     }
 
 
@@ -642,7 +656,7 @@ def score_seed(
     seed: int,
     run_id: str,
     run_dir: Path,
-    train: Demonstrations,
+    train: Demonstrations | None,
     identity: PolicyIdentity | None = None,
 ) -> list[ScoreResult]:
     """Train (or load) one seed's policy and evaluate it on every env of the run."""
@@ -655,8 +669,13 @@ def score_seed(
     trace = finish_trace(policy, train)
     save_trace(trace, seed_dir)
     can_predict = callable(getattr(policy, "predictive", None))
-    paper = paper_terms(policy, train) if can_predict else None
-    cert = certificate(policy, train, spec) if can_predict and has_posterior(policy) else None
+    # the bounds speak of the data the policy was trained on: without a training split, none
+    paper = paper_terms(policy, train) if can_predict and train is not None else None
+    cert = (
+        certificate(policy, train, spec)
+        if can_predict and train is not None and has_posterior(policy)
+        else None
+    )
     common = {
         "run_id": run_id,
         "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -741,7 +760,12 @@ def run(spec: RunSpec) -> list[ScoreResult]:
     """
     identity = identify(spec)  # fails on a bad policy, config or checkpoint before any training
     spec.evaluated_envs()
-    train = datasets.load(spec.task_id, "train")
+    splits = datasets.splits_for(spec.task_id)
+    if not splits:
+        raise PbviError(f"{spec.task_id!r} has no demonstrations (a ladder task): score on its nominal task")
+    train = datasets.load(spec.task_id, "train") if "train" in splits else None
+    if train is None:
+        datasets.load(spec.task_id, splits[0])  # checks the data is there before any rollout
     if spec.leaderboard_dir is not None and csv_path(spec.leaderboard_dir, spec.task_id).exists():
         read(spec.leaderboard_dir, spec.task_id)  # a malformed leaderboard fails now, not after training
     run_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]

@@ -2,8 +2,10 @@
 
 A plug-in class is instantiated with the config as keyword arguments and must have `act`; every
 other capability (`predictive`, `fit`, `kl_divergence`, ...) is discovered by the harness. A
-stable-baselines3 model acts deterministically; an `observations`-normalization file
-`normalization.npz` beside the zip (`pbvi_bench.experts.Normalization`) is applied first.
+stable-baselines3 model acts deterministically (`deterministic=False`: samples its policy); the
+observation normalization beside the zip is applied first: the project's `normalization.npz`
+(`pbvi_bench.experts.Normalization`), or SB3's own `vecnormalize.pkl` as `VecNormalize.save`
+writes it.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from pbvi_bench.policies.learner import CONFIG_FILE, read_config_file
 SB3_PREFIX = "sb3:"
 SB3_ALGORITHMS = ("A2C", "DDPG", "DQN", "PPO", "SAC", "TD3")
 NORMALIZATION_FILE = "normalization.npz"
+VECNORMALIZE_FILE = "vecnormalize.pkl"
+SB3_CONFIG_KEYS = ("algorithm", "deterministic")
 MODEL_FILE = "model.zip"
 
 
@@ -103,8 +107,10 @@ def make_plugin(spec: str, **config: Any) -> Any:
     """Instantiate the plug-in class of `spec` with `config` as keyword arguments."""
     if spec.startswith(SB3_PREFIX):
         for key in config:
-            if key != "algorithm":
-                raise unknown_name("sb3 plug-in config key", key, ["algorithm"])
+            if key not in SB3_CONFIG_KEYS:
+                raise unknown_name("sb3 plug-in config key", key, SB3_CONFIG_KEYS)
+        if not isinstance(config.get("deterministic", True), bool):
+            raise PbviError(f"deterministic must be true or false, got {config['deterministic']!r}")
         return Sb3Policy.from_path(spec[len(SB3_PREFIX) :], **config)
     cls = resolve_class(spec)
     try:
@@ -152,6 +158,64 @@ class Sb3Config:
     """the model zip (or a folder holding `model.zip`)."""
     algorithm: str | None = None
     """the SB3 algorithm class (PPO, A2C, SAC, TD3, DDPG, DQN); None infers it from the zip."""
+    deterministic: bool = True
+    """act with the policy's mode (True) or a sample of it (False; drawn from torch's global generator)."""
+
+
+def load_normalization(folder: Path) -> Normalization | None:
+    """The observation normalization saved beside a model: `normalization.npz` or SB3's `vecnormalize.pkl`.
+
+    Raises:
+        PbviError: when `vecnormalize.pkl` cannot be read as a `VecNormalize` of flat observations,
+            or both files are there and disagree.
+    """
+    npz, pkl = folder / NORMALIZATION_FILE, folder / VECNORMALIZE_FILE
+    ours = Normalization.load(npz) if npz.exists() else None
+    if not pkl.exists():
+        return ours
+    theirs = _from_vecnormalize(pkl)
+    if ours is not None and (theirs is None or not _same_normalization(ours, theirs)):
+        raise PbviError(
+            f"{str(npz)!r} and {str(pkl)!r} disagree about the observation normalization; remove one"
+        )
+    return theirs
+
+
+def _from_vecnormalize(path: Path) -> Normalization | None:
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    try:
+        with open(path, "rb") as handle:
+            wrapper = pickle.load(handle)
+    except Exception as error:
+        raise PbviError(
+            f"cannot read {str(path)!r} as SB3's VecNormalize statistics: {type(error).__name__}: {error}"
+        ) from None
+    if not isinstance(wrapper, VecNormalize):
+        raise PbviError(f"{str(path)!r} holds a {type(wrapper).__name__}, not a VecNormalize")
+    if not wrapper.norm_obs:
+        return None
+    stats = wrapper.obs_rms
+    if isinstance(stats, dict):
+        raise PbviError(
+            f"{str(path)!r} normalizes dict observations; pbvi tasks have flat (Box) observations"
+        )
+    return Normalization(
+        np.asarray(stats.mean, dtype=np.float64),
+        np.asarray(stats.var, dtype=np.float64),
+        float(wrapper.epsilon),
+        float(wrapper.clip_obs),
+    )
+
+
+def _same_normalization(a: Normalization, b: Normalization) -> bool:
+    return (
+        np.array_equal(a.mean, b.mean)
+        and np.array_equal(a.var, b.var)
+        and (a.epsilon, a.clip) == (b.epsilon, b.clip)
+    )
 
 
 class Sb3Policy:
@@ -179,8 +243,10 @@ class Sb3Policy:
         return f"{type(self).__name__}(path={self.config.path!r}, algorithm={self.config.algorithm!r})"
 
     @classmethod
-    def from_path(cls, path: str | Path, *, algorithm: str | None = None) -> Sb3Policy:
-        """Load `path` (a zip, or a folder with `model.zip`) and `normalization.npz` beside it.
+    def from_path(
+        cls, path: str | Path, *, algorithm: str | None = None, deterministic: bool = True
+    ) -> Sb3Policy:
+        """Load `path` (a zip, or a folder with `model.zip`) and the normalization beside it.
 
         Raises:
             PbviError: when the file is missing or not an SB3 zip, or the algorithm is unknown.
@@ -207,9 +273,8 @@ class Sb3Policy:
             raise PbviError(
                 f"loading {str(model_path)!r} as {algorithm} failed: {type(error).__name__}: {error}"
             ) from error
-        norm_path = model_path.parent / NORMALIZATION_FILE
-        normalization = Normalization.load(norm_path) if norm_path.exists() else None
-        config = Sb3Config(path=str(model_path), algorithm=algorithm)
+        normalization = load_normalization(model_path.parent)
+        config = Sb3Config(path=str(model_path), algorithm=algorithm, deterministic=deterministic)
         policy = model.policy
         gaussian = (
             isinstance(policy, ActorCriticPolicy)
@@ -227,7 +292,7 @@ class Sb3Policy:
         return torch.as_tensor(np.asarray(observations, dtype=np.float32))
 
     def act(self, observations: np.ndarray) -> np.ndarray:
-        """Deterministic actions (the Gaussian's mean), not clipped; squashed policies are rescaled.
+        """The policy's actions (its mode, or a sample with `deterministic=False`), not clipped; squashed ones rescaled.
 
         Args:
             observations: (batch, obs_dim) float, raw observations.
@@ -237,7 +302,11 @@ class Sb3Policy:
         """
         policy = self.model.policy
         with torch.no_grad():
-            actions = policy._predict(self._tensor(observations), deterministic=True).double().numpy()
+            actions = (
+                policy._predict(self._tensor(observations), deterministic=self.config.deterministic)
+                .double()
+                .numpy()
+            )
         if getattr(policy, "squash_output", False):
             actions = policy.unscale_action(actions)
         return np.asarray(actions, dtype=np.float32).reshape(len(actions), -1)
@@ -262,7 +331,11 @@ class Sb3Policy:
         """Load a folder written by `save` (its `path` is relative to the folder)."""
         directory = Path(directory)
         config = read_config_file(directory)["config"]
-        return cls.from_path(directory / config.get("path", MODEL_FILE), algorithm=config.get("algorithm"))
+        return cls.from_path(
+            directory / config.get("path", MODEL_FILE),
+            algorithm=config.get("algorithm"),
+            deterministic=config.get("deterministic", True),
+        )
 
 
 class Sb3GaussianPolicy(Sb3Policy):

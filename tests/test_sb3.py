@@ -1,0 +1,79 @@
+"""SB3 models as users save them: VecNormalize statistics, stochastic scoring, models of shifted tasks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pbvi_bench import harness
+from pbvi_bench.errors import PbviError
+from pbvi_bench.harness import RunSpec
+from pbvi_bench.policies import make
+
+
+@pytest.fixture(scope="module")
+def vecnormalized_model(tmp_path_factory):
+    """An (untrained) SB3 PPO saved with `VecNormalize.save`, as SB3's docs do it."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    import pbvi_bench  # noqa: F401
+
+    folder = tmp_path_factory.mktemp("sb3")
+    venv = VecNormalize(DummyVecEnv([lambda: gym.make("pbvi/Swimmer-v0")]), norm_obs=True, clip_obs=5.0)
+    model = PPO("MlpPolicy", venv, seed=0, device="cpu", n_steps=64, batch_size=64)
+    model.learn(128)  # fills the running statistics
+    model.save(folder / "model.zip")
+    venv.save(str(folder / "vecnormalize.pkl"))
+    return folder, model, venv
+
+
+def test_vecnormalize_statistics_beside_the_zip_are_applied(vecnormalized_model):
+    folder, model, venv = vecnormalized_model
+    policy = make(f"sb3:{folder / 'model.zip'}")
+    observations = np.random.default_rng(0).normal(size=(5, 8)) * 3
+    expected, _ = model.predict(venv.normalize_obs(observations), deterministic=True)
+    np.testing.assert_allclose(policy.act(observations), expected, rtol=1e-5, atol=1e-6)
+    assert policy.normalization is not None and policy.normalization.clip == 5.0
+
+
+def test_an_unreadable_vecnormalize_file_is_refused_by_name(vecnormalized_model, tmp_path):
+    import shutil
+
+    folder, *_ = vecnormalized_model
+    shutil.copy(folder / "model.zip", tmp_path / "model.zip")
+    (tmp_path / "vecnormalize.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(PbviError, match="cannot read .*vecnormalize.pkl.* as SB3's VecNormalize statistics"):
+        make(f"sb3:{tmp_path / 'model.zip'}")
+
+
+def _expert_rows(tmp_path, **kwargs):
+    spec = RunSpec("pbvi/Swimmer-v0", "expert", episodes=2, shifts="none", out_dir=str(tmp_path),
+                   leaderboard_dir=None, progress=False, **kwargs)  # fmt: skip
+    return harness.run(spec)
+
+
+def test_stochastic_scoring_is_its_own_protocol_and_seeded(tmp_path):
+    [deterministic] = _expert_rows(tmp_path)
+    first = _expert_rows(tmp_path, overrides={"deterministic": False}, seeds=(0, 1))
+    again = _expert_rows(tmp_path, overrides={"deterministic": False}, seeds=(0,))
+    assert "actions=stochastic" in first[0].protocol and "actions=deterministic" in deterministic.protocol
+    assert first[0].protocol_hash != deterministic.protocol_hash
+    assert first[0].config_hash != deterministic.config_hash
+    assert first[0].returns == again[0].returns  # the same seed samples the same actions
+    assert first[0].returns != first[1].returns and first[0].returns != deterministic.returns
+    with pytest.raises(PbviError, match="deterministic must be true or false, got 'no'"):
+        _expert_rows(tmp_path, overrides={"deterministic": "no"})
+
+
+def test_a_shifted_task_scores_its_own_expert_and_its_family(tmp_path):
+    rows = harness.run(RunSpec("pbvi/SwimmerHeavy-v0", "expert", episodes=1, out_dir=str(tmp_path),
+                               leaderboard_dir=str(tmp_path / "b"), progress=False))  # fmt: skip
+    envs = [row.env for row in rows]
+    assert envs[:2] == ["pbvi/SwimmerHeavy-v0", "pbvi/Swimmer-v0"] and len(envs) == len(set(envs)) == 8
+    assert all(row.task == "pbvi/SwimmerHeavy-v0" for row in rows)
+    assert rows[0].nll_gibbs is not None and rows[0].cert_bound is None  # no training split: no bound
+    assert (tmp_path / "b" / "SwimmerHeavy-v0.csv").exists()
+    with pytest.raises(PbviError, match="train on a nominal task"):
+        RunSpec("pbvi/SwimmerHeavy-v0", "dnn")
