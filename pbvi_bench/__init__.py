@@ -6,6 +6,11 @@ Importing the package registers every `pbvi/...` id with Gymnasium::
     import pbvi_bench
 
     env = gymnasium.make("pbvi/SwimmerHeavy-v0")
+
+A process that never imported pbvi_bench (a `spawn` worker: the default on macOS and Windows, or
+`SubprocVecEnv(start_method="spawn")`) does not know the ids; give it the module-prefixed id,
+`gymnasium.make("pbvi_bench:pbvi/SwimmerHeavy-v0")`, which imports the package first (see
+`pbvi_bench.tasks.register_all`).
 """
 
 from importlib.metadata import PackageNotFoundError, version

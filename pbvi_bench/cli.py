@@ -167,12 +167,19 @@ def datasets_export_minari(
     task: Annotated[str, typer.Option(help="Task id, e.g. pbvi/Swimmer-v0.")],
     out: Annotated[Path, typer.Option(help="Minari datasets folder (MINARI_DATASETS_PATH) to write to.")],
     split: Annotated[str, typer.Option(help="train | validation")] = "train",
+    actions: Annotated[
+        str,
+        typer.Option(
+            help="sampled (the expert's unclipped samples, what the harness scores NLL against) | "
+            "executed (clipped to the action space, as the env ran them)"
+        ),
+    ] = "sampled",
 ) -> None:
     """Write a shipped split as a Minari dataset (needs pip install 'pbvi-bench[minari]')."""
     from pbvi_bench import datasets
 
     try:
-        minari_id = datasets.export_minari(task, split, out)
+        minari_id = datasets.export_minari(task, split, out, actions=actions)
     except PbviError as error:
         raise fail(error) from None
     typer.echo(

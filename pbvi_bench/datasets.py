@@ -7,7 +7,7 @@ gives the same bytes. Arrays are float32 (bool for flags, int64 for ids); per-ep
 (`episode_seeds`, `episode_returns`) sit beside the per-step ones. The manifest holds a SHA-256
 per file, the dataset version, the task's spec, the expert's provenance and returns, a random
 policy's return and the package versions that made the data. `export_minari` writes the same
-data as a Minari dataset.
+data as a Minari dataset, and `transitions` as aligned transition arrays (for d3rlpy or PyTorch).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pbvi_bench.errors import ChecksumError, PbviError, unknown_name
+from pbvi_bench.errors import ChecksumError, PbviError, check_choice, unknown_name
 
 FORMAT_VERSION = 1
 DATASET_VERSION = 0
@@ -56,9 +56,12 @@ class Demonstrations:
     """One split of expert demonstrations, steps of all episodes concatenated.
 
     Attributes:
-        observations: (T, obs_dim) float32, the observation the expert acted on.
-        actions: (T, act_dim) float32, the action executed: a sample of the expert's policy
-            (a Gaussian's sample is stored unclipped; the environment clips it to the action space).
+        observations: (T, obs_dim) float32, the observation the expert acted on: the exact
+            float32 cast of the environment's float64 observation (the env's `observation_space`
+            stays v5's float64 `Box`; compare after the same cast).
+        actions: (T, act_dim) float32, the action the expert sampled: a Gaussian's sample is
+            stored unclipped (the environment clips it to the action space); this is the action
+            the harness scores NLL against (Minari exports it by default, `actions="sampled"`).
         expert_mean: (T, act_dim) float32, the mean of the expert's Gaussian policy. For a SAC
             expert (`squash_bounds` is not None) it is the Gaussian before the tanh squash.
         expert_std: (T, act_dim) float32, its standard deviation.
@@ -572,20 +575,162 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
     return entry
 
 
-def export_minari(task_id: str, split: Literal["train", "validation"], out_dir: str | Path) -> str:
-    """Write one shipped split as a Minari dataset (HDF5) under `out_dir`; returns its id.
+ACTION_VARIANTS = ("sampled", "executed")
+"""What a converted dataset's `actions` hold: `sampled`, the expert's draws as stored (unclipped
+for a Gaussian expert; the harness scores NLL against these), or `executed`, those draws clipped
+to the action space, as the environment ran them. For a tanh (SAC) expert the two are equal."""
+MINARI_AUTHOR_EMAIL = "pbvi-bench maintainers (no e-mail published; see the pbvi-bench README)"
 
-    The id is `pbvi/<task>/expert-<split>-v0`; `minari.load_dataset(id)` reads it with
-    `MINARI_DATASETS_PATH=out_dir`. Minari stores T + 1 observations per episode, so each episode
-    is replayed from its reset seed with the recorded (clipped) actions to recover the final
-    observation; the replay must reproduce every stored observation, or the export is refused.
-    Minari's `actions` are the executed (clipped) actions; `infos` hold `sampled_action` (NaN at
-    the final observation, where no action was taken), `expert_mean` and `expert_std` (at the
-    final observation computed with the committed expert).
+
+def minari_dataset_id(
+    task_id: str, split: Literal["train", "validation"], actions: Literal["sampled", "executed"] = "sampled"
+) -> str:
+    """Minari id of an exported split: `pbvi/<task>/expert-<split>-v0` holds the sampled actions,
+    `pbvi/<task>/expert-<split>-executed-v0` the executed ones, so the two never collide."""
+    check_choice("actions", actions, ACTION_VARIANTS)
+    suffix = "" if actions == "sampled" else "-executed"
+    return dataset_id(task_id).replace("/expert-v", f"/expert-{split}{suffix}-v")
+
+
+def _replay_final_observations(data: Demonstrations, task_id: str, split: str) -> builtins.list[np.ndarray]:
+    """Each episode's observation after its last step, by replaying it from its reset seed with the
+    executed (clipped) actions; the replay must reproduce every stored observation exactly.
 
     Raises:
-        PbviError: minari is not installed, or the replay diverged from the stored data.
+        PbviError: the replay of an episode diverged from the stored observations.
     """
+    import gymnasium as gym
+
+    import pbvi_bench  # noqa: F401  (registers the pbvi ids)
+
+    env = gym.make(task_id)
+    executed = _clip(data.actions, env.action_space)
+    finals = []
+    try:
+        for episode, seed in enumerate(data.metadata["files"][split]["episode_seeds"]):
+            steps = data.episode_ids == episode
+            obs, _ = env.reset(seed=seed)
+            observations = [obs]
+            for action in executed[steps]:
+                obs, *_ = env.step(action)
+                observations.append(obs)
+            replayed = np.asarray(observations, dtype=np.float32)
+            if not np.array_equal(replayed[:-1], data.observations[steps]):
+                raise PbviError(
+                    f"replaying episode {episode} (seed {seed}) of {task_id} {split} did not reproduce the "
+                    "stored observations (different MuJoCo build or CPU?); recovering the final observation "
+                    "needs an exact replay"
+                )
+            finals.append(replayed[-1])
+    finally:
+        env.close()
+    return finals
+
+
+def _action_space(task_id: str) -> Any:
+    """The task's action space (a `gymnasium.spaces.Box`)."""
+    import gymnasium as gym
+
+    import pbvi_bench  # noqa: F401  (registers the pbvi ids)
+
+    env = gym.make(task_id)
+    space = env.action_space
+    env.close()
+    return space
+
+
+def _clip(actions: np.ndarray, space: Any) -> np.ndarray:
+    """(T, act_dim) float32: stored actions clipped to a Box action space, as they were stepped."""
+    return np.clip(actions.astype(np.float64), space.low, space.high).astype(np.float32)
+
+
+def transitions(
+    task_id: str,
+    split: Literal["train", "validation"] = "train",
+    *,
+    actions: Literal["sampled", "executed"] = "sampled",
+) -> dict[str, np.ndarray]:
+    """One shipped split as aligned transitions, for d3rlpy or plain PyTorch.
+
+    Row t is the transition (observations[t], actions[t], rewards[t], next_observations[t]);
+    within an episode next_observations[t] == observations[t + 1], and at an episode's last step it
+    is the final observation, recovered by replaying the episode (see `export_minari`). Episodes are
+    never shifted against each other (d3rlpy's `get_minari` shifts episode k by k steps, because
+    Minari stores T + 1 observations per episode). d3rlpy 2.x pins gymnasium 1.0.0, so it is not a
+    dependency; in an environment that has it::
+
+        t = transitions("pbvi/Swimmer-v0", "train")
+        dataset = d3rlpy.dataset.MDPDataset(
+            t["observations"], t["actions"], t["rewards"], t["terminals"], t["timeouts"]
+        )
+
+    Args:
+        task_id: a pbvi task id with shipped data, e.g. `pbvi/Swimmer-v0`.
+        split: `train` or `validation`.
+        actions: `sampled` (default: the expert's draws, unclipped, the actions the harness scores
+            NLL against) or `executed` (clipped to the action space, as the environment ran them).
+
+    Returns:
+        `observations` (T, obs_dim) float32, `actions` (T, act_dim) float32, `rewards` (T,) float64,
+        `next_observations` (T, obs_dim) float32, `terminals` and `timeouts` (T,) bool (the
+        environment's terminated and truncated flags: one of them is set exactly at each episode's
+        last step) and `episode_ids` (T,) int64.
+
+    Raises:
+        PbviError: an unknown task, split or `actions` value, a damaged file, or a replay that
+            diverged from the stored data.
+    """
+    check_choice("actions", actions, ACTION_VARIANTS)
+    data = load(task_id, split)
+    finals = _replay_final_observations(data, task_id, split)
+    next_observations = np.empty_like(data.observations)
+    for episode, final in enumerate(finals):
+        rows = np.flatnonzero(data.episode_ids == episode)
+        next_observations[rows[:-1]] = data.observations[rows[1:]]
+        next_observations[rows[-1]] = final
+    chosen = data.actions if actions == "sampled" else _clip(data.actions, _action_space(task_id))
+    return {
+        "observations": data.observations.copy(),
+        "actions": np.array(chosen, dtype=np.float32),
+        "rewards": data.rewards.astype(np.float64),
+        "next_observations": next_observations,
+        "terminals": data.terminated.copy(),
+        "timeouts": data.truncated.copy(),
+        "episode_ids": data.episode_ids.copy(),
+    }
+
+
+def export_minari(
+    task_id: str,
+    split: Literal["train", "validation"],
+    out_dir: str | Path,
+    *,
+    actions: Literal["sampled", "executed"] = "sampled",
+) -> str:
+    """Write one shipped split as a Minari dataset (HDF5) under `out_dir`; returns its id.
+
+    `minari.load_dataset(id)` reads it with `MINARI_DATASETS_PATH=out_dir`. Minari stores T + 1
+    observations per episode, so each episode is replayed from its reset seed with the executed
+    (clipped) actions to recover the final observation; the replay must reproduce every stored
+    observation, or the export is refused.
+
+    Minari's `actions` are the `actions` variant (see `ACTION_VARIANTS`): `sampled` (default, id
+    `pbvi/<task>/expert-<split>-v0`) or `executed` (id `pbvi/<task>/expert-<split>-executed-v0`).
+    The other variant is kept in `infos` (`executed_action` or `sampled_action`), beside
+    `expert_mean` and `expert_std`; infos have T + 1 rows, the action ones NaN at the final
+    observation (no action was taken there) and the expert ones computed there with the committed
+    expert. The variant is named in the dataset's `description`, its `algorithm_name` and the
+    extra metadata field `pbvi_actions`. The recorded `action_space` holds every stored action: the
+    task's Box, except for the sampled actions of a Gaussian (PPO) expert, which are unbounded
+    (`Box(-inf, inf)`); the task's bounds stay in the environment (`recover_environment()`).
+    Minari's `create_dataset_from_buffers` does not check actions against the space, but its
+    `DataCollector` warns on actions outside it, and `action_space.contains` would be False.
+
+    Raises:
+        PbviError: an unknown `actions` value, minari is not installed, the dataset already exists
+            under `out_dir`, or the replay diverged from the stored data.
+    """
+    check_choice("actions", actions, ACTION_VARIANTS)
     try:
         import minari
         from minari.data_collector import EpisodeBuffer
@@ -595,64 +740,81 @@ def export_minari(task_id: str, split: Literal["train", "validation"], out_dir: 
         ) from None
     import gymnasium as gym
 
-    import pbvi_bench  # noqa: F401  (registers the pbvi ids)
+    from pbvi_bench import __version__
     from pbvi_bench.experts import EXPERTS_DIR, Expert, expert_name
+    from pbvi_bench.provenance import git_commit
 
+    minari_id = minari_dataset_id(task_id, split, actions)
+    out_dir = Path(out_dir).resolve()
+    if (out_dir / minari_id).exists():
+        raise PbviError(
+            f"Minari dataset {minari_id!r} already exists under {str(out_dir)!r}; remove it or choose "
+            "another output folder"
+        )
     data = load(task_id, split)
+    finals = _replay_final_observations(data, task_id, split)
     expert = Expert.load(EXPERTS_DIR / expert_name(task_id))
-    env = gym.make(task_id)
-    low, high = env.action_space.low, env.action_space.high
-    seeds = data.metadata["files"][split]["episode_seeds"]
+    executed_all = _clip(data.actions, _action_space(task_id))
+    stored_name, other_name = ("sampled", "executed") if actions == "sampled" else ("executed", "sampled")
+    nan_row = np.full((1, data.act_dim), np.nan, dtype=np.float32)
     buffers = []
-    for episode, seed in enumerate(seeds):
+    seeds = data.metadata["files"][split]["episode_seeds"]
+    for episode, (seed, final) in enumerate(zip(seeds, finals, strict=True)):
         steps = data.episode_ids == episode
-        stored, sampled = data.observations[steps], data.actions[steps].astype(np.float64)
-        executed = np.clip(sampled, low, high).astype(np.float32)
-        obs, _ = env.reset(seed=seed)
-        observations = [obs]
-        for action in executed:
-            obs, *_ = env.step(action)
-            observations.append(obs)
-        replayed = np.asarray(observations)
-        if not np.array_equal(replayed[:-1].astype(np.float32), stored):
-            raise PbviError(
-                f"replaying episode {episode} (seed {seed}) of {task_id} {split} did not reproduce the stored "
-                "observations (different MuJoCo build or CPU?); the Minari export needs an exact replay"
-            )
-        final_mean, final_std = expert.distribution(replayed[-1:])
-        nan_row = np.full((1, data.act_dim), np.nan, dtype=np.float32)
+        variants = {"sampled": data.actions[steps], "executed": executed_all[steps]}
+        final_mean, final_std = expert.distribution(final[None])
         buffers.append(
             EpisodeBuffer(
                 id=episode,
                 seed=int(seed),
-                observations=replayed.astype(np.float32),
-                actions=executed,
+                observations=np.concatenate([data.observations[steps], final[None]]),
+                actions=variants[stored_name],
                 rewards=data.rewards[steps].tolist(),
                 terminations=data.terminated[steps].tolist(),
                 truncations=data.truncated[steps].tolist(),
                 infos={
-                    "sampled_action": np.concatenate([data.actions[steps], nan_row]),
+                    f"{other_name}_action": np.concatenate([variants[other_name], nan_row]),
                     "expert_mean": np.concatenate([data.expert_mean[steps], final_mean.astype(np.float32)]),
                     "expert_std": np.concatenate([data.expert_std[steps], final_std.astype(np.float32)]),
                 },
             )
         )
-    env.close()
-    minari_id = dataset_id(task_id).replace("/expert-v", f"/expert-{split}-v")
+    space = _action_space(task_id)
+    if actions == "sampled" and data.squash_bounds is None:
+        space = gym.spaces.Box(-np.inf, np.inf, shape=space.shape, dtype=np.float32)
+    meaning = {
+        "sampled": "the expert's sampled actions, unclipped (what pbvi-bench scores NLL against); "
+        "infos['executed_action'] holds them clipped to the action space, as executed",
+        "executed": "the executed actions, clipped to the action space; infos['sampled_action'] holds the "
+        "expert's unclipped samples, which pbvi-bench scores NLL against",
+    }[actions]
     previous = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(Path(out_dir).resolve())
+    os.environ["MINARI_DATASETS_PATH"] = str(out_dir)
     try:
-        minari.create_dataset_from_buffers(
+        dataset = minari.create_dataset_from_buffers(
             dataset_id=minari_id,
             buffer=buffers,
             env=task_id,
-            algorithm_name=f"stable-baselines3 {data.metadata['expert']['algorithm']} expert, sampled actions",
+            eval_env=task_id,
+            algorithm_name=(
+                f"stable-baselines3 {data.metadata['expert']['algorithm']} expert, {stored_name} actions"
+            ),
             author="pbvi-bench",
+            author_email=MINARI_AUTHOR_EMAIL,
+            code_permalink=(
+                f"pbvi-bench {__version__} (git commit {git_commit()}), "
+                "pbvi_bench/datasets.py export_minari; see the pbvi-bench README"
+            ),
+            action_space=space,
             ref_min_score=data.metadata["random_return_mean"],
             ref_max_score=data.metadata["expert"]["return_stochastic_mean"],
-            description=f"{task_id} {split} split of {dataset_id(task_id)} (sha256 {data.metadata['sha256']})",
+            description=(
+                f"{task_id} {split} split of {dataset_id(task_id)} (sha256 {data.metadata['sha256']}); "
+                f"actions are {meaning}"
+            ),
             data_format="hdf5",
         )
+        dataset.storage.update_metadata({"pbvi_actions": actions})
     finally:
         if previous is None:
             os.environ.pop("MINARI_DATASETS_PATH", None)

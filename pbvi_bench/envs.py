@@ -16,15 +16,34 @@ replaced by the equivalent density scale before editing, so unedited masses keep
 The edited model is written to a cache folder as XML named by the hash of its content and passed
 to the stock v5 environment class as `xml_file`. A task with no changes uses the stock XML file
 itself, so it is step-for-step identical to the v5 environment.
+
+Observations: every id keeps its v5 env's `observation_space`, a float64 `Box`, and returns
+float64 observations, exactly as the v5 env does (changing the dtype would break the step-for-step
+identity). The shipped demonstrations store float32 casts of these observations
+(`obs.astype(np.float32)`, exact to float32); compare an env observation with stored ones after
+the same cast, or cast the stored ones to float64 to feed them where the space is checked.
+
+Headless rendering: Gymnasium's MuJoCo renderer picks its OpenGL backend from `MUJOCO_GL` when
+the first frame is rendered; unset, it tries GLFW first, which fails without a display. So when
+an offscreen `render_mode` (`rgb_array`, `depth_array`, `rgbd_tuple`) is requested on Linux with
+neither `MUJOCO_GL` nor `DISPLAY`/`WAYLAND_DISPLAY` set, `make_env` sets `MUJOCO_GL` for the
+process (see `default_mujoco_gl`): to `egl` when libEGL can be loaded (Mesa's EGL renders on the
+CPU without a GPU), else to `osmesa` when libOSMesa can; a `PYOPENGL_PLATFORM` of `egl` or
+`osmesa` is followed instead. An explicit `MUJOCO_GL` is never changed. The value is inherited by
+worker processes started afterwards; `mujoco.Renderer` (not Gymnasium's) chose its backend when
+`mujoco` was imported, so for it set `MUJOCO_GL` before that. On Debian/Ubuntu, EGL needs
+`libegl1 libegl-mesa0 libgl1-mesa-dri`, OSMesa `libosmesa6`.
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import inspect
 import json
 import math
 import os
+import sys
 import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -41,6 +60,9 @@ from pbvi_bench.tasks import TaskSpec, get_task
 
 CHANGE_KINDS = ("segment_length", "mass_scale", "body_mass")
 SEGMENT_GEOM_TYPES = (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER)
+OFFSCREEN_RENDER_MODES = ("rgb_array", "depth_array", "rgbd_tuple")
+# Headless OpenGL backends in order of preference, with the shared libraries each one loads.
+HEADLESS_GL_LIBRARIES = {"egl": ("libEGL.so.1", "libEGL.so"), "osmesa": ("libOSMesa.so.8", "libOSMesa.so")}
 
 
 def cache_dir() -> Path:
@@ -228,6 +250,63 @@ def model_path(base_env: str, changes: Mapping[str, Any] | None = None) -> Path:
     return path
 
 
+@cache
+def _loadable(library: str) -> bool:
+    try:
+        ctypes.CDLL(library)
+    except OSError:
+        return False
+    return True
+
+
+def gl_backend_available(backend: str) -> bool:
+    """Whether the shared library of a headless OpenGL backend (`egl` or `osmesa`) loads here.
+
+    Only the library is probed: a libEGL without a working driver still counts (set `MUJOCO_GL`
+    yourself then).
+
+    Raises:
+        PbviError: `backend` is not one of `egl`, `osmesa`.
+    """
+    if backend not in HEADLESS_GL_LIBRARIES:
+        raise PbviError(
+            f"unknown headless OpenGL backend {backend!r}; allowed: {', '.join(HEADLESS_GL_LIBRARIES)}"
+        )
+    return any(_loadable(library) for library in HEADLESS_GL_LIBRARIES[backend])
+
+
+def headless_gl_backend() -> str | None:
+    """The first of `egl`, `osmesa` whose shared library loads on this machine, else None."""
+    return next((backend for backend in HEADLESS_GL_LIBRARIES if gl_backend_available(backend)), None)
+
+
+def default_mujoco_gl(
+    render_mode: str | None, environ: Mapping[str, str] | None = None, system: str | None = None
+) -> str | None:
+    """The `MUJOCO_GL` value `make_env` sets for `render_mode`, or None to leave it alone.
+
+    Args:
+        render_mode: the requested render mode.
+        environ: the environment variables (default `os.environ`).
+        system: the platform, as `sys.platform` (default `sys.platform`).
+
+    Returns:
+        None unless an offscreen mode is requested on Linux with `MUJOCO_GL`, `DISPLAY` and
+        `WAYLAND_DISPLAY` unset or empty; then `PYOPENGL_PLATFORM` when it is `egl` or `osmesa`
+        (None when it names another platform), else `headless_gl_backend()`.
+    """
+    environ = os.environ if environ is None else environ
+    system = sys.platform if system is None else system
+    if render_mode not in OFFSCREEN_RENDER_MODES or not system.startswith("linux"):
+        return None
+    if any(environ.get(name) for name in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")):
+        return None
+    platform = environ.get("PYOPENGL_PLATFORM", "").strip().lower()
+    if platform:
+        return platform if platform in HEADLESS_GL_LIBRARIES else None
+    return headless_gl_backend()
+
+
 def merge_changes(spec: TaskSpec, **user: Mapping[str, float] | None) -> dict[str, dict[str, float]]:
     """The task's body changes with the user's on top (user values win per body)."""
     merged = spec.changes
@@ -255,7 +334,9 @@ def make_env(
         body_mass: body name -> mass in kg, on top of the task's changes.
         segment_length: body name -> capsule segment length, on top of the task's changes.
         mass_scale: body name -> mass factor, on top of the task's changes.
-        **env_kwargs: other keyword arguments of the v5 env (e.g. `ctrl_cost_weight`).
+        **env_kwargs: other keyword arguments of the v5 env (e.g. `ctrl_cost_weight`, `render_mode`).
+            An offscreen `render_mode` on a headless Linux machine may set `MUJOCO_GL` for the
+            process (see the module docstring and `default_mujoco_gl`).
 
     Raises:
         PbviError: bad body changes (see `validate_changes`), or `xml_file` given.
@@ -265,6 +346,10 @@ def make_env(
         raise PbviError("xml_file cannot be set on a pbvi task; use body_mass, mass_scale or segment_length")
     changes = merge_changes(spec, body_mass=body_mass, segment_length=segment_length, mass_scale=mass_scale)
     env_cls = gym.envs.registration.load_env_creator(gym.spec(spec.base_env).entry_point)
+    backend = default_mujoco_gl(env_kwargs.get("render_mode"))
+    if backend is not None:
+        # Read by Gymnasium's renderer when it creates its OpenGL context, at the first render().
+        os.environ["MUJOCO_GL"] = backend
     return env_cls(xml_file=str(model_path(spec.base_env, changes)), **env_kwargs)
 
 

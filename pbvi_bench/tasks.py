@@ -117,8 +117,38 @@ def shifts_of(task_id: str) -> list[TaskSpec]:
     return sorted(shifted, key=lambda t: (t.role != "paper-shift", t.shift_axis, t.shift_value, t.id))
 
 
+def reward_threshold(spec: TaskSpec) -> float | None:
+    """The `reward_threshold` registered for a task: its base v5 env's for a nominal task, else None.
+
+    A nominal task is its base env step for step, so Gymnasium's threshold (read from Gymnasium's
+    registry, e.g. 360 for `Swimmer-v5`; None where v5 defines none, as for `Walker2d-v5`) means
+    the same thing there. A paper-shift or ladder task has a different body, and a threshold of
+    the nominal body says nothing about what return "solves" it (a heavier swimmer may never reach
+    it, a lighter cheetah may pass it easily), so those ids register None.
+    """
+    import gymnasium as gym
+
+    return gym.spec(spec.base_env).reward_threshold if spec.role == "nominal" else None
+
+
 def register_all() -> None:
-    """Register every task with Gymnasium (idempotent)."""
+    """Register every task with Gymnasium (idempotent); `import pbvi_bench` calls it.
+
+    Each id gets its base v5 env's `max_episode_steps` and, for nominal ids, its `reward_threshold`
+    (see `reward_threshold`), both read from Gymnasium's registry at registration.
+
+    Registration lives in the importing process only. A worker started with the `spawn` method
+    (the default on macOS and Windows; `SubprocVecEnv(start_method="spawn")`,
+    `multiprocessing.get_context("spawn")`, `AsyncVectorEnv(context="spawn")`) is a fresh
+    interpreter that has not imported pbvi_bench, so `gymnasium.make("pbvi/Swimmer-v0")` there
+    raises `gymnasium.error.NamespaceNotFound` (the parent often sees only a broken pipe or
+    `ConnectionResetError`). Give such workers the module-prefixed id,
+    `gymnasium.make("pbvi_bench:pbvi/Swimmer-v0")`: Gymnasium imports `pbvi_bench` (and so
+    registers every id) before it looks the id up. `gymnasium.make_vec` hands its workers the
+    spec itself, whose entry point imports pbvi_bench, so it works with either form. pbvi-bench
+    cannot give a clearer error in such a worker: the error is raised by Gymnasium before any
+    code of ours runs there (Gymnasium >= 1.0 has no plug-in entry point that would import us).
+    """
     import gymnasium as gym
 
     for spec in all_tasks().values():
@@ -127,6 +157,7 @@ def register_all() -> None:
         gym.register(
             id=spec.id,
             entry_point="pbvi_bench.envs:make_env",
+            reward_threshold=reward_threshold(spec),
             max_episode_steps=gym.spec(spec.base_env).max_episode_steps,
             kwargs={"task_id": spec.id},
         )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -200,22 +201,191 @@ def _arrays(data):
     return {name: getattr(data, name) for name in datasets.STEP_FIELDS}
 
 
-def test_minari_export_reads_back_with_minari(tmp_path, monkeypatch):
-    minari = pytest.importorskip(
-        "minari", reason="minari is not installed (pip install 'pbvi-bench[minari]')"
-    )
-    minari_id = datasets.export_minari("pbvi/Swimmer-v0", "validation", tmp_path)
-    assert minari_id == "pbvi/swimmer/expert-validation-v0"
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
-    exported = minari.load_dataset(minari_id)
-    ours = datasets.load("pbvi/Swimmer-v0", "validation")
+MINARI_TASK = ("pbvi/Swimmer-v0", "validation")  # a PPO (Gaussian) expert: most samples lie out of bounds
+
+
+@pytest.fixture(scope="module")
+def minari_exports(tmp_path_factory):
+    """Both Minari exports of MINARI_TASK (default and executed), and the warnings they emitted."""
+    pytest.importorskip("minari", reason="minari is not installed (pip install 'pbvi-bench[minari]')")
+    out = tmp_path_factory.mktemp("minari")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("PBVI_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "model-cache"))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            ids = {
+                "default": datasets.export_minari(*MINARI_TASK, out),
+                "executed": datasets.export_minari(*MINARI_TASK, out, actions="executed"),
+            }
+    return out, ids, caught
+
+
+def _load_minari(out, minari_id, monkeypatch):
+    import minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(out))
+    return minari.load_dataset(minari_id)
+
+
+def _action_bounds(task_id):
+    space = gym.make(task_id).action_space
+    return space.low, space.high
+
+
+def test_minari_export_emits_no_warnings(minari_exports):
+    *_, caught = minari_exports
+    assert [f"{w.category.__name__}: {w.message}" for w in caught] == []
+
+
+def test_minari_export_defaults_to_the_sampled_actions_the_harness_scores(minari_exports, monkeypatch):
+    out, ids, _ = minari_exports
+    assert ids["default"] == "pbvi/swimmer/expert-validation-v0"
+    exported = _load_minari(out, ids["default"], monkeypatch)
+    ours = datasets.load(*MINARI_TASK)
+    low, high = _action_bounds(MINARI_TASK[0])
     assert exported.total_steps == ours.num_steps and exported.total_episodes == 10
-    episode = exported[0]
-    first = ours.episode_ids == 0
-    np.testing.assert_array_equal(episode.observations[:-1], ours.observations[first])
-    np.testing.assert_array_equal(episode.infos["expert_mean"][:-1], ours.expert_mean[first])
-    np.testing.assert_array_equal(episode.rewards, ours.rewards[first])
-    assert np.isnan(episode.infos["sampled_action"][-1]).all()
+    for k, episode in enumerate(exported):
+        rows = ours.episode_ids == k
+        np.testing.assert_array_equal(episode.observations[:-1], ours.observations[rows])
+        np.testing.assert_array_equal(episode.actions, ours.actions[rows])
+        np.testing.assert_array_equal(episode.rewards, ours.rewards[rows])
+        np.testing.assert_array_equal(episode.infos["expert_mean"][:-1], ours.expert_mean[rows])
+        executed = episode.infos["executed_action"]
+        np.testing.assert_array_equal(executed[:-1], np.clip(ours.actions[rows], low, high))
+        assert np.isnan(executed[-1]).all()
+        assert "sampled_action" not in episode.infos
+    metadata = exported.storage.metadata
+    assert metadata["pbvi_actions"] == "sampled"
+    assert "sampled actions" in metadata["algorithm_name"]
+    assert "actions are the expert's sampled actions, unclipped" in metadata["description"]
+    # PPO samples lie outside the Box: the recorded space is unbounded so that it holds them
+    assert ((ours.actions < low) | (ours.actions > high)).any()
+    assert np.isinf(exported.action_space.low).all() and np.isinf(exported.action_space.high).all()
+    assert metadata["eval_env_spec"] and metadata["code_permalink"] and metadata["author_email"]
+
+
+def test_minari_executed_actions_differ_from_sampled_exactly_where_clipping_applies(
+    minari_exports, monkeypatch
+):
+    out, ids, _ = minari_exports
+    assert ids["executed"] == "pbvi/swimmer/expert-validation-executed-v0" != ids["default"]
+    executed = _load_minari(out, ids["executed"], monkeypatch)
+    sampled = _load_minari(out, ids["default"], monkeypatch)
+    low, high = _action_bounds(MINARI_TASK[0])
+    clipped_anywhere = False
+    for one, other in zip(executed, sampled, strict=True):
+        np.testing.assert_array_equal(one.observations, other.observations)
+        outside = (other.actions < low) | (other.actions > high)
+        np.testing.assert_array_equal(one.actions != other.actions, outside)
+        np.testing.assert_array_equal(one.actions, np.clip(other.actions, low, high))
+        np.testing.assert_array_equal(one.infos["sampled_action"][:-1], other.actions)
+        assert np.isnan(one.infos["sampled_action"][-1]).all()
+        clipped_anywhere |= bool(outside.any())
+    assert clipped_anywhere
+    metadata = executed.storage.metadata
+    assert metadata["pbvi_actions"] == "executed" and "executed actions" in metadata["algorithm_name"]
+    assert "actions are the executed actions, clipped" in metadata["description"]
+    assert executed.action_space == gym.spaces.Box(low, high)
+
+
+def test_minari_export_refuses_a_bad_actions_value_and_an_existing_dataset(minari_exports):
+    out, ids, _ = minari_exports
+    with pytest.raises(PbviError, match=r"actions must be one of \['sampled', 'executed'\], got 'clipped'"):
+        datasets.export_minari(*MINARI_TASK, out, actions="clipped")
+    with pytest.raises(PbviError, match="'pbvi/swimmer/expert-validation-v0' already exists under"):
+        datasets.export_minari(*MINARI_TASK, out)
+
+
+def test_cli_export_minari_takes_actions(minari_exports, tmp_path):
+    from typer.testing import CliRunner
+
+    from pbvi_bench.cli import app
+
+    runner = CliRunner()
+    command = ["datasets", "export-minari", "--task", MINARI_TASK[0], "--split", MINARI_TASK[1]]
+    bad = runner.invoke(app, [*command, "--out", str(tmp_path), "--actions", "clipped"])
+    assert bad.exit_code == 2
+    message = bad.output.strip()
+    assert "\n" not in message and "'clipped'" in message and "'sampled', 'executed'" in message, message
+    good = runner.invoke(app, [*command, "--out", str(tmp_path), "--actions", "executed"])
+    assert good.exit_code == 0, good.output
+    assert "pbvi/swimmer/expert-validation-executed-v0" in good.output
+    assert (tmp_path / "pbvi/swimmer/expert-validation-executed-v0").is_dir()
+
+
+@pytest.fixture(scope="module")
+def swimmer_transitions(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("PBVI_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "model-cache"))
+        return {
+            actions: datasets.transitions(*MINARI_TASK, actions=actions)
+            for actions in ("sampled", "executed")
+        }
+
+
+def test_transitions_are_aligned_within_and_across_episodes(swimmer_transitions):
+    t = swimmer_transitions["sampled"]
+    ours = datasets.load(*MINARI_TASK)
+    num_steps = ours.num_steps
+    for name, width in (("observations", 8), ("next_observations", 8), ("actions", 2)):
+        assert t[name].shape == (num_steps, width) and t[name].dtype == np.float32
+    for name in ("rewards", "terminals", "timeouts", "episode_ids"):
+        assert t[name].shape == (num_steps,)
+    np.testing.assert_array_equal(t["observations"], ours.observations)  # episode k is not shifted
+    np.testing.assert_array_equal(t["actions"], ours.actions)
+    np.testing.assert_array_equal(t["episode_ids"], ours.episode_ids)
+    last = np.r_[t["episode_ids"][1:] != t["episode_ids"][:-1], True]
+    assert last.sum() == 10
+    np.testing.assert_array_equal(t["terminals"] | t["timeouts"], last)
+    np.testing.assert_array_equal(t["terminals"], ours.terminated)
+    np.testing.assert_array_equal(t["timeouts"], ours.truncated)
+    np.testing.assert_array_equal(t["next_observations"][~last], t["observations"][1:][~last[:-1]])
+    assert not np.array_equal(t["next_observations"][last], t["observations"][last])
+    low, high = _action_bounds(MINARI_TASK[0])
+    executed = swimmer_transitions["executed"]
+    np.testing.assert_array_equal(executed["actions"], np.clip(ours.actions, low, high))
+    for name in ("observations", "next_observations", "rewards", "terminals", "timeouts"):
+        np.testing.assert_array_equal(executed[name], t[name])
+
+
+def test_transitions_match_the_minari_export_episode_by_episode(
+    swimmer_transitions, minari_exports, monkeypatch
+):
+    out, ids, _ = minari_exports
+    for actions, minari_id in (("sampled", ids["default"]), ("executed", ids["executed"])):
+        t = swimmer_transitions[actions]
+        exported = list(_load_minari(out, minari_id, monkeypatch))
+        for k, episode in enumerate(exported):
+            rows = t["episode_ids"] == k
+            np.testing.assert_array_equal(episode.observations[:-1], t["observations"][rows])
+            np.testing.assert_array_equal(episode.observations[1:], t["next_observations"][rows])
+            np.testing.assert_array_equal(episode.actions, t["actions"][rows])
+            np.testing.assert_array_equal(episode.terminations, t["terminals"][rows])
+            np.testing.assert_array_equal(episode.truncations, t["timeouts"][rows])
+        # what d3rlpy's get_minari does: concatenating the T + 1 observations of each episode
+        # against T actions shifts episode k by k steps
+        naive = np.concatenate([episode.observations for episode in exported])[: len(t["actions"])]
+        start = np.flatnonzero(t["episode_ids"] == 3)[0]
+        np.testing.assert_array_equal(naive[start + 3 : start + 13], t["observations"][start : start + 10])
+        assert not np.array_equal(naive[start : start + 10], t["observations"][start : start + 10])
+
+
+def test_transitions_refuse_a_bad_actions_value():
+    with pytest.raises(PbviError, match=r"actions must be one of \['sampled', 'executed'\], got 'mean'"):
+        datasets.transitions("pbvi/Swimmer-v0", "train", actions="mean")
+
+
+def test_transitions_build_a_d3rlpy_dataset_with_the_right_episodes(swimmer_transitions):
+    d3rlpy = pytest.importorskip("d3rlpy", reason="d3rlpy is not installed (it pins gymnasium 1.0.0)")
+    t = swimmer_transitions["sampled"]
+    dataset = d3rlpy.dataset.MDPDataset(
+        t["observations"], t["actions"], t["rewards"], t["terminals"], t["timeouts"]
+    )
+    assert len(dataset.episodes) == 10
+    for k, episode in enumerate(dataset.episodes):
+        rows = t["episode_ids"] == k
+        np.testing.assert_array_equal(episode.observations, t["observations"][rows])
+        np.testing.assert_array_equal(episode.actions, t["actions"][rows])
 
 
 def test_squash_bounds_and_expert_actions_follow_the_expert_distribution():

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -12,7 +15,15 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import pbvi_bench  # noqa: F401
-from pbvi_bench.envs import describe_model, validate_changes
+from pbvi_bench import datasets
+from pbvi_bench.envs import (
+    HEADLESS_GL_LIBRARIES,
+    default_mujoco_gl,
+    describe_model,
+    gl_backend_available,
+    headless_gl_backend,
+    validate_changes,
+)
 from pbvi_bench.errors import PbviError
 from pbvi_bench.tasks import all_tasks
 
@@ -23,6 +34,20 @@ ALL_IDS = sorted(all_tasks())
 NOMINAL = [t for t in ALL_IDS if all_tasks()[t].role == "nominal"]
 CAPSULE_RADIUS = 0.1  # Swimmer segments
 DENSITY = 1000.0
+REPO = Path(__file__).resolve().parent.parent
+DISPLAY_VARIABLES = ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")
+RENDER_SCRIPT = """
+import json, os
+import gymnasium as gym
+import pbvi_bench
+env = gym.make("pbvi/Swimmer-v0", render_mode="rgb_array", width=64, height=48)
+env.reset(seed=0)
+frame = env.render()
+env.close()
+print(json.dumps({"shape": list(frame.shape), "dtype": str(frame.dtype), "std": float(frame.std()),
+                  "MUJOCO_GL": os.environ.get("MUJOCO_GL")}))
+"""
+NO_GL = "no libEGL or libOSMesa loads here (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri, or libosmesa6)"
 
 
 def bodies(task_id: str, **kwargs) -> dict[str, tuple[float, float]]:
@@ -171,3 +196,107 @@ def test_unknown_change_kind_is_named():
 def test_segment_length_needs_a_capsule_segment():
     with pytest.raises(PbviError, match="unknown body 'world'"):
         validate_changes("Swimmer-v5", {"segment_length": {"world": 2.0}})
+
+
+def render_in_fresh_process(tmp_path: Path, **variables: str) -> dict:
+    """Render one Swimmer frame in a new interpreter with no display and only `variables` set."""
+    env = {k: v for k, v in os.environ.items() if k not in DISPLAY_VARIABLES}
+    env.update(variables, PBVI_CACHE_DIR=str(tmp_path / "cache"))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
+    result = subprocess.run(
+        [sys.executable, "-c", RENDER_SCRIPT],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    return json.loads(result.stdout.splitlines()[-1])
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the headless default is for Linux only")
+def test_rgb_array_renders_headless_without_any_gl_setting(tmp_path):
+    backend = headless_gl_backend()
+    if backend is None:
+        pytest.skip(NO_GL)
+    frame = render_in_fresh_process(tmp_path)
+    assert frame == {"shape": [48, 64, 3], "dtype": "uint8", "std": frame["std"], "MUJOCO_GL": backend}
+    assert frame["std"] > 0  # something was drawn
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="EGL and OSMesa are Linux backends")
+@pytest.mark.parametrize("backend", sorted(HEADLESS_GL_LIBRARIES))
+def test_an_explicit_mujoco_gl_is_kept(tmp_path, backend):
+    if not gl_backend_available(backend):
+        pytest.skip(
+            f"{backend} is not available here (Debian: libegl1 libegl-mesa0 libgl1-mesa-dri / libosmesa6)"
+        )
+    frame = render_in_fresh_process(tmp_path, MUJOCO_GL=backend)
+    assert (frame["shape"], frame["dtype"], frame["MUJOCO_GL"]) == ([48, 64, 3], "uint8", backend)
+
+
+@pytest.mark.parametrize(
+    ("render_mode", "environ", "system", "expected"),
+    [
+        ("rgb_array", {}, "linux", "probe"),
+        ("depth_array", {"MUJOCO_GL": ""}, "linux", "probe"),
+        ("rgb_array", {"MUJOCO_GL": "glfw"}, "linux", None),
+        ("rgb_array", {"MUJOCO_GL": "disable"}, "linux", None),
+        ("rgb_array", {"DISPLAY": ":0"}, "linux", None),
+        ("rgb_array", {"WAYLAND_DISPLAY": "wayland-0"}, "linux", None),
+        ("rgb_array", {"PYOPENGL_PLATFORM": "osmesa"}, "linux", "osmesa"),
+        ("rgb_array", {"PYOPENGL_PLATFORM": "glx"}, "linux", None),
+        ("human", {}, "linux", None),
+        (None, {}, "linux", None),
+        ("rgb_array", {}, "darwin", None),
+        ("rgb_array", {}, "win32", None),
+    ],
+)
+def test_default_mujoco_gl_only_fills_in_a_missing_setting_on_headless_linux(
+    render_mode, environ, system, expected
+):
+    expected = headless_gl_backend() if expected == "probe" else expected
+    assert default_mujoco_gl(render_mode, environ, system) == expected
+
+
+@pytest.mark.parametrize(
+    ("available", "expected"), [({"egl", "osmesa"}, "egl"), ({"osmesa"}, "osmesa"), (set(), None)]
+)
+def test_egl_is_preferred_and_osmesa_the_fallback(monkeypatch, available, expected):
+    monkeypatch.setattr(pbvi_bench.envs, "gl_backend_available", lambda backend: backend in available)
+    assert headless_gl_backend() == expected
+    assert default_mujoco_gl("rgb_array", {}, "linux") == expected
+
+
+def test_an_unknown_gl_backend_is_named():
+    with pytest.raises(PbviError, match="unknown headless OpenGL backend 'glx'; allowed: egl, osmesa"):
+        gl_backend_available("glx")
+
+
+def test_make_sets_mujoco_gl_only_when_nothing_is_set(monkeypatch):
+    gym.make("pbvi/Swimmer-v0", render_mode="rgb_array").close()
+    assert os.environ["MUJOCO_GL"] == "disable"  # conftest's explicit setting is kept
+    for name in DISPLAY_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    gym.make("pbvi/Swimmer-v0").close()
+    assert "MUJOCO_GL" not in os.environ  # no render mode, nothing set
+    gym.make("pbvi/Swimmer-v0", render_mode="rgb_array").close()
+    expected = headless_gl_backend() if sys.platform.startswith("linux") else None
+    assert os.environ.get("MUJOCO_GL") == expected
+
+
+def test_observations_are_float64_and_the_stored_ones_their_exact_float32_casts():
+    data = datasets.load("pbvi/Swimmer-v0", "train")
+    env = gym.make("pbvi/Swimmer-v0")
+    assert env.observation_space.dtype == np.float64
+    assert data.observations.dtype == np.float32
+    seed = data.metadata["files"]["train"]["episode_seeds"][0]
+    low, high = env.action_space.low, env.action_space.high
+    obs, _ = env.reset(seed=seed)
+    for stored, action in zip(data.observations[:200], data.actions[:200], strict=True):
+        assert obs.dtype == np.float64
+        np.testing.assert_array_equal(obs.astype(np.float32), stored)
+        assert env.observation_space.contains(stored.astype(np.float64))
+        obs, *_ = env.step(np.clip(action.astype(np.float64), low, high).astype(np.float32))
+    env.close()

@@ -1,13 +1,59 @@
-"""Task specs: files parse, ids follow the grammar, ladders are graded, specs round-trip."""
+"""Task specs: files parse, ids follow the grammar, ladders are graded, specs round-trip; registration."""
 
 from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import gymnasium as gym
 import pytest
 
 import pbvi_bench  # noqa: F401
 from pbvi_bench.errors import PbviError, UnknownNameError
-from pbvi_bench.tasks import TASKS_DIR, TaskSpec, all_tasks, get_task, shifts_of
+from pbvi_bench.tasks import TASKS_DIR, TaskSpec, all_tasks, get_task, register_all, shifts_of
+
+REPO = Path(__file__).resolve().parent.parent
+
+# Run as a script, so that the spawned workers unpickle `obs_shape` from a module that does not
+# import pbvi_bench (a function of this test module would import it, through this module's imports).
+SPAWN_SCRIPT = """
+import functools, json, multiprocessing, sys
+import gymnasium as gym
+
+def obs_shape(task_id):
+    loaded_before = "pbvi_bench" in sys.modules
+    try:
+        env = gym.make(task_id)
+    except Exception as error:
+        return {"loaded_before": loaded_before, "error": type(error).__name__}
+    obs, _ = env.reset(seed=0)
+    env.close()
+    return {"loaded_before": loaded_before, "shape": list(obs.shape)}
+
+def vector_shape(env):
+    obs, _ = env.reset(seed=0)
+    env.close()
+    return list(obs.shape)
+
+if __name__ == "__main__":
+    out = {}
+    context = multiprocessing.get_context("spawn")
+    for task_id in ("pbvi_bench:pbvi/Swimmer-v0", "pbvi/Swimmer-v0"):
+        with context.Pool(1, maxtasksperchild=1) as pool:
+            out[task_id] = pool.apply(obs_shape, (task_id,))
+    factory = functools.partial(gym.make, "pbvi_bench:pbvi/Swimmer-v0")
+    out["async"] = vector_shape(gym.vector.AsyncVectorEnv([factory, factory], context="spawn"))
+    for task_id in ("pbvi_bench:pbvi/SwimmerHeavy-v0", "pbvi/SwimmerHeavy-v0"):
+        spawn = {"context": "spawn"}
+        out["make_vec " + task_id] = vector_shape(
+            gym.make_vec(task_id, num_envs=2, vectorization_mode="async", vector_kwargs=spawn)
+        )
+    print(json.dumps(out))
+"""
 
 PAPER_TASKS = ("Swimmer", "HalfCheetah", "Hopper", "Walker2d", "Ant", "Humanoid")
 
@@ -90,3 +136,65 @@ def test_the_wheel_ships_task_specs_configs_and_data(tmp_path):
     assert "pbvi_bench/baseline_configs/policies/bvi.toml" in names
     assert "pbvi_bench/baseline_configs/experts/swimmer.toml" in names
     assert "pbvi_bench/data/datasets/manifest.json" in names
+
+
+@pytest.mark.parametrize("task_id", sorted(all_tasks()))
+def test_nominal_ids_carry_the_v5_reward_threshold_and_shifted_ids_none(task_id):
+    spec = get_task(task_id)
+    threshold = gym.spec(task_id).reward_threshold
+    if spec.role == "nominal":
+        assert threshold == gym.spec(spec.base_env).reward_threshold
+    else:
+        assert threshold is None
+    assert gym.spec(task_id).max_episode_steps == gym.spec(spec.base_env).max_episode_steps
+
+
+def test_known_v5_thresholds_reach_the_nominal_ids():
+    assert gym.spec("pbvi/Swimmer-v0").reward_threshold == 360
+    assert gym.spec("pbvi/HalfCheetah-v0").reward_threshold == 4800
+    assert gym.spec("pbvi/Hopper-v0").reward_threshold == 3800
+
+
+def test_reward_threshold_is_read_from_gymnasiums_registry_at_registration(monkeypatch):
+    base = gym.spec("Swimmer-v5")
+    monkeypatch.setitem(gym.registry, "Swimmer-v5", dataclasses.replace(base, reward_threshold=123.5))
+    monkeypatch.delitem(gym.registry, "pbvi/Swimmer-v0")
+    monkeypatch.delitem(gym.registry, "pbvi/SwimmerHeavy-v0")
+    register_all()
+    assert gym.spec("pbvi/Swimmer-v0").reward_threshold == 123.5
+    assert gym.spec("pbvi/SwimmerHeavy-v0").reward_threshold is None
+
+
+@pytest.fixture(scope="module")
+def spawned(tmp_path_factory) -> dict:
+    """What fresh `spawn` workers (a Pool of 1, async vector envs) got from Gymnasium."""
+    folder = tmp_path_factory.mktemp("spawn")
+    script = folder / "spawn_check.py"
+    script.write_text(SPAWN_SCRIPT)
+    env = {
+        **os.environ,
+        "MUJOCO_GL": "disable",
+        "PBVI_CACHE_DIR": str(folder / "cache"),
+        "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])),
+    }
+    result = subprocess.run(
+        [sys.executable, str(script)], cwd=folder, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    return json.loads(result.stdout.splitlines()[-1])
+
+
+def test_the_prefixed_id_makes_an_env_in_a_fresh_spawned_process(spawned):
+    assert spawned["pbvi_bench:pbvi/Swimmer-v0"] == {"loaded_before": False, "shape": [8]}
+
+
+def test_the_plain_id_is_unknown_in_a_spawned_process_that_never_imported_pbvi_bench(spawned):
+    # Why the prefix is documented: the error is Gymnasium's, raised before any pbvi code runs.
+    assert spawned["pbvi/Swimmer-v0"] == {"loaded_before": False, "error": "NamespaceNotFound"}
+
+
+def test_spawned_async_vector_envs_work_with_the_prefixed_id(spawned):
+    assert spawned["async"] == [2, 8]
+    assert spawned["make_vec pbvi_bench:pbvi/SwimmerHeavy-v0"] == [2, 8]
+    # make_vec sends its workers the spec, whose entry point imports pbvi_bench: the plain id works too.
+    assert spawned["make_vec pbvi/SwimmerHeavy-v0"] == [2, 8]
