@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 import scipy.special
+import scipy.stats
 
 from pbvi_bench.bounds import (
     BoundedNLL,
@@ -424,3 +427,220 @@ def test_certified_bound_holds_on_resampled_training_sets():
         assert result.bound < 1.0  # not vacuous
     assert held / trials >= 1.0 - delta
     assert empirical_held / trials < 1.0 - delta  # the check can tell a bound from a point estimate
+
+
+# ---------------------------------------------------------------------------------------------
+# Coverage with power: regimes where the bound is nearly tight, and broken bounds it must reject
+#
+# The linear-regression check above has KL ~ 4 and n = 200, so its certificate sits ~0.3 above the
+# true risk and a broken bound (KL dropped, no Monte Carlo correction, n inflated, ...) passes it too.
+# Below, coverage = P(bound >= true risk) is computed exactly from the binomial distribution wherever
+# the bound depends on the data only through a binomial count, and estimated by simulation elsewhere,
+# in settings where the correct bound's coverage is close to what it guarantees. Every check passes
+# for the real functions, and each broken bound ("mutant") fails the checks named beside it.
+#
+# ln(1 / delta) in place of ln(2 sqrt(n) / delta) is itself a valid bound in these regimes (the
+# held-out bound at KL = 0, Occam's union bound for a point-mass posterior over K hypotheses), so no
+# "coverage >= 1 - delta" check can catch it there. The exact checks therefore also assert the level
+# the correct formula guarantees in its regime: for a fixed hypothesis, kl^-1(r^, c) fails with
+# probability <= exp(-n c) (Chernoff: P(r^ <= q) <= exp(-n kl(q || p)) for q <= p), which with the
+# Seeger budget c = (ln K + ln(2 sqrt(n) / delta)) / n and a union bound over the K hypotheses is
+# delta / (2 sqrt(n)); likewise the Monte Carlo budget ln(2 / delta') / m gives delta' / 2.
+
+COVERAGE_DELTA = 0.2  # large, so that a broken bound's coverage can fall below the nominal 1 - delta = 0.8
+RISK_GRID = np.linspace(0.01, 0.99, 99)  # true risks p (or mu) of the exact checks
+
+
+def _seeger_kl_dropped(empirical_risk: float, kl: float, n: int, delta: float) -> float:
+    """KL(Q || P) left out of the budget."""
+    return kl_inverse(empirical_risk, math.log(2.0 * math.sqrt(n) / delta) / n)
+
+
+def _seeger_log_one_over_delta(empirical_risk: float, kl: float, n: int, delta: float) -> float:
+    """ln(1 / delta) in place of ln(2 sqrt(n) / delta)."""
+    return kl_inverse(empirical_risk, (kl + math.log(1.0 / delta)) / n)
+
+
+def _seeger_no_log_term(empirical_risk: float, kl: float, n: int, delta: float) -> float:
+    """No confidence term at all: budget KL / n."""
+    return kl_inverse(empirical_risk, kl / n)
+
+
+def _seeger_n_inflated(empirical_risk: float, kl: float, n: int, delta: float) -> float:
+    """100 n samples claimed for n."""
+    return seeger_bound(empirical_risk, kl, 100 * n, delta)
+
+
+def _seeger_quarter_gap(empirical_risk: float, kl: float, n: int, delta: float) -> float:
+    """A quarter of the gap between the bound and the empirical risk."""
+    return empirical_risk + 0.25 * (seeger_bound(empirical_risk, kl, n, delta) - empirical_risk)
+
+
+def _monte_carlo_raw_mean(sample_risks: np.ndarray, delta: float) -> float:
+    """The mean of the sampled risks, without the kl^-1 correction."""
+    return float(np.mean(sample_risks))
+
+
+def _monte_carlo_m_inflated(sample_risks: np.ndarray, delta: float) -> float:
+    """100 m posterior samples claimed for m."""
+    return kl_inverse(float(np.mean(sample_risks)), math.log(2.0 / delta) / (100 * len(sample_risks)))
+
+
+def _monte_carlo_quarter_gap(sample_risks: np.ndarray, delta: float) -> float:
+    """A quarter of the gap between the Monte Carlo bound and the mean."""
+    mean = float(np.mean(sample_risks))
+    return mean + 0.25 * (monte_carlo_risk_bound(sample_risks, delta) - mean)
+
+
+@dataclass(frozen=True)
+class _Coverage:
+    """Worst coverage over a regime's settings and, for exact checks, the worst failure / guaranteed level."""
+
+    worst: float
+    level_ratio: float = 0.0
+
+    def holds(self) -> bool:
+        return self.worst >= 1.0 - COVERAGE_DELTA and self.level_ratio <= 1.0 + 1e-9
+
+
+def _covered(pmf: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """(P,) coverage sum_k pmf[p, k] [bounds[k] >= p] for each true risk p of RISK_GRID."""
+    return np.sum(pmf * (bounds[None, :] >= RISK_GRID[:, None]), axis=1)
+
+
+def _kl_zero_exact(seeger) -> _Coverage:
+    """Q = P (KL = 0), n Bernoulli(p) losses: exact coverage of seeger(k / n, 0, n, delta), k ~ Bin(n, p).
+
+    Over p in RISK_GRID and n in (5, ..., 200). Guaranteed: failure <= delta / (2 sqrt(n)).
+    """
+    worst, level_ratio = 1.0, 0.0
+    for n in (5, 10, 20, 50, 100, 200):
+        counts = np.arange(n + 1)
+        bounds = np.array([seeger(count / n, 0.0, n, COVERAGE_DELTA) for count in counts])
+        coverage = _covered(scipy.stats.binom.pmf(counts[None, :], n, RISK_GRID[:, None]), bounds)
+        worst = min(worst, float(coverage.min()))
+        level_ratio = max(
+            level_ratio, float(np.max(1.0 - coverage)) / (COVERAGE_DELTA / (2.0 * math.sqrt(n)))
+        )
+    return _Coverage(worst, level_ratio)
+
+
+def _erm_exact(seeger) -> _Coverage:
+    """ERM over K hypotheses of equal true risk p with independent Bernoulli losses: exact coverage.
+
+    Uniform prior, Q = point mass on the empirical minimizer, KL = ln K. The minimizer's loss count M
+    has P(M >= k) = P(Bin(n, p) >= k)^K. Guaranteed (union bound): failure <= delta / (2 sqrt(n)).
+    """
+    worst, level_ratio = 1.0, 0.0
+    for num_hypotheses, n in ((200, 20), (1_000, 50), (1_000, 100)):
+        counts = np.arange(n + 1)
+        bounds = np.array(
+            [seeger(count / n, math.log(num_hypotheses), n, COVERAGE_DELTA) for count in counts]
+        )
+        at_least = (
+            scipy.stats.binom.sf(np.arange(-1, n + 1)[None, :], n, RISK_GRID[:, None]) ** num_hypotheses
+        )
+        coverage = _covered(at_least[:, :-1] - at_least[:, 1:], bounds)
+        worst = min(worst, float(coverage.min()))
+        level_ratio = max(
+            level_ratio, float(np.max(1.0 - coverage)) / (COVERAGE_DELTA / (2.0 * math.sqrt(n)))
+        )
+    return _Coverage(worst, level_ratio)
+
+
+# coverage standard error sqrt(c (1 - c) / 2000): <= 0.0022 for the correct bound (c >= 0.99, 85 SE above
+# 0.8), <= 0.011 for the mutants it rejects (c <= 0.16 with KL dropped, 0 with n inflated or a quarter gap)
+ERM_REPETITIONS = 2_000
+
+
+@functools.cache
+def _erm_draws(num_hypotheses: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(loss count, true risk) of the empirical minimizer in each repetition, risks spread over [0.25, 0.3]."""
+    rng = np.random.default_rng(n)
+    risks = rng.permutation(np.linspace(0.25, 0.30, num_hypotheses))  # shuffled: argmin's ties are neutral
+    # each count is the sum of n Bernoulli(risk) losses of one hypothesis on one training set
+    counts = rng.binomial(n, risks, size=(ERM_REPETITIONS, num_hypotheses))
+    selected = np.argmin(counts, axis=1)
+    return counts[np.arange(ERM_REPETITIONS), selected], risks[selected]
+
+
+def _erm_simulated(seeger) -> _Coverage:
+    """ERM over K = 1000 hypotheses of known, nearly equal risks: estimated coverage of seeger(., ln K, n, .).
+
+    The correct bound's coverage is ~0.998; dropping KL gives ~0.16 (n = 20) and ~0.4 (n = 100).
+    """
+    worst = 1.0
+    for n in (20, 100):
+        selected_counts, true_risks = _erm_draws(1_000, n)
+        values, index = np.unique(selected_counts, return_inverse=True)
+        bounds = np.array([seeger(count / n, math.log(1_000), n, COVERAGE_DELTA) for count in values])
+        worst = min(worst, float(np.mean(bounds[index] >= true_risks)))
+    return _Coverage(worst)
+
+
+def _monte_carlo_exact(monte_carlo) -> _Coverage:
+    """m posterior samples with 0/1 risks (Bernoulli(mu), the widest spread for a mean mu): exact coverage.
+
+    The sampled mean is Bin(m, mu) / m; over mu in RISK_GRID and m in (10, 20, 50, 100).
+    Guaranteed: failure <= delta' / 2.
+    """
+    worst, level_ratio = 1.0, 0.0
+    for m in (10, 20, 50, 100):
+        counts = np.arange(m + 1)
+        bounds = np.array(
+            [monte_carlo(np.repeat([1.0, 0.0], [count, m - count]), COVERAGE_DELTA) for count in counts]
+        )
+        coverage = _covered(scipy.stats.binom.pmf(counts[None, :], m, RISK_GRID[:, None]), bounds)
+        worst = min(worst, float(coverage.min()))
+        level_ratio = max(level_ratio, float(np.max(1.0 - coverage)) / (COVERAGE_DELTA / 2.0))
+    return _Coverage(worst, level_ratio)
+
+
+# standard error sqrt(c (1 - c) / 2000): 0.0024 for the correct bound (c ~ 0.99), <= 0.011 for the mutants
+# (c ~ 0.47 raw mean, 0.56 m inflated, 0.71 quarter gap: 8 SE or more below 0.8)
+MONTE_CARLO_REPETITIONS = 2_000
+
+
+@functools.cache
+def _beta_sample_risks() -> np.ndarray:
+    """(repetitions, m = 20) sampled risks ~ Beta(0.06, 0.14): mean 0.3, concentration 0.2 (mostly near 0 or 1)."""
+    return np.random.default_rng(12).beta(0.3 * 0.2, 0.7 * 0.2, size=(MONTE_CARLO_REPETITIONS, 20))
+
+
+def _monte_carlo_simulated(monte_carlo) -> _Coverage:
+    """Estimated coverage of monte_carlo(risks, delta') >= 0.3, the posterior's expected risk."""
+    return _Coverage(
+        float(np.mean([monte_carlo(risks, COVERAGE_DELTA) >= 0.3 for risks in _beta_sample_risks()]))
+    )
+
+
+def test_coverage_checks_pass_for_the_real_bounds():
+    results = {check.__name__: check(seeger_bound) for check in (_kl_zero_exact, _erm_exact, _erm_simulated)}
+    for check in (_monte_carlo_exact, _monte_carlo_simulated):
+        results[check.__name__] = check(monte_carlo_risk_bound)
+    for name, coverage in results.items():
+        assert coverage.holds(), (name, coverage)
+    # near the guaranteed level, not vacuously far above it (what gives the checks their power)
+    assert results["_kl_zero_exact"].level_ratio > 0.5
+    assert results["_monte_carlo_exact"].level_ratio > 0.5
+
+
+BROKEN_BOUNDS = [  # (mutant, the checks that must reject it)
+    (_seeger_kl_dropped, (_erm_exact, _erm_simulated)),
+    (_seeger_log_one_over_delta, (_kl_zero_exact, _erm_exact)),
+    (_seeger_no_log_term, (_kl_zero_exact, _erm_exact)),
+    (_seeger_n_inflated, (_kl_zero_exact, _erm_exact, _erm_simulated)),
+    (_seeger_quarter_gap, (_kl_zero_exact, _erm_exact, _erm_simulated)),
+    (_monte_carlo_raw_mean, (_monte_carlo_exact, _monte_carlo_simulated)),
+    (_monte_carlo_m_inflated, (_monte_carlo_exact, _monte_carlo_simulated)),
+    (_monte_carlo_quarter_gap, (_monte_carlo_exact, _monte_carlo_simulated)),
+]
+
+
+@pytest.mark.parametrize(
+    ("mutant", "checks"), BROKEN_BOUNDS, ids=[mutant.__name__.strip("_") for mutant, _ in BROKEN_BOUNDS]
+)
+def test_coverage_checks_fail_for_broken_bounds(mutant, checks):
+    for check in checks:
+        coverage = check(mutant)
+        assert not coverage.holds(), (check.__name__, coverage)
