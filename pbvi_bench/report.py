@@ -52,6 +52,7 @@ FIGURE_FILES = MappingProxyType(
         "trace": "report_elbo_bound.png",
         "generalization": "report_generalization.png",
         "certificate": "report_certificate.png",
+        "profile": "report_profile.png",
     }
 )
 """Figure name -> PNG file written beside the report."""
@@ -964,6 +965,46 @@ def _generalization_figure(frame: pd.DataFrame, path: Path) -> list[str]:
     ]
 
 
+def _profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
+    from pbvi_bench.aggregates import PROFILE_REPS, performance_profile, performance_profile_ci, score_matrix
+
+    heading = ["", "### Performance profiles over the shifts", ""]
+    panels = []
+    for task in sorted(set(frame["task"]), key=leaderboard.natural_key):
+        try:
+            panels.append((task, score_matrix(frame, metric="normalized_score", over="shifts", task=task)))
+        except PbviError:
+            continue  # no normalized score on a shifted env of this task
+    if not panels:
+        return [*heading, "No task has normalized scores on a shifted env: figure omitted."]
+    series = sorted({label for _, scores in panels for label in scores}, key=leaderboard.natural_key)
+    colors = dict(zip(series, _colors(len(series)), strict=True))
+    fig = _figure(5.5 * len(panels), 4.0)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for axis, (task, scores) in zip(axes, panels, strict=True):
+        values = np.concatenate([matrix.ravel() for matrix in scores.values()])
+        taus = np.linspace(math.floor(values.min()), math.ceil(values.max()), 101)
+        for label, matrix in scores.items():
+            low, high = performance_profile_ci(matrix, taus, seed=BOOTSTRAP_SEED)
+            axis.fill_between(taus, low, high, color=colors[label], alpha=0.2, linewidth=0)
+            axis.plot(taus, performance_profile(matrix, taus), color=colors[label],
+                      label=f"{label} ({_count(matrix.shape[0], 'run')})")  # fmt: skip
+        axis.set_ylim(0, 1.02)
+        axis.set_xlabel("normalized score τ (random = 0, expert = 100)")
+        axis.set_ylabel("fraction of seeds × shifts with score > τ")
+        axis.set_title(f"{_short(task)}: {_count(len(scores.columns), 'shift')}", fontsize=10)
+        axis.legend(fontsize=7)
+    _save(fig, path)
+    return [
+        *heading,
+        f"![Performance profiles of normalized score over the shifts]({path.name})",
+        "",
+        "Per task, the fraction of each policy's (seed, shifted env) scores above each normalized score τ "
+        "(rliable's performance profile, `aggregates.performance_profile`), shaded: its 95% stratified-bootstrap "
+        f"band ({PROFILE_REPS:,} resamples); a curve above another scores higher across the shifts.",
+    ]
+
+
 def _certificate_figure(frame: pd.DataFrame, path: Path) -> list[str]:
     heading = ["", "### Certified bound against held-out risk", ""]
     rows = frame[frame["cert_bound"].notna() & frame["cert_risk_val"].notna()]
@@ -1033,8 +1074,9 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
 
     Sections: the claims checked; the paper's Tables 1-3 beside ours; the certified bound beside the
     paper's heuristic bound; a leaderboard per task; figures (ELBO against the bound over training,
-    reward against the shift, certified bound against held-out risk). A figure without data is
-    replaced by a one-line note and its old PNG, if any, is removed. Only CSVs are read.
+    reward against the shift, performance profiles over the shifts, certified bound against held-out
+    risk). A figure without data is replaced by a one-line note and its old PNG, if any, is removed.
+    Only CSVs are read.
 
     Args:
         leaderboard_dir: the leaderboard folder (`<Task>-v<N>.csv` files); the report goes there.
@@ -1061,6 +1103,7 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
     for name, draw in (
         ("trace", lambda p: _trace_figure(frame, folder, traces, p)),
         ("generalization", lambda p: _generalization_figure(frame, p)),
+        ("profile", lambda p: _profile_figure(frame, p)),
         ("certificate", lambda p: _certificate_figure(frame, p)),
     ):
         figure_path = folder / FIGURE_FILES[name]
