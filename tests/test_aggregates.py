@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 
 import numpy as np
 import pandas as pd
@@ -442,7 +443,12 @@ def test_export_for_rliable_round_trips_exactly(board, tmp_path):
 
 
 def test_rliable_itself_gives_the_same_numbers():
-    rly = pytest.importorskip("rliable.library")
+    # rliable does not install beside pandas 3; CI runs this in a second environment with
+    # PBVI_REQUIRE_RLIABLE=1, where a missing rliable is a failure, not a skip
+    if os.environ.get("PBVI_REQUIRE_RLIABLE"):
+        import rliable.library as rly
+    else:
+        rly = pytest.importorskip("rliable.library")
     from rliable import metrics
 
     x, y = random_scores(30, 5, 4), random_scores(31, 3, 4)

@@ -51,7 +51,7 @@ def run_snippet(name: str, folder: Path) -> str:
 
 def test_every_snippet_in_the_readme_is_tested():
     names = re.findall(r"<!-- snippet: ([\w-]+) -->", README.read_text())
-    tested = {"sb3", "sb3-score", "torch-bc", "minari-export", "minari-load", "rliable"}
+    tested = {"sb3", "sb3-score", "torch-bc", "minari-export", "minari-load", "rliable", "rliable-compare"}
     assert set(names) <= tested, set(names) - tested
 
 
@@ -80,3 +80,19 @@ def test_the_minari_snippets_export_and_load(tmp_path, monkeypatch):
     run_snippet("minari-export", tmp_path)
     output = run_snippet("minari-load", tmp_path)
     assert output.strip() == "10 (1000, 2) (1001, 2)"
+
+
+def test_the_rliable_snippets_aggregate_and_compare_the_reference_rows(tmp_path, monkeypatch):
+    import numpy as np
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "leaderboard").symlink_to(README.parent / "leaderboard")
+    output = run_snippet("rliable", tmp_path)
+    iqm, low, high = map(
+        float, re.search(r"IQM over Swimmer's shifts ([\d.]+) \[([\d.]+), ([\d.]+)\]", output).groups()
+    )
+    assert low < iqm < high
+    exported = dict(np.load(tmp_path / "swimmer_shifts.npz"))
+    assert exported["dnn default"].shape == (5, 7)  # 5 seeds x the 7 shifts
+    compared = run_snippet("rliable-compare", tmp_path)
+    assert re.search(r"P\(bvi C3 > dnn default\) = 0\.\d+ \[0\.\d+, 0\.\d+\]", compared)
