@@ -44,8 +44,8 @@ import scipy.stats
 from numpy.typing import ArrayLike
 
 from pbvi_bench import leaderboard
-from pbvi_bench.errors import PbviError, check_choice, unknown_name
-from pbvi_bench.metrics import _finite_array
+from pbvi_bench.checks import check_choice, finite_array
+from pbvi_bench.errors import PbviError, unknown_name
 
 __all__ = [
     "AGGREGATES",
@@ -363,7 +363,7 @@ def export_rliable(scores: Mapping[str, ArrayLike], path: str | Path) -> Path:
 
 def _matrix(name: str, scores: ArrayLike) -> np.ndarray:
     """`scores` as a finite (runs, tasks) float64 array with at least one run and one task."""
-    array = _finite_array(name, scores)
+    array = finite_array(name, scores)
     if array.ndim != 2 or 0 in array.shape:
         raise PbviError(
             f"{name} must be a (runs, tasks) matrix with at least one of each, got shape {array.shape}"
@@ -672,7 +672,7 @@ def probability_of_improvement_ci(
 
 
 def _taus(taus: ArrayLike) -> np.ndarray:
-    array = _finite_array("taus", taus)
+    array = finite_array("taus", taus)
     if array.ndim != 1 or array.size == 0:
         raise PbviError(f"taus must be 1-D with at least one threshold, got shape {array.shape}")
     return array

@@ -23,6 +23,7 @@ import numpy as np
 import scipy.special
 from numpy.typing import ArrayLike
 
+from pbvi_bench.checks import check_integer, check_number, check_probability, finite_array
 from pbvi_bench.errors import PbviError
 from pbvi_bench.metrics import validate_predictive
 
@@ -44,40 +45,9 @@ __all__ = [
 # Argument checks
 
 
-def _number(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise PbviError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
-    value = float(value)
-    if math.isnan(value):
-        raise PbviError(f"{name} must not be NaN, got {value!r}")
-    return value
-
-
-def _probability(name: str, value: object) -> float:
-    value = _number(name, value)
-    if not 0.0 <= value <= 1.0:
-        raise PbviError(f"{name} must be in [0, 1], got {value!r}")
-    return value
-
-
-def _confidence(name: str, value: object) -> float:
-    value = _number(name, value)
-    if not 0.0 < value < 1.0:
-        raise PbviError(f"{name} must be in (0, 1), got {value!r}")
-    return value
-
-
 def _kl_value(kl: object) -> float:
-    value = _number("kl", kl)
-    if value < 0.0:
-        raise PbviError(f"kl must be >= 0 (a KL divergence), got {value!r}")
-    return value
-
-
-def _sample_size(name: str, value: object) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise PbviError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)
+    """A KL divergence in nats: a number >= 0, possibly inf."""
+    return check_number("kl", kl, minimum=0.0, finite=False)
 
 
 def _risks(sample_risks: ArrayLike) -> np.ndarray:
@@ -153,13 +123,9 @@ def kl_inverse(q: float, c: float, *, tol: float = 1e-12) -> float:
     Raises:
         PbviError: when `q` is outside [0, 1], `c` is negative or NaN, or `tol` is not positive.
     """
-    q = _probability("q", q)
-    c = _number("c", c)
-    if c < 0.0:
-        raise PbviError(f"c must be >= 0 (a kl budget), got {c!r}")
-    tol = _number("tol", tol)
-    if not 0.0 < tol < 1.0:
-        raise PbviError(f"tol must be in (0, 1), got {tol!r}")
+    q = check_probability("q", q)
+    c = check_number("c", c, minimum=0.0, finite=False)
+    tol = check_number("tol", tol, above=0.0, below=1.0)
     if q == 1.0 or math.isinf(c):
         return 1.0
     if c == 0.0:
@@ -194,12 +160,10 @@ def gaussian_kl(mean_q: ArrayLike, std_q: ArrayLike, mean_p: ArrayLike, std_p: A
     Raises:
         PbviError: on NaN/inf, non-positive standard deviations or shapes that do not broadcast.
     """
-    arrays = {}
-    for name, value in (("mean_q", mean_q), ("std_q", std_q), ("mean_p", mean_p), ("std_p", std_p)):
-        array = np.asarray(value, dtype=np.float64)
-        if not np.all(np.isfinite(array)):
-            raise PbviError(f"{name} must be finite (no NaN or inf), got {value!r}")
-        arrays[name] = array
+    arrays = {
+        name: finite_array(name, value)
+        for name, value in (("mean_q", mean_q), ("std_q", std_q), ("mean_p", mean_p), ("std_p", std_p))
+    }
     for name in ("std_q", "std_p"):
         if arrays[name].size and float(arrays[name].min()) <= 0.0:
             raise PbviError(f"{name} must be > 0, got a minimum of {float(arrays[name].min())!r}")
@@ -249,26 +213,23 @@ class BoundedNLL:
     z_max: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("sigma_min", "sigma_max", "z_max"):
-            value = _number(name, getattr(self, name))
-            if not math.isfinite(value):
-                raise PbviError(f"{name} must be finite, got {value!r}")
-            object.__setattr__(self, name, value)
+        for name in ("sigma_min", "sigma_max"):
+            object.__setattr__(self, name, check_number(name, getattr(self, name)))
         if not 0.0 < self.sigma_min < self.sigma_max:
             raise PbviError(
                 f"need 0 < sigma_min < sigma_max, got sigma_min={self.sigma_min!r}, sigma_max={self.sigma_max!r}"
             )
-        if self.z_max <= 0.0:
-            raise PbviError(f"z_max must be > 0, got {self.z_max!r}")
+        object.__setattr__(self, "z_max", check_number("z_max", self.z_max, above=0.0))
 
     def min_nll(self, action_dim: int) -> float:
         """l_min = A 1/2 ln(2 pi sigma_min^2), the smallest clamped NLL per step (nats)."""
-        return _sample_size("action_dim", action_dim) * float(_half_log_two_pi_variance(self.sigma_min**2))
+        action_dim = check_integer("action_dim", action_dim, minimum=1)
+        return action_dim * float(_half_log_two_pi_variance(self.sigma_min**2))
 
     def max_nll(self, action_dim: int) -> float:
         """l_max = A (1/2 ln(2 pi sigma_max^2) + 1/2 z_max^2), the largest clamped NLL per step (nats)."""
-        per_dim = float(_half_log_two_pi_variance(self.sigma_max**2)) + 0.5 * self.z_max**2
-        return _sample_size("action_dim", action_dim) * per_dim
+        action_dim = check_integer("action_dim", action_dim, minimum=1)
+        return action_dim * (float(_half_log_two_pi_variance(self.sigma_max**2)) + 0.5 * self.z_max**2)
 
     def __call__(self, means: ArrayLike, variances: ArrayLike, actions: ArrayLike) -> np.ndarray:
         """Per-sample, per-step bounded loss.
@@ -335,10 +296,10 @@ def seeger_bound(empirical_risk: float, kl: float, n: int, delta: float) -> floa
     Raises:
         PbviError: on arguments outside those ranges.
     """
-    empirical_risk = _probability("empirical_risk", empirical_risk)
+    empirical_risk = check_probability("empirical_risk", empirical_risk)
     kl = _kl_value(kl)
-    n = _sample_size("n", n)
-    delta = _confidence("delta", delta)
+    n = check_integer("n", n, minimum=1)
+    delta = check_probability("delta", delta, open_interval=True)
     return kl_inverse(empirical_risk, _pac_bayes_budget(kl, n, delta))
 
 
@@ -360,7 +321,7 @@ def monte_carlo_risk_bound(sample_risks: ArrayLike, delta: float) -> float:
         PbviError: on an empty or non-1-D `sample_risks`, values outside [0, 1] or a bad `delta`.
     """
     risks = _risks(sample_risks)
-    delta = _confidence("delta", delta)
+    delta = check_probability("delta", delta, open_interval=True)
     return kl_inverse(float(risks.mean()), math.log(2.0 / delta) / risks.shape[0])
 
 
@@ -381,9 +342,9 @@ def test_set_bound(risk: float, n: int, delta: float) -> float:
     Raises:
         PbviError: on arguments outside those ranges.
     """
-    risk = _probability("risk", risk)
-    n = _sample_size("n", n)
-    delta = _confidence("delta", delta)
+    risk = check_probability("risk", risk)
+    n = check_integer("n", n, minimum=1)
+    delta = check_probability("delta", delta, open_interval=True)
     return kl_inverse(risk, _occam_budget(0.0, n, delta))
 
 
@@ -418,12 +379,12 @@ class BoundResult:
 
     def __post_init__(self) -> None:
         for name in ("bound", "empirical_risk", "risk_upper"):
-            object.__setattr__(self, name, _probability(name, getattr(self, name)))
+            object.__setattr__(self, name, check_probability(name, getattr(self, name)))
         object.__setattr__(self, "kl", _kl_value(self.kl))
-        object.__setattr__(self, "n", _sample_size("n", self.n))
-        object.__setattr__(self, "num_samples", _sample_size("num_samples", self.num_samples))
-        object.__setattr__(self, "delta", _confidence("delta", self.delta))
-        delta_monte_carlo = _confidence("delta_monte_carlo", self.delta_monte_carlo)
+        object.__setattr__(self, "n", check_integer("n", self.n, minimum=1))
+        object.__setattr__(self, "num_samples", check_integer("num_samples", self.num_samples, minimum=1))
+        object.__setattr__(self, "delta", check_probability("delta", self.delta, open_interval=True))
+        delta_monte_carlo = check_probability("delta_monte_carlo", self.delta_monte_carlo, open_interval=True)
         if delta_monte_carlo >= self.delta:
             raise PbviError(f"delta_monte_carlo must be < delta = {self.delta!r}, got {delta_monte_carlo!r}")
         object.__setattr__(self, "delta_monte_carlo", delta_monte_carlo)
@@ -480,12 +441,12 @@ def certified_bound(
         PbviError: on arguments outside those ranges.
     """
     risks = _risks(sample_risks)
-    delta = _confidence("delta", delta)
-    share = _confidence("monte_carlo_share", monte_carlo_share)
+    delta = check_probability("delta", delta, open_interval=True)
+    share = check_probability("monte_carlo_share", monte_carlo_share, open_interval=True)
     if not isinstance(loss_description, str):
         raise PbviError(f"loss_description must be a string, got {loss_description!r}")
     kl = _kl_value(kl)
-    n = _sample_size("n", n)
+    n = check_integer("n", n, minimum=1)
     delta_monte_carlo = share * delta
     risk_upper = monte_carlo_risk_bound(risks, delta_monte_carlo)
     bound = seeger_bound(risk_upper, kl, n, delta - delta_monte_carlo)
@@ -541,16 +502,10 @@ def paper_bound(
         PbviError: on arguments outside those ranges or a NaN/inf `train_nll_mean`.
     """
     kl = _kl_value(kl)
-    train_nll_mean = _number("train_nll_mean", train_nll_mean)
-    if not math.isfinite(train_nll_mean):
-        raise PbviError(f"train_nll_mean must be finite, got {train_nll_mean!r}")
-    n = _sample_size("n", n)
-    delta = _confidence("delta", delta)
-    for name, value in (
-        ("likelihood_weight", likelihood_weight),
-        ("likelihood_variance", likelihood_variance),
-    ):
-        if not 0.0 < _number(name, value) < math.inf:
-            raise PbviError(f"{name} must be a finite number > 0, got {value!r}")
-    sub_gaussian_guess = float(likelihood_variance) + float(likelihood_weight)
-    return _occam_budget(kl, n, delta) + sub_gaussian_guess / 2.0 + float(likelihood_weight) * train_nll_mean
+    train_nll_mean = check_number("train_nll_mean", train_nll_mean)
+    n = check_integer("n", n, minimum=1)
+    delta = check_probability("delta", delta, open_interval=True)
+    likelihood_weight = check_number("likelihood_weight", likelihood_weight, above=0.0)
+    likelihood_variance = check_number("likelihood_variance", likelihood_variance, above=0.0)
+    sub_gaussian_guess = likelihood_variance + likelihood_weight
+    return _occam_budget(kl, n, delta) + sub_gaussian_guess / 2.0 + likelihood_weight * train_nll_mean

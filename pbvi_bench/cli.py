@@ -546,7 +546,7 @@ def _interval_cell(value: float, low: float, high: float) -> str:
 def _score_matrix_for(frame: object, over: str, tasks: list[str], metric: str) -> object:
     """rliable's score matrix of (already filtered) rows: the shifts of the one task, or the tasks."""
     from pbvi_bench.aggregates import OVER, score_matrix
-    from pbvi_bench.errors import check_choice
+    from pbvi_bench.checks import check_choice
 
     check_choice("over", over, OVER)
     if over == "shifts":

@@ -55,6 +55,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from pbvi_bench.checks import check_number
 from pbvi_bench.errors import PbviError
 from pbvi_bench.tasks import TaskSpec, get_task
 
@@ -94,15 +95,6 @@ def _segment_index(body: mujoco.MjsBody) -> int | None:
     return candidates[0] if len(candidates) == 1 else None
 
 
-def _check_number(kind: str, body: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise PbviError(f"{kind}[{body!r}] must be a positive number, got {value!r} ({type(value).__name__})")
-    value = float(value)
-    if not math.isfinite(value) or value <= 0:
-        raise PbviError(f"{kind}[{body!r}] must be a positive finite number, got {value!r}")
-    return value
-
-
 def validate_changes(base_env: str, changes: Mapping[str, Any]) -> dict[str, dict[str, float]]:
     """Check body changes against the base model before MuJoCo compiles anything.
 
@@ -134,7 +126,7 @@ def validate_changes(base_env: str, changes: Mapping[str, Any]) -> dict[str, dic
                 raise PbviError(
                     f"{kind}: unknown body {body!r} for {base_env}; allowed: {', '.join(allowed)}"
                 )
-            _check_number(kind, body, value)
+            check_number(f"{kind}[{body!r}]", value, above=0.0)
         clean[kind] = {body: float(given[body]) for body in sorted(given)}
     return clean
 

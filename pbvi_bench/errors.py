@@ -27,10 +27,3 @@ def unknown_name(kind: str, value: object, allowed: Iterable[str]) -> UnknownNam
 
 class ChecksumError(PbviError):
     """A shipped file whose SHA-256 differs from the manifest, or that is missing."""
-
-
-def check_choice(name: str, value: object, allowed: Iterable[object]) -> None:
-    """Raise a `PbviError` naming `name` when `value` is not in `allowed`."""
-    allowed = list(allowed)
-    if value not in allowed:
-        raise PbviError(f"{name} must be one of {allowed!r}, got {value!r}")

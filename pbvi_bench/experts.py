@@ -14,17 +14,19 @@ import json
 import shutil
 import time
 import tomllib
+import zipfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
+from stable_baselines3.common.callbacks import BaseCallback
 
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.provenance import package_versions
+from pbvi_bench.rollout import rollout
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 EXPERTS_DIR = PACKAGE_DIR / "data" / "experts"
@@ -140,6 +142,29 @@ class Normalization:
             return cls(data["mean"], data["var"], float(data["epsilon"]), float(data["clip"]))
 
 
+SB3_ALGORITHMS = ("A2C", "DDPG", "DQN", "PPO", "SAC", "TD3")
+"""The stable-baselines3 algorithms a model zip can be loaded as."""
+
+
+def infer_algorithm(model_path: Path) -> str:
+    """The SB3 algorithm of a saved model, from the policy class recorded in its zip."""
+    try:
+        with zipfile.ZipFile(model_path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError) as error:
+        raise PbviError(f"{str(model_path)!r} is not a stable-baselines3 model zip: {error}") from error
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    parts = module.split(".")
+    if len(parts) >= 2 and parts[0] == "stable_baselines3" and parts[1].upper() in SB3_ALGORITHMS:
+        return parts[1].upper()
+    if module == "stable_baselines3.common.policies":
+        return "PPO" if "clip_range" in data else "A2C"
+    raise PbviError(
+        f"cannot tell the SB3 algorithm of {str(model_path)!r} (policy module {module!r}); "
+        f"pass algorithm= one of {', '.join(SB3_ALGORITHMS)}"
+    )
+
+
 class Expert:
     """A trained SB3 expert (PPO or SAC) with its observation normalization.
 
@@ -159,8 +184,6 @@ class Expert:
     @classmethod
     def load(cls, folder: str | Path) -> Expert:
         """Load an expert folder (`model.zip`, optional `normalization.npz`)."""
-        from pbvi_bench.policies.plugins import infer_algorithm
-
         folder = Path(folder)
         model_path = folder / "model.zip"
         if not model_path.exists():
@@ -211,28 +234,24 @@ class Expert:
 def evaluate(expert: Expert, env_id: str, *, num_episodes: int, seed: int, deterministic: bool) -> np.ndarray:
     """Undiscounted returns of `num_episodes` seeded episodes.
 
-    Episode i resets with `seed + i`; stochastic actions come from `np.random.default_rng(seed)`.
-    Actions are clipped to the action space before stepping.
+    Episode i resets with `seed + i`; stochastic actions come from `np.random.default_rng(seed)`,
+    drawn episode after episode. Actions are clipped to the action space before stepping. The
+    episodes run sequentially with one observation per forward pass (see `pbvi_bench.rollout`),
+    so the returns recorded in `expert.json` reproduce exactly.
 
     Returns:
         returns: (num_episodes,) float64.
+
+    Raises:
+        PbviError: the expert's action was NaN or infinite.
     """
-    env = gym.make(env_id)
     rng = np.random.default_rng(seed)
-    low, high = env.action_space.low, env.action_space.high
-    returns = np.zeros(num_episodes)
-    for episode in range(num_episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        done = False
-        while not done:
-            mean, std = expert.distribution(obs[None])
-            draw = mean[0] if deterministic else mean[0] + std[0] * rng.standard_normal(mean.shape[1])
-            action = expert.to_action(draw)
-            obs, reward, terminated, truncated, _ = env.step(np.clip(action, low, high).astype(np.float32))
-            returns[episode] += float(reward)
-            done = terminated or truncated
-    env.close()
-    return returns
+
+    def act(observations: np.ndarray) -> np.ndarray:
+        mean, std = expert.distribution(observations)
+        return expert.to_action(mean if deterministic else mean + std * rng.standard_normal(mean.shape))
+
+    return rollout(act, env_id, episodes=num_episodes, seed=seed, sequential=True, strict=True).returns
 
 
 def _normalization_of(vec_env: Any) -> Normalization | None:
@@ -283,6 +302,205 @@ def _recipe(config: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in json.loads(json.dumps(config)).items() if k != "total_timesteps"}
 
 
+SELECTION_SEED = 1_000_000
+"""Reset seed of the first episode of each intermediate evaluation (the one choosing the best checkpoint)."""
+FINAL_SEED = 2_000_000
+"""Reset seed of the first episode of the final evaluation recorded in `expert.json`."""
+FINAL_EPISODES = 20
+"""Episodes of each final evaluation (stochastic and deterministic)."""
+
+
+@dataclass
+class _TrainingRun:
+    """What the steps of one `train_expert` call share.
+
+    `state` is the run's resumable progress, as `checkpoint/state.json` holds it: `history` (one
+    `{"timesteps", "return_mean"}` per evaluation), `best` and `best_step` (the kept expert's
+    return and step), and `seconds` and `timesteps` as of the checkpoint resumed from (0 for a
+    fresh run).
+    """
+
+    config: ExpertConfig
+    env_id: str
+    out_dir: Path
+    state: dict[str, Any]
+    start: float
+    """`time.time()` when this call started."""
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.out_dir / CHECKPOINT_DIR
+
+    @property
+    def start_timesteps(self) -> int:
+        """The step count this call starts from."""
+        return int(self.state["timesteps"])
+
+    def seconds(self) -> float:
+        """Training seconds so far, earlier (resumed) calls included."""
+        return self.state["seconds"] + time.time() - self.start
+
+
+def _fresh_state() -> dict[str, Any]:
+    return {"history": [], "best": -np.inf, "best_step": 0, "seconds": 0.0, "timesteps": 0}
+
+
+def _resumable_state(checkpoint: Path, config: ExpertConfig) -> dict[str, Any] | None:
+    """The saved progress of the run at `checkpoint`, or None when there is none (start afresh).
+
+    First repairs a checkpoint whose save was cut off (see `_recover_checkpoint`).
+
+    Raises:
+        PbviError: the checkpoint was trained with another recipe, or has already reached
+            `config.total_timesteps`.
+    """
+    _recover_checkpoint(checkpoint)
+    if not (checkpoint / "state.json").exists():
+        return None
+    state = json.loads((checkpoint / "state.json").read_text())
+    if _recipe(state["config"]) != _recipe(asdict(config)):
+        raise PbviError(
+            f"checkpoint {str(checkpoint)!r} was trained with another config; "
+            "remove it or pass the config it was started with"
+        )
+    if state["timesteps"] >= config.total_timesteps:
+        raise PbviError(
+            f"checkpoint {str(checkpoint)!r} is at {state['timesteps']} steps, "
+            f"not below total_timesteps={config.total_timesteps}; nothing to resume"
+        )
+    return state
+
+
+def _build_model(algorithm: Any, run: _TrainingRun, *, resuming: bool) -> Any:
+    """The SB3 model on new training envs: restored from the checkpoint when resuming, else fresh."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    config, checkpoint = run.config, run.checkpoint
+    # A resumed run reseeds its environments from the step count so it does not replay the
+    # first episodes of the original run.
+    env_seed = config.seed + run.start_timesteps
+    vec_env = make_vec_env(run.env_id, n_envs=config.n_envs, seed=env_seed)
+    if resuming:
+        if (checkpoint / "vecnormalize.pkl").exists():
+            vec_env = VecNormalize.load(str(checkpoint / "vecnormalize.pkl"), vec_env)
+        model = algorithm.load(checkpoint / "model.zip", env=vec_env, device="cpu")
+        if (checkpoint / REPLAY_BUFFER).exists():
+            model.load_replay_buffer(checkpoint / REPLAY_BUFFER)
+        model.set_random_seed(env_seed)
+        return model
+    if config.normalize_observations:
+        vec_env = VecNormalize(vec_env, gamma=config.hyperparameters.get("gamma", 0.99))
+    return algorithm(
+        "MlpPolicy",
+        vec_env,
+        seed=config.seed,
+        device="cpu",
+        policy_kwargs=_policy_kwargs(config.policy, config.algorithm),
+        verbose=0,
+        **config.hyperparameters,
+    )
+
+
+def _save_checkpoint(model: Any, run: _TrainingRun) -> None:
+    """Save the full training state under `run.checkpoint`, swapped in whole (see `_write_checkpoint`)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    def write(folder: Path) -> None:
+        model.save(folder / "model.zip")
+        if hasattr(model, "replay_buffer"):
+            model.save_replay_buffer(folder / REPLAY_BUFFER)
+        env = model.get_env()
+        if isinstance(env, VecNormalize):
+            env.save(str(folder / "vecnormalize.pkl"))
+        record = {
+            **run.state,
+            "config": asdict(run.config),
+            "timesteps": int(model.num_timesteps),
+            "seconds": run.seconds(),
+        }
+        (folder / "state.json").write_text(json.dumps(record, indent=2) + "\n")
+
+    _write_checkpoint(run.checkpoint, write)
+
+
+def _save_expert(model: Any, normalization: Normalization | None, out_dir: Path) -> None:
+    """Write `model.zip` and `normalization.npz` of the expert folder `out_dir`.
+
+    Each is written under a temporary name and renamed, so a kill mid-write leaves the previous
+    best expert whole.
+    """
+    model.save(out_dir / "model.partial.zip")
+    if normalization is not None:
+        normalization.save(out_dir / "normalization.partial.npz")
+        (out_dir / "normalization.partial.npz").replace(out_dir / "normalization.npz")
+    (out_dir / "model.partial.zip").replace(out_dir / "model.zip")
+
+
+class _KeepBest(BaseCallback):
+    """Every `eval_every` steps: evaluate the stochastic policy, keep it as the expert when its mean
+    return is the best so far, and checkpoint the run.
+
+    Args:
+        run: the training run; its `state` records each evaluation and the best one.
+    """
+
+    def __init__(self, run: _TrainingRun) -> None:
+        super().__init__()
+        self.run = run
+        every = run.config.eval_every
+        self.next_eval = (run.start_timesteps // every + 1) * every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps < self.next_eval:
+            return True
+        run, state = self.run, self.run.state
+        self.next_eval += run.config.eval_every
+        candidate = Expert(self.model, _normalization_of(self.model.get_env()))
+        returns = evaluate(
+            candidate,
+            run.env_id,
+            num_episodes=run.config.eval_episodes,
+            seed=SELECTION_SEED,
+            deterministic=False,
+        )
+        state["history"].append({"timesteps": self.num_timesteps, "return_mean": float(returns.mean())})
+        if returns.mean() > state["best"]:
+            state["best"] = float(returns.mean())
+            state["best_step"] = int(self.num_timesteps)
+            _save_expert(self.model, candidate.normalization, run.out_dir)
+        _save_checkpoint(self.model, run)
+        return True
+
+
+def _expert_record(task_id: str, run: _TrainingRun, *, resumed: bool) -> dict[str, Any]:
+    """Evaluate the kept expert and return what `expert.json` records of it and its training."""
+    expert = Expert.load(run.out_dir)
+    stochastic = evaluate(
+        expert, run.env_id, num_episodes=FINAL_EPISODES, seed=FINAL_SEED, deterministic=False
+    )
+    deterministic = evaluate(
+        expert, run.env_id, num_episodes=FINAL_EPISODES, seed=FINAL_SEED, deterministic=True
+    )
+    return {
+        "task_id": task_id,
+        "env_id": run.env_id,
+        "config": asdict(run.config),
+        "best_timesteps": int(run.state["best_step"]),
+        "eval_history": run.state["history"],
+        "return_stochastic_mean": float(stochastic.mean()),
+        "return_stochastic_std": float(stochastic.std()),
+        "return_deterministic_mean": float(deterministic.mean()),
+        "return_deterministic_std": float(deterministic.std()),
+        "evaluation": (
+            f"{FINAL_EPISODES} episodes, reset seeds {FINAL_SEED}+i, actions clipped to the action space"
+        ),
+        "train_seconds": round(run.seconds(), 1),
+        "resumed": resumed,
+        "versions": package_versions(),
+    }
+
+
 def train_expert(
     task_id: str,
     config: ExpertConfig,
@@ -314,112 +532,26 @@ def train_expert(
 
     Returns:
         The contents of `expert.json`.
-    """
-    from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
 
+    Raises:
+        PbviError: an unknown algorithm or policy option, a checkpoint to resume of another
+            recipe or already finished, or no evaluation within `total_timesteps`.
+    """
     import pbvi_bench  # noqa: F401  (registers the pbvi ids)
 
     algorithm = _algorithm_class(config.algorithm)
-    env_id = env_id or task_id
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint = out_dir / CHECKPOINT_DIR
     torch.set_num_threads(1)
     start = time.time()
+    saved = _resumable_state(out_dir / CHECKPOINT_DIR, config) if resume else None
+    resuming = saved is not None
+    run = _TrainingRun(config, env_id or task_id, out_dir, saved or _fresh_state(), start)
 
-    state: dict[str, Any] = {"history": [], "best": -np.inf, "best_step": 0, "seconds": 0.0, "timesteps": 0}
-    if resume:
-        _recover_checkpoint(checkpoint)
-    resuming = resume and (checkpoint / "state.json").exists()
-    if resuming:
-        state = json.loads((checkpoint / "state.json").read_text())
-        if _recipe(state["config"]) != _recipe(asdict(config)):
-            raise PbviError(
-                f"checkpoint {str(checkpoint)!r} was trained with another config; "
-                "remove it or pass the config it was started with"
-            )
-        if state["timesteps"] >= config.total_timesteps:
-            raise PbviError(
-                f"checkpoint {str(checkpoint)!r} is at {state['timesteps']} steps, "
-                f"not below total_timesteps={config.total_timesteps}; nothing to resume"
-            )
-
-    # A resumed run reseeds its environments from the step count so it does not replay the
-    # first episodes of the original run.
-    env_seed = config.seed + int(state["timesteps"])
-    vec_env = make_vec_env(env_id, n_envs=config.n_envs, seed=env_seed)
-    if resuming:
-        if (checkpoint / "vecnormalize.pkl").exists():
-            vec_env = VecNormalize.load(str(checkpoint / "vecnormalize.pkl"), vec_env)
-        model = algorithm.load(checkpoint / "model.zip", env=vec_env, device="cpu")
-        if (checkpoint / REPLAY_BUFFER).exists():
-            model.load_replay_buffer(checkpoint / REPLAY_BUFFER)
-        model.set_random_seed(env_seed)
-    else:
-        if config.normalize_observations:
-            vec_env = VecNormalize(vec_env, gamma=config.hyperparameters.get("gamma", 0.99))
-        model = algorithm(
-            "MlpPolicy",
-            vec_env,
-            seed=config.seed,
-            device="cpu",
-            policy_kwargs=_policy_kwargs(config.policy, config.algorithm),
-            verbose=0,
-            **config.hyperparameters,
-        )
-
-    def save_state(model: Any) -> None:
-        def write(folder: Path) -> None:
-            model.save(folder / "model.zip")
-            if hasattr(model, "replay_buffer"):
-                model.save_replay_buffer(folder / REPLAY_BUFFER)
-            env = model.get_env()
-            if isinstance(env, VecNormalize):
-                env.save(str(folder / "vecnormalize.pkl"))
-            record = {
-                **state,
-                "config": asdict(config),
-                "timesteps": int(model.num_timesteps),
-                "seconds": state["seconds"] + time.time() - start,
-            }
-            (folder / "state.json").write_text(json.dumps(record, indent=2) + "\n")
-
-        _write_checkpoint(checkpoint, write)
-
-    class KeepBest(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.next_eval = (int(state["timesteps"]) // config.eval_every + 1) * config.eval_every
-
-        def _on_step(self) -> bool:
-            if self.num_timesteps >= self.next_eval:
-                self.next_eval += config.eval_every
-                candidate = Expert(self.model, _normalization_of(self.model.get_env()))
-                returns = evaluate(
-                    candidate, env_id, num_episodes=config.eval_episodes, seed=1_000_000, deterministic=False
-                )
-                state["history"].append(
-                    {"timesteps": self.num_timesteps, "return_mean": float(returns.mean())}
-                )
-                if returns.mean() > state["best"]:
-                    state["best"] = float(returns.mean())
-                    state["best_step"] = int(self.num_timesteps)
-                    # Written under a temporary name and renamed, so a kill mid-write leaves
-                    # the previous best expert whole.
-                    self.model.save(out_dir / "model.partial.zip")
-                    norm = candidate.normalization
-                    if norm is not None:
-                        norm.save(out_dir / "normalization.partial.npz")
-                        (out_dir / "normalization.partial.npz").replace(out_dir / "normalization.npz")
-                    (out_dir / "model.partial.zip").replace(out_dir / "model.zip")
-                save_state(self.model)
-            return True
-
+    model = _build_model(algorithm, run, resuming=resuming)
     model.learn(
-        total_timesteps=config.total_timesteps - int(state["timesteps"]),
-        callback=KeepBest(),
+        total_timesteps=config.total_timesteps - run.start_timesteps,
+        callback=_KeepBest(run),
         progress_bar=progress,
         reset_num_timesteps=not resuming,
     )
@@ -428,25 +560,8 @@ def train_expert(
             f"no evaluation happened in {config.total_timesteps} steps (eval_every={config.eval_every})"
         )
 
-    expert = Expert.load(out_dir)
-    stochastic = evaluate(expert, env_id, num_episodes=20, seed=2_000_000, deterministic=False)
-    deterministic = evaluate(expert, env_id, num_episodes=20, seed=2_000_000, deterministic=True)
-    record = {
-        "task_id": task_id,
-        "env_id": env_id,
-        "config": asdict(config),
-        "best_timesteps": int(state["best_step"]),
-        "eval_history": state["history"],
-        "return_stochastic_mean": float(stochastic.mean()),
-        "return_stochastic_std": float(stochastic.std()),
-        "return_deterministic_mean": float(deterministic.mean()),
-        "return_deterministic_std": float(deterministic.std()),
-        "evaluation": "20 episodes, reset seeds 2000000+i, actions clipped to the action space",
-        "train_seconds": round(state["seconds"] + time.time() - start, 1),
-        "resumed": resuming,
-        "versions": package_versions(),
-    }
+    record = _expert_record(task_id, run, resumed=resuming)
     (out_dir / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
     if not keep_checkpoint:
-        shutil.rmtree(checkpoint, ignore_errors=True)
+        shutil.rmtree(run.checkpoint, ignore_errors=True)
     return record

@@ -21,6 +21,7 @@ import scipy.special
 import scipy.stats
 from numpy.typing import ArrayLike
 
+from pbvi_bench.checks import check_integer, check_probability, finite_array
 from pbvi_bench.errors import PbviError
 
 __all__ = [
@@ -41,55 +42,8 @@ __all__ = [
 ]
 
 
-def _short_repr(value: object, limit: int = 80) -> str:
-    """`repr(value)` on one line, cut to about `limit` characters, for error messages."""
-    text = " ".join(repr(value).split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _finite_array(name: str, value: ArrayLike) -> np.ndarray:
-    """`value` as a float64 array; a `PbviError` naming `name` if it is not numeric or not finite.
-
-    The message of a non-finite array names its first bad entry, that entry's index, the array's
-    shape and how many entries are bad.
-    """
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError, OverflowError) as error:
-        raise PbviError(f"{name} must be an array of numbers, got {_short_repr(value)}") from error
-    bad = ~np.isfinite(array)
-    if not bad.any():
-        return array
-    if array.ndim == 0:
-        # None and strings such as "nan" convert silently; name what the caller passed
-        shown = repr(float(array)) if isinstance(value, float | int | np.number) else _short_repr(value)
-        raise PbviError(f"{name} must be finite (no NaN or inf), got {shown}")
-    index = np.unravel_index(int(np.argmax(bad)), array.shape)
-    where = int(index[0]) if array.ndim == 1 else tuple(int(i) for i in index)
-    raise PbviError(
-        f"{name} must be finite (no NaN or inf), got {float(array[index])!r} at index {where} of an array "
-        f"of shape {array.shape} ({int(bad.sum())} of {array.size} entries are NaN or inf)"
-    )
-
-
-def _finite_scalar(name: str, value: float) -> float:
-    array = _finite_array(name, value)
-    if array.ndim != 0:
-        raise PbviError(f"{name} must be a single number, got shape {array.shape}")
-    return float(array)
-
-
-def _unit_interval_open(name: str, value: float) -> float:
-    if not isinstance(value, int | float | np.floating | np.integer) or not 0.0 < float(value) < 1.0:
-        raise PbviError(f"{name} must be a number in (0, 1), got {value!r}")
-    return float(value)
-
-
-def _one_dimensional(name: str, value: ArrayLike, *, min_length: int = 1) -> np.ndarray:
-    array = _finite_array(name, value)
-    if array.ndim != 1 or array.shape[0] < min_length:
-        raise PbviError(f"{name} must be 1-D with at least {min_length} value(s), got shape {array.shape}")
-    return array
+# `pbvi_bench.aggregates` still imports this name; new code uses `checks.finite_array`.
+_finite_array = finite_array
 
 
 def validate_predictive(
@@ -110,9 +64,9 @@ def validate_predictive(
     Raises:
         PbviError: on wrong dimensions, mismatched shapes, NaN/inf, or non-positive variances.
     """
-    means = _finite_array("means", means)
-    variances = _finite_array("variances", variances)
-    actions = _finite_array("actions", actions)
+    means = finite_array("means", means)
+    variances = finite_array("variances", variances)
+    actions = finite_array("actions", actions)
     if means.ndim != 3:
         raise PbviError(
             f"means must have shape (S, B, A) (samples, steps, action dims), got shape {means.shape}"
@@ -263,8 +217,8 @@ def expert_nll(
         PbviError: on bad shapes, NaN/inf, non-positive standard deviations, or actions outside
             the squash bounds.
     """
-    expert_mean = _finite_array("expert_mean", expert_mean)
-    expert_std = _finite_array("expert_std", expert_std)
+    expert_mean = finite_array("expert_mean", expert_mean)
+    expert_std = finite_array("expert_std", expert_std)
     if expert_mean.ndim != 2 or expert_std.shape != expert_mean.shape:
         raise PbviError(
             f"expert_mean and expert_std must have the same shape (B, A), got shapes "
@@ -274,7 +228,7 @@ def expert_nll(
         raise PbviError(f"expert_std must be > 0, got a minimum of {float(expert_std.min())!r}")
     if squash_bounds is None:
         return gibbs_nll(expert_mean[None], expert_std[None] ** 2, actions)
-    actions = _finite_array("actions", actions)
+    actions = finite_array("actions", actions)
     if actions.shape != expert_mean.shape:
         raise PbviError(f"actions must have shape {expert_mean.shape}, got {actions.shape}")
     low = np.broadcast_to(np.asarray(squash_bounds[0], np.float64), actions.shape)
@@ -302,8 +256,8 @@ def action_rmse(mean_actions: ArrayLike, expert_mean: ArrayLike) -> float:
     Raises:
         PbviError: on mismatched or non-2-D shapes, empty input or NaN/inf.
     """
-    mean_actions = _finite_array("mean_actions", mean_actions)
-    expert_mean = _finite_array("expert_mean", expert_mean)
+    mean_actions = finite_array("mean_actions", mean_actions)
+    expert_mean = finite_array("expert_mean", expert_mean)
     if mean_actions.ndim != 2 or mean_actions.shape != expert_mean.shape or mean_actions.size == 0:
         raise PbviError(
             f"mean_actions and expert_mean must have the same non-empty shape (B, A), got shapes "
@@ -332,7 +286,7 @@ def coverage(means: ArrayLike, variances: ArrayLike, actions: ArrayLike, level: 
     Raises:
         PbviError: on bad shapes, NaN/inf, non-positive variances or `level` outside (0, 1).
     """
-    level = _unit_interval_open("level", level)
+    level = check_probability("level", level, open_interval=True)
     means, variances, actions = validate_predictive(means, variances, actions)
     cdf = scipy.special.ndtr((actions - means) / np.sqrt(variances)).mean(axis=0)  # (B, A)
     inside = (cdf >= (1.0 - level) / 2.0) & (cdf <= (1.0 + level) / 2.0)
@@ -354,9 +308,9 @@ def normalized_score(returns: ArrayLike, random_return: float, expert_return: fl
     Raises:
         PbviError: on NaN/inf or `expert_return == random_return`.
     """
-    scores = _finite_array("returns", returns)
-    random_return = _finite_scalar("random_return", random_return)
-    expert_return = _finite_scalar("expert_return", expert_return)
+    scores = finite_array("returns", returns)
+    random_return = float(finite_array("random_return", random_return, ndim=0))
+    expert_return = float(finite_array("expert_return", expert_return, ndim=0))
     if expert_return == random_return:
         raise PbviError(f"expert_return must differ from random_return, got both equal to {expert_return!r}")
     normalized = 100.0 * (scores - random_return) / (expert_return - random_return)
@@ -439,12 +393,10 @@ def bootstrap_ci(
         PbviError: on empty or non-1-D values, NaN/inf, `level` outside (0, 1), `reps` < 10_000
             or a negative `seed`.
     """
-    values = _one_dimensional("values", values)
-    level = _unit_interval_open("level", level)
-    if isinstance(reps, bool) or not isinstance(reps, int | np.integer) or reps < _MIN_BOOTSTRAP_REPS:
-        raise PbviError(f"reps must be an integer >= {_MIN_BOOTSTRAP_REPS}, got {reps!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise PbviError(f"seed must be an integer >= 0, got {seed!r}")
+    values = finite_array("values", values, ndim=1)
+    level = check_probability("level", level, open_interval=True)
+    reps = check_integer("reps", reps, minimum=_MIN_BOOTSTRAP_REPS)
+    seed = check_integer("seed", seed, minimum=0)
     if values.shape[0] < 2:
         return math.nan, math.nan
     # + 0.0 turns -0.0 into 0.0: equal values must be identical bits for the sort to fix the order
@@ -456,10 +408,10 @@ def bootstrap_ci(
     result = scipy.stats.bootstrap(
         (values,),
         np.mean,
-        n_resamples=int(reps),
+        n_resamples=reps,
         method="percentile",
         confidence_level=level,
-        rng=np.random.default_rng(int(seed)),
+        rng=np.random.default_rng(seed),
         vectorized=True,
     )
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
@@ -477,7 +429,7 @@ def iqm(values: ArrayLike) -> float:
     Raises:
         PbviError: on empty or non-1-D values, or NaN/inf.
     """
-    return float(scipy.stats.trim_mean(_one_dimensional("values", values), 0.25))
+    return float(scipy.stats.trim_mean(finite_array("values", values, ndim=1), 0.25))
 
 
 def pearson_r(x: ArrayLike, y: ArrayLike) -> float:
@@ -493,8 +445,8 @@ def pearson_r(x: ArrayLike, y: ArrayLike) -> float:
     Raises:
         PbviError: on mismatched or non-1-D shapes, fewer than 2 values, or NaN/inf.
     """
-    x = _one_dimensional("x", x, min_length=2)
-    y = _one_dimensional("y", y, min_length=2)
+    x = finite_array("x", x, ndim=1, min_length=2)
+    y = finite_array("y", y, ndim=1, min_length=2)
     if x.shape != y.shape:
         raise PbviError(f"x and y must have the same shape (N,), got shapes {x.shape} and {y.shape}")
     x_centered = x - x.mean()
@@ -521,8 +473,8 @@ def nll_to_standardized_units(nll_per_step: float, action_std: ArrayLike) -> flo
     Raises:
         PbviError: on NaN/inf, a non-1-D or empty `action_std`, or non-positive entries.
     """
-    nll = _finite_scalar("nll_per_step", nll_per_step)
-    action_std = _one_dimensional("action_std", action_std)
+    nll = float(finite_array("nll_per_step", nll_per_step, ndim=0))
+    action_std = finite_array("action_std", action_std, ndim=1)
     if float(action_std.min()) <= 0.0:
         raise PbviError(f"action_std must be > 0, got a minimum of {float(action_std.min())!r}")
     return nll - float(np.sum(np.log(action_std)))

@@ -330,7 +330,7 @@ def test_bound_result_round_trips_through_json_and_records_the_assumption():
         (lambda: certified_bound([0.1], 1.0, 10, monte_carlo_share=1.0), "monte_carlo_share must be in"),
         (lambda: held_out_bound(0.1, 10, 0.0), r"delta must be in \(0, 1\)"),
         (lambda: paper_bound(1.0, 2.0, 10, likelihood_variance=0.0), "likelihood_variance must be"),
-        (lambda: paper_bound(1.0, math.nan, 10), "train_nll_mean must not be NaN"),
+        (lambda: paper_bound(1.0, math.nan, 10), r"train_nll_mean must be finite \(no NaN or inf\), got nan"),
     ],
 )
 def test_bounds_reject_bad_input(call, message):

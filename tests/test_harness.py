@@ -14,7 +14,7 @@ from pbvi_bench import bounds, harness
 from pbvi_bench.cli import app
 from pbvi_bench.datasets import Demonstrations
 from pbvi_bench.errors import PbviError
-from pbvi_bench.harness import RunSpec, certificate, nll_metrics, rollout
+from pbvi_bench.harness import RunSpec, certificate, nll_metrics, rollout, scoring
 from pbvi_bench.leaderboard import read
 
 PLUGINS = "tests/plugins/toy_policies.py"
@@ -299,7 +299,7 @@ def test_a_run_interrupted_in_its_first_seed_leaves_no_run_folder(tmp_path, monk
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(harness, "rollout", interrupt)
+    monkeypatch.setattr(scoring, "rollout", interrupt)
     spec = RunSpec("pbvi/Swimmer-v0", "expert", episodes=1, shifts="none", out_dir=str(tmp_path / "runs"),
                    leaderboard_dir=str(tmp_path / "b"), progress=False)  # fmt: skip
     with pytest.raises(harness.RunInterrupted, match="interrupted during seed 0: kept 0 rows"):

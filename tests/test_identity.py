@@ -15,6 +15,7 @@ from pbvi_bench import harness
 from pbvi_bench.cli import app
 from pbvi_bench.errors import PbviError
 from pbvi_bench.harness import RunSpec, identify, protocol_of
+from pbvi_bench.harness.runner import _fit_keywords
 from pbvi_bench.leaderboard import read
 from pbvi_bench.protocol import Protocol, legacy_protocol
 
@@ -233,9 +234,9 @@ def test_fit_gets_only_the_keywords_its_signature_names():
     def anything(demonstrations, **kwargs): ...
 
     offered = {"on_epoch": None, "progress": False, "seed": 3}
-    assert harness._fit_keywords(plain, offered) == {}
-    assert harness._fit_keywords(some, offered) == {"seed": 3, "progress": False}
-    assert harness._fit_keywords(anything, offered) == offered
+    assert _fit_keywords(plain, offered) == {}
+    assert _fit_keywords(some, offered) == {"seed": 3, "progress": False}
+    assert _fit_keywords(anything, offered) == offered
 
 
 def test_a_plugin_is_built_with_its_set_values_and_seeded_per_seed(tmp_path, monkeypatch):

@@ -172,7 +172,7 @@ def test_coverage_of_draws_from_the_predictive_is_nominal():
 
 
 def test_coverage_rejects_bad_level():
-    with pytest.raises(PbviError, match=r"level must be a number in \(0, 1\), got 1.5"):
+    with pytest.raises(PbviError, match=r"level must be in \(0, 1\), got 1.5"):
         coverage(np.zeros((1, 1, 1)), np.ones((1, 1, 1)), np.zeros((1, 1)), level=1.5)
 
 
@@ -309,7 +309,7 @@ def test_bootstrap_ci_bad_input():
         bootstrap_ci(np.arange(8.0), reps=True)
     with pytest.raises(PbviError, match="seed must be an integer >= 0, got -1"):
         bootstrap_ci(np.arange(8.0), seed=-1)
-    with pytest.raises(PbviError, match=r"level must be a number in \(0, 1\), got 1.0"):
+    with pytest.raises(PbviError, match=r"level must be in \(0, 1\), got 1.0"):
         bootstrap_ci([1.0, 2.0], level=1.0)
 
 

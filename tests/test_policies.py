@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import sys
 import textwrap
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -17,6 +19,9 @@ from pbvi_bench.errors import PbviError, UnknownNameError
 from pbvi_bench.experts import Normalization
 from pbvi_bench.policies import HasPosterior, HasTrainingTrace, Policy, Trainable
 from pbvi_bench.policies.networks import MeanFieldMLP
+
+sys.path.insert(0, str(Path(__file__).parent / "golden"))
+import learner_predictions  # noqa: E402
 
 LEARNERS = ("bvi", "dnn", "mcdropout", "ensemble")
 SMALL = {"hidden": [16, 16], "minibatches": 4}
@@ -228,6 +233,33 @@ def test_save_then_load_predicts_identically(name, data, tmp_path):
             np.testing.assert_array_equal(before, after)
 
 
+@pytest.mark.parametrize(
+    ("name", "legacy_key"), [("dnn", "residual_variance"), ("mcdropout", "noise_variance")]
+)
+def test_a_policy_saved_with_its_old_variance_key_loads_and_predicts_identically(
+    name, legacy_key, data, tmp_path
+):
+    # dnn and mcdropout saved their variance under these names before they shared MLPWithVariance.
+    policy = quick(name).fit(data, progress=False)
+    policy.save(tmp_path)
+    state = torch.load(tmp_path / "state.pt", weights_only=True)
+    state["model"][legacy_key] = state["model"].pop("variance")
+    torch.save(state, tmp_path / "state.pt")
+    loaded = policies.load(tmp_path)
+    for before, after in zip(
+        policy.predictive(data.observations), loaded.predictive(data.observations), strict=True
+    ):
+        np.testing.assert_array_equal(before, after)
+
+
+def test_dnn_and_mcdropout_predict_as_before_they_shared_a_network():
+    """The golden file was made by the separate DnnModel and McDropoutModel; on that machine the
+    match is bit for bit, the tolerance only allows another CPU's float32 rounding."""
+    golden = np.load(learner_predictions.PATH)
+    for key, values in learner_predictions.predictions().items():
+        np.testing.assert_allclose(values, golden[key], rtol=1e-5, atol=1e-7, err_msg=key)
+
+
 @pytest.mark.parametrize("name", LEARNERS)
 def test_a_seed_reproduces_a_fit_and_another_seed_does_not(name, data):
     first = quick(name, seed=4).fit(data, progress=False)
@@ -340,7 +372,7 @@ def test_unknown_config_keys_and_bad_values_are_named():
         policies.make("bvi", mean_init="xavier")
     with pytest.raises(PbviError, match="needs closed_form_kl=True"):
         policies.make("bvi", local_reparameterization=True)
-    with pytest.raises(PbviError, match=r"dropout must be a probability in \[0, 1\)"):
+    with pytest.raises(PbviError, match=r"dropout must be in \[0, 1\), got 1.0"):
         policies.make("mcdropout", dropout=1.0)
 
 

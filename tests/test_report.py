@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pbvi_bench import report
+from pbvi_bench import policies, report
 from pbvi_bench.errors import PbviError
 from pbvi_bench.leaderboard import append_rows
 from pbvi_bench.metrics import bootstrap_ci
@@ -18,8 +18,13 @@ from pbvi_bench.report import (
     FIGURE_FILES,
     REPORT_FILE,
     Estimate,
+    claims,
     format_estimate,
     format_number,
+    frames,
+    paper,
+    plot_trace,
+    sentences,
     write_report,
 )
 from pbvi_bench.tasks import get_task
@@ -145,6 +150,13 @@ def built(tmp_path_factory) -> tuple[Path, str]:
     return path, path.read_text(encoding="utf-8")
 
 
+@pytest.fixture(scope="module")
+def board_rows(built) -> pd.DataFrame:
+    """The fixture leaderboard's rows as the report reads them (one protocol per cell)."""
+    path, _ = built
+    return frames.one_protocol(frames.load(path.parent))[0]
+
+
 def section(text: str, heading: str) -> str:
     start = text.index(heading)
     end = text.find("\n## ", start + len(heading))
@@ -186,10 +198,8 @@ def test_report_has_every_section(built):
 def test_report_holds_the_papers_numbers(built):
     _, text = built
     table1 = section(text, "## Table 1:")
-    for paper in report.PAPER_TABLE1:
-        assert (
-            f"| {report._short(paper.task).removesuffix('-v0')} | {paper.nll:g} | {paper.bound:g} |" in table1
-        )
+    for row in paper.TABLE1:
+        assert f"| {row.row} | {row.nll:g} | {row.bound:g} |" in table1
     assert "| 70.7 |" in table1 and "| 111.91 |" in table1
     table2 = section(text, "## Table 2:")
     for number in ("322", "133", "327", "62", "5905", "2616", "5833", "-18"):
@@ -229,23 +239,114 @@ def test_tasks_never_run_show_dashes(built):
     assert humanoid[2:7:2] == ["–", "–", "–"] and humanoid[7] == "– / – / –"
 
 
-def test_claims_are_checked(built):
+def test_paper_numbers_are_data_that_name_their_table_and_row():
+    assert paper.PAPER_FILE.name == "paper.toml" and paper.PAPER_FILE.is_file()
+    assert [(row.table, row.row, row.task) for row in paper.TABLE1][:2] == [
+        ("Table 1", "Ant", "pbvi/Ant-v0"),
+        ("Table 1", "HalfCheetah", "pbvi/HalfCheetah-v0"),
+    ]
+    swimmer = paper.TABLE2[0]
+    assert (swimmer.table, swimmer.row, swimmer.ours_modified, swimmer.dnn_modified) == (
+        "Table 2",
+        "Swimmer",
+        133,
+        62,
+    )
+    assert [m.env for m in swimmer.modified_envs] == ["pbvi/SwimmerHeavy-v0", "pbvi/SwimmerLongTorso-v0"]
+    assert paper.EMPHASIS_CONFIGS == ("C1", "C2", "C3")
+    assert all(row.table == "Table 3" and len(row.rewards) == 3 for row in paper.TABLE3)
+    # the likelihood variance and the epochs are the bvi config's, not a second copy
+    bvi = policies.load_config("bvi")
+    assert (bvi["likelihood_variance"], bvi["epochs"]) == (paper.LIKELIHOOD_VARIANCE, paper.EPOCHS)
+    assert bvi["likelihood_variance"] == 100.0
+    assert math.isclose(report.NLL_CONSTANT_PER_DIM, 3.2215, abs_tol=1e-4)
+
+
+def test_the_bound_claim_held_in_every_nominal_bvi_row(board_rows):
+    verdict = claims.bound_always_holds(board_rows)
+    assert (verdict.claim, verdict.table, verdict.verdict) == (claims.BOUND_HOLDS, 1, "held")
+    assert verdict.scope == claims.Scope(task=None, env=None, configs=("C1", "C2", "C3"))
+    assert [(part.scope.task, part.scope.configs, part.verdict) for part in verdict.parts] == [
+        (task, (config,), "held")
+        for task in ("pbvi/HalfCheetah-v0", "pbvi/Swimmer-v0")
+        for config in ("C1", "C2", "C3")
+    ]
+    checks = [item for part in verdict.parts for item in part.evidence]
+    assert {(item.policy, item.column, item.rows, item.failed) for item in checks} == {
+        ("bvi", "paper_bound_holds", 3, 0)
+    }
+
+
+def test_a_row_above_the_bound_makes_the_bound_claim_fail(board_rows):
+    rows = board_rows.copy()
+    failing = (rows["task"] == rows["env"]) & (rows["task"] == "pbvi/Swimmer-v0") & (rows["config"] == "C2")
+    rows.loc[failing & (rows["seed"] == 1), "paper_bound_holds"] = False
+    verdict = claims.bound_always_holds(rows)
+    assert verdict.verdict == "did not hold"
+    failed = [part for part in verdict.parts if part.verdict == "did not hold"]
+    assert [(part.scope.task, part.scope.configs, part.evidence[0].failed) for part in failed] == [
+        ("pbvi/Swimmer-v0", ("C2",), 1)
+    ]
+    assert sentences.bound_always_holds(verdict) == (
+        "did not hold here: the NLL exceeds the bound in 1 of 18 `bvi` rows (Swimmer-v0 C2)"
+    )
+    assert claims.bound_always_holds(rows[rows["policy"] != "bvi"]).verdict == "not tested"
+
+
+def test_the_emphasis_claim_held_where_c1_failed_and_c2_c3_learned(board_rows):
+    verdicts = claims.emphasis_learns_everywhere(board_rows)
+    assert [v.scope.task for v in verdicts] == [row.task for row in paper.TABLE3]
+    by_task = {v.scope.task: v for v in verdicts}
+    swimmer = by_task["pbvi/Swimmer-v0"]
+    assert swimmer.verdict == "held" and by_task["pbvi/HalfCheetah-v0"].verdict == "held"
+    assert swimmer.scope == claims.Scope("pbvi/Swimmer-v0", "pbvi/Swimmer-v0", ("C1", "C2", "C3"))
+    assert [(e.config, e.column) for e in swimmer.evidence] == [
+        (c, "normalized_score") for c in ("C1", "C2", "C3")
+    ]
+    assert [e.estimate.mean for e in swimmer.evidence] == pytest.approx([6.0, 91.0, 97.0])
+    ant = by_task["pbvi/Ant-v0"]
+    assert ant.verdict == "not tested" and all(e.estimate is None for e in ant.evidence)
+
+
+def test_the_dnn_claim_is_mixed_where_c1_loses_and_untested_without_rows(board_rows):
+    verdicts = claims.beats_dnn_everywhere(board_rows)
+    assert [(v.scope.task, v.scope.env) for v in verdicts] == [
+        ("pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0"),
+        ("pbvi/Swimmer-v0", "pbvi/SwimmerLongTorso-v0"),
+        ("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0"),
+    ]
+    heavy, long_torso, light = verdicts
+    assert heavy.verdict == "mixed" and heavy.scope.configs == ("C1", "C2", "C3")
+    assert [(p.scope.configs, p.verdict) for p in heavy.parts] == [
+        (("C1",), "did not hold"),
+        (("C2",), "held"),
+        (("C3",), "held"),
+    ]
+    ours, theirs = heavy.parts[1].evidence
+    assert (ours.policy, ours.config, theirs.policy, theirs.config) == ("bvi", "C2", "dnn", "default")
+    assert ours.estimate.mean == pytest.approx(153.0) and theirs.estimate.mean == pytest.approx(33.0)
+    assert not ours.estimate.overlaps(theirs.estimate)
+    assert light.verdict == "mixed"
+    assert (long_torso.verdict, long_torso.evidence, long_torso.parts) == ("not tested", (), ())
+
+
+def test_claim_sentences_render_the_verdicts(built, board_rows):
     _, text = built
-    claims = section(text, "## Claims of the paper, checked here")
-    assert '"The bound always holds" (Table 1): held here, in all 18 `bvi` rows on nominal envs' in claims
+    listed = section(text, "## Claims of the paper, checked here")
+    assert '"The bound always holds" (Table 1): held here, in all 18 `bvi` rows on nominal envs' in listed
     assert "uninformative" in section(text, "## Table 1:")
     assert (
         'C1 fails to learn, C2 and C3 learn" (Table 3): held on Swimmer-v0, HalfCheetah-v0; not tested on Ant-v0'
-        in claims
+        in listed
     )
+    heavy, long_torso, _ = claims.beats_dnn_everywhere(board_rows)
     table2 = section(text, "## Table 2:")
-    heavy = next(line for line in table2.splitlines() if line.startswith("- Swimmer-v0 → SwimmerHeavy-v0"))
-    assert heavy.count("did not hold") == 1 and "bvi C1" in heavy and "mixed across configs" in heavy
-    assert "bvi C2 153 [" in heavy and "(the intervals do not overlap)" in heavy
-    long_torso = next(
-        line for line in table2.splitlines() if line.startswith("- Swimmer-v0 → SwimmerLongTorso-v0")
-    )
-    assert "not tested here (no bvi and dnn rows on SwimmerLongTorso-v0)" in long_torso
+    line = next(line for line in table2.splitlines() if line.startswith("- Swimmer-v0 → SwimmerHeavy-v0"))
+    assert line.endswith(f'"ours beats DNN on the modified task": {sentences.beats_dnn(heavy)}.')
+    assert line.count("did not hold") == 1 and "mixed across configs" in line
+    assert "bvi C2 153 [" in line and "(the intervals do not overlap)" in line
+    assert sentences.beats_dnn(long_torso) == "not tested here (no bvi and dnn rows on SwimmerLongTorso-v0)"
+    assert f"SwimmerLongTorso-v0 (Table 2): {sentences.beats_dnn(long_torso)}" in listed
 
 
 def test_certificate_section_quotes_the_assumption_and_shows_dashes_without_posterior(built):
@@ -309,8 +410,6 @@ def test_an_unreadable_trace_is_refused_naming_the_file(tmp_path):
 
 
 def test_overlapping_intervals_leave_the_dnn_comparison_unresolved():
-    from pbvi_bench.report import _beats_dnn
-
     def rows(policy: str, config: str, returns: list[float]) -> list[dict[str, object]]:
         return [
             {
@@ -329,14 +428,31 @@ def test_overlapping_intervals_leave_the_dnn_comparison_unresolved():
         + rows("bvi", "C1", [-20.0, -21.0, -22.0])
         + rows("dnn", "default", [10.0, 60.0, 130.0])
     )
-    verdict = _beats_dnn(frame, "pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0", ["C1", "C2"], ["default"])
-    assert verdict.startswith("mixed across configs: ")
-    assert "bvi C1 -21 [-22, -20] vs dnn 66.67" in verdict
+    verdict = claims.beats_dnn(frame, "pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0")
+    assert verdict.verdict == "mixed" and verdict.scope.configs == ("C1", "C2")
+    by_config = {part.scope.configs: part for part in verdict.parts}
+    assert by_config[("C1",)].verdict == "did not hold" and by_config[("C2",)].verdict == "not resolved"
+    ours, theirs = by_config[("C2",)].evidence
+    assert (ours.estimate.mean, ours.estimate.low, ours.estimate.high) == pytest.approx((62.0, 60.0, 64.0))
+    assert theirs.estimate.mean == pytest.approx(200 / 3) and ours.estimate.overlaps(theirs.estimate)
+    text = sentences.beats_dnn(verdict)
+    assert text.startswith("mixed across configs: ")
+    assert "bvi C1 -21 [-22, -20] vs dnn 66.67" in text
     assert (
-        "bvi C2 62 [60, 64] vs dnn" in verdict
-        and "not resolved (the intervals overlap; bvi's mean is lower)" in verdict
+        "bvi C2 62 [60, 64] vs dnn" in text
+        and "not resolved (the intervals overlap; bvi's mean is lower)" in text
     )
-    assert "bvi C1" in verdict and verdict.count("did not hold") == 1
+
+
+def test_plot_trace_draws_one_trace_as_the_report_does(tmp_path):
+    write_trace(tmp_path / "trace.csv", with_cert=True)
+    trace = pd.read_csv(tmp_path / "trace.csv")
+    plot_trace(trace, tmp_path / "a.png")
+    plot_trace(trace.iloc[::-1], tmp_path / "b.png")  # sorted by epoch first
+    assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+    plot_trace(trace[["epoch", "elbo"]], tmp_path / "elbo-only.png")  # a harness trace without the bounds
+    assert (tmp_path / "elbo-only.png").stat().st_size > 0
 
 
 def test_header_counts_runs_by_protocol(built):

@@ -2,18 +2,21 @@
 
 Only `act` is required. A policy that also has `predictive` is scored on NLL, calibration and
 Gibbs risk; one with `fit` is trained on the training split first; one with `kl_divergence` and
-`posterior_predictive` gets a certified PAC-Bayes bound; one with `training_trace` has its
-objective curve recorded. Capabilities are discovered with `isinstance(policy, Protocol)`.
+`posterior_predictive` gets a certified PAC-Bayes bound; one with `paper_bound_terms` also gets
+the paper's heuristic bound; one with `training_trace` has its objective curve recorded; one
+with `save` is checkpointed. The harness discovers each with `isinstance(policy, Protocol)`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol, Self, runtime_checkable
 
 import numpy as np
 
-from pbvi_bench.datasets import Demonstrations
+from pbvi_bench.demonstrations import Demonstrations
 
 EpochCallback = Callable[[int], dict[str, float] | None]
 """`on_epoch(epoch)` called after every epoch (from 1); a returned dict joins that epoch's trace."""
@@ -109,3 +112,34 @@ class HasTrainingTrace(Protocol):
     """A policy that records its training objective, one dict per epoch (at least `epoch`, `loss`)."""
 
     training_trace: list[dict[str, float]]
+
+
+@dataclass(frozen=True)
+class PaperBoundTerms:
+    """What the paper's bound needs beyond the KL and the data: its likelihood's λ and β.
+
+    Attributes:
+        likelihood_weight: λ, the factor on the log-likelihood in the training objective.
+        likelihood_variance: β, the fixed variance of the Gaussian likelihood (z-scored actions).
+    """
+
+    likelihood_weight: float
+    likelihood_variance: float
+
+
+@runtime_checkable
+class HasPaperBound(HasPosterior, Protocol):
+    """A posterior trained with the paper's objective: the paper's bound applies to it."""
+
+    def paper_bound_terms(self) -> PaperBoundTerms:
+        """λ and β of the objective the posterior was trained with."""
+        ...
+
+
+@runtime_checkable
+class Saveable(Protocol):
+    """A policy that writes itself to a folder (the harness keeps it as the run's checkpoint)."""
+
+    def save(self, directory: str | Path) -> Path:
+        """Write the policy to `directory`; `pbvi_bench.policies.load(directory)` reads it back."""
+        ...

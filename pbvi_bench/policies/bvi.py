@@ -21,16 +21,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from pbvi_bench.errors import PbviError, check_choice
-from pbvi_bench.policies.learner import (
-    PREDICTION_SEED_OFFSET,
-    Learner,
-    LearnerConfig,
-    check_flag,
-    check_integer,
-    check_positive,
-    predict_in_chunks,
-)
+from pbvi_bench.checks import check_choice, check_flag, check_integer, check_number
+from pbvi_bench.errors import PbviError
+from pbvi_bench.policies.base import PaperBoundTerms
+from pbvi_bench.policies.learner import PREDICTION_SEED_OFFSET, Learner, LearnerConfig, predict_in_chunks
 from pbvi_bench.policies.networks import MeanFieldMLP, layer_sizes
 
 MEAN_INITS = ("fan_in", "zeros")
@@ -84,11 +78,10 @@ class BviConfig(LearnerConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_integer("num_samples", self.num_samples, minimum=1)
-        check_positive("likelihood_variance", self.likelihood_variance)
-        check_positive("likelihood_weight", self.likelihood_weight)
-        check_positive("prior_std", self.prior_std)
-        if isinstance(self.rho_init, bool) or not isinstance(self.rho_init, int | float):
-            raise PbviError(f"rho_init must be a number, got {self.rho_init!r}")
+        check_number("likelihood_variance", self.likelihood_variance, above=0.0)
+        check_number("likelihood_weight", self.likelihood_weight, above=0.0)
+        check_number("prior_std", self.prior_std, above=0.0)
+        check_number("rho_init", self.rho_init)
         check_choice("mean_init", self.mean_init, MEAN_INITS)
         for flag in (
             "closed_form_kl",
@@ -142,6 +135,13 @@ class BviPolicy(Learner):
         super().__init__(config)
         self._theta = torch.from_numpy(minibatch_weights(self.config.minibatches)).float()
         self._prediction: torch.Tensor | None = None
+
+    def paper_bound_terms(self) -> PaperBoundTerms:
+        """λ and β of the paper's objective, from the config (what the paper's bound needs)."""
+        return PaperBoundTerms(
+            likelihood_weight=float(self.config.likelihood_weight),
+            likelihood_variance=float(self.config.likelihood_variance),
+        )
 
     @property
     def _num_posteriors(self) -> int:

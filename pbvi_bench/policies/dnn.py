@@ -10,10 +10,9 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
-from torch import nn
 
 from pbvi_bench.policies.learner import Learner, LearnerConfig
-from pbvi_bench.policies.networks import MLP, layer_sizes
+from pbvi_bench.policies.networks import MLPWithVariance, layer_sizes
 
 MIN_VARIANCE = 1e-8
 """Floor of a fitted variance on z-scored actions."""
@@ -22,15 +21,6 @@ MIN_VARIANCE = 1e-8
 @dataclass(frozen=True)
 class DnnConfig(LearnerConfig):
     """Config of `dnn`: only the shared keys (the paper's values)."""
-
-
-class DnnModel(nn.Module):
-    """The network and its residual variance (z-scored units)."""
-
-    def __init__(self, sizes: tuple[int, ...]) -> None:
-        super().__init__()
-        self.network = MLP(sizes)
-        self.register_buffer("residual_variance", torch.ones(sizes[-1], dtype=torch.float64))
 
 
 class DnnPolicy(Learner):
@@ -43,8 +33,9 @@ class DnnPolicy(Learner):
     name: ClassVar[str] = "dnn"
     config_class: ClassVar[type[LearnerConfig]] = DnnConfig
 
-    def _build(self, obs_dim: int, act_dim: int) -> DnnModel:
-        return DnnModel(layer_sizes(obs_dim, self.config.hidden, act_dim))
+    def _build(self, obs_dim: int, act_dim: int) -> MLPWithVariance:
+        """The MLP and its residual variance σ² (z-scored units)."""
+        return MLPWithVariance(layer_sizes(obs_dim, self.config.hidden, act_dim))
 
     def _initialize_model(self, generator: torch.Generator, num_steps: int) -> None:
         self.model.network.initialize(generator)
@@ -60,8 +51,8 @@ class DnnPolicy(Learner):
 
     def _finish_fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
         residuals = (self.model.network(observations) - actions).double()
-        self.model.residual_variance.copy_(residuals.square().mean(0).clamp_min(MIN_VARIANCE))
+        self.model.variance.copy_(residuals.square().mean(0).clamp_min(MIN_VARIANCE))
 
     def _predict(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         means = self.model.network(observations).unsqueeze(0)
-        return means, self.model.residual_variance.expand(means.shape)
+        return means, self.model.variance.expand(means.shape)

@@ -17,7 +17,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pbvi_bench.policies.learner import Learner, LearnerConfig, check_integer
+from pbvi_bench.checks import check_integer
+from pbvi_bench.policies.learner import Learner, LearnerConfig
 from pbvi_bench.policies.networks import StackedMLP, layer_sizes
 
 MIN_VARIANCE = 1e-6

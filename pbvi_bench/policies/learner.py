@@ -20,7 +20,8 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from pbvi_bench.datasets import Demonstrations
+from pbvi_bench.checks import check_integer, check_number
+from pbvi_bench.demonstrations import Demonstrations
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.policies.base import EpochCallback
 from pbvi_bench.policies.networks import Standardizer
@@ -32,26 +33,6 @@ PREDICTION_SEED_OFFSET = 2**32
 """The fixed posterior samples of `predictive` are drawn with seed `config.seed + 2**32`."""
 PREDICTION_CHUNK = 4096
 """Observations evaluated at once by `predictive` (bounds its memory on large batches)."""
-
-
-def check_integer(name: str, value: object, *, minimum: int) -> None:
-    """Raise a `PbviError` naming `name` unless `value` is an int ≥ `minimum` (bools refused)."""
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-        raise PbviError(f"{name} must be an integer >= {minimum}, got {value!r}")
-
-
-def check_positive(name: str, value: object, *, allow_zero: bool = False) -> None:
-    """Raise a `PbviError` naming `name` unless `value` is a finite number > 0 (≥ 0 with allow_zero)."""
-    ok = isinstance(value, int | float | np.floating) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise PbviError(f"{name} must be a finite number {bound}, got {value!r}")
-
-
-def check_flag(name: str, value: object) -> None:
-    """Raise a `PbviError` naming `name` unless `value` is a bool."""
-    if not isinstance(value, bool):
-        raise PbviError(f"{name} must be true or false, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -75,7 +56,7 @@ class LearnerConfig:
         check_integer("seed", self.seed, minimum=0)
         check_integer("epochs", self.epochs, minimum=1)
         check_integer("minibatches", self.minibatches, minimum=1)
-        check_positive("lr", self.lr)
+        check_number("lr", self.lr, above=0.0)
         if not isinstance(self.hidden, tuple) or not self.hidden:
             raise PbviError(f"hidden must be a non-empty list of layer widths, got {self.hidden!r}")
         for width in self.hidden:

@@ -15,18 +15,11 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
-from torch import nn
 
-from pbvi_bench.errors import PbviError
+from pbvi_bench.checks import check_integer, check_number
 from pbvi_bench.policies.dnn import MIN_VARIANCE
-from pbvi_bench.policies.learner import (
-    PREDICTION_SEED_OFFSET,
-    Learner,
-    LearnerConfig,
-    check_integer,
-    check_positive,
-)
-from pbvi_bench.policies.networks import MLP, layer_sizes
+from pbvi_bench.policies.learner import PREDICTION_SEED_OFFSET, Learner, LearnerConfig
+from pbvi_bench.policies.networks import MLPWithVariance, layer_sizes
 
 FIT_CHUNK = 4096
 """Training steps per block when the noise precision is fitted."""
@@ -47,24 +40,10 @@ class McDropoutConfig(LearnerConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if (
-            isinstance(self.dropout, bool)
-            or not isinstance(self.dropout, int | float)
-            or not 0 <= self.dropout < 1
-        ):
-            raise PbviError(f"dropout must be a probability in [0, 1), got {self.dropout!r}")
+        check_number("dropout", self.dropout, minimum=0.0, below=1.0)
         check_integer("num_passes", self.num_passes, minimum=1)
-        check_positive("length_scale", self.length_scale, allow_zero=True)
-        check_positive("model_precision", self.model_precision)
-
-
-class McDropoutModel(nn.Module):
-    """The network and its fitted noise variance 1/τ̂ (z-scored units)."""
-
-    def __init__(self, sizes: tuple[int, ...]) -> None:
-        super().__init__()
-        self.network = MLP(sizes)
-        self.register_buffer("noise_variance", torch.ones(sizes[-1], dtype=torch.float64))
+        check_number("length_scale", self.length_scale, minimum=0.0)
+        check_number("model_precision", self.model_precision, above=0.0)
 
 
 class McDropoutPolicy(Learner):
@@ -90,8 +69,9 @@ class McDropoutPolicy(Learner):
     def _keep(self) -> float:
         return 1.0 - float(self.config.dropout)
 
-    def _build(self, obs_dim: int, act_dim: int) -> McDropoutModel:
-        return McDropoutModel(layer_sizes(obs_dim, self.config.hidden, act_dim))
+    def _build(self, obs_dim: int, act_dim: int) -> MLPWithVariance:
+        """The MLP and its fitted noise variance 1/τ̂ (z-scored units)."""
+        return MLPWithVariance(layer_sizes(obs_dim, self.config.hidden, act_dim))
 
     def _initialize_model(self, generator: torch.Generator, num_steps: int) -> None:
         self.model.network.initialize(generator)
@@ -140,8 +120,8 @@ class McDropoutPolicy(Learner):
         for x, y in zip(observations.split(FIT_CHUNK), actions.split(FIT_CHUNK), strict=True):
             total += (self._pass_means(x) - y).double().square().sum((0, 1))
         variance = total / (self.config.num_passes * observations.shape[0])
-        self.model.noise_variance.copy_(variance.clamp_min(MIN_VARIANCE))
+        self.model.variance.copy_(variance.clamp_min(MIN_VARIANCE))
 
     def _predict(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         means = self._pass_means(observations)
-        return means, self.model.noise_variance.expand(means.shape)
+        return means, self.model.variance.expand(means.shape)

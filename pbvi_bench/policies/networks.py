@@ -1,4 +1,5 @@
-"""Networks shared by the learners: z-scoring, a ReLU MLP, a stack of MLPs, a mean-field Bayesian MLP.
+"""Networks shared by the learners: z-scoring, a ReLU MLP (alone or with a fitted variance), a
+stack of MLPs, a mean-field Bayesian MLP.
 
 Every network maps z-scored observations to z-scored actions. The Bayesian and stacked networks
 evaluate all their samples (or members) in one batched computation: weights of shape
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -122,6 +124,39 @@ class MLP(nn.Module):
                 if masks is not None:
                     hidden = hidden * masks[index]
         return hidden
+
+
+LEGACY_VARIANCE_KEYS = ("residual_variance", "noise_variance")
+"""Names of `MLPWithVariance.variance` in policies saved before `dnn` and `mcdropout` shared it."""
+
+
+class MLPWithVariance(nn.Module):
+    """A ReLU MLP for the mean and one fitted variance per output dimension: N(f(x), diag(σ²)).
+
+    `dnn` fits σ² to its training residuals, `mcdropout` to those of its T dropout passes; each
+    learner keeps its own training and prediction.
+
+    State-dict keys: `network.layers.{k}.weight`, `network.layers.{k}.bias` and `variance`
+    (float64, z-scored units). Policies saved before the two learners shared this class named
+    the variance `residual_variance` (dnn) or `noise_variance` (mcdropout); loading renames
+    those keys, so such policies load and predict as before.
+
+    Args:
+        sizes: layer widths, (in, *hidden, out).
+    """
+
+    def __init__(self, sizes: Sequence[int]) -> None:
+        super().__init__()
+        self.network = MLP(sizes)
+        self.register_buffer("variance", torch.ones(sizes[-1], dtype=torch.float64))
+        self.register_load_state_dict_pre_hook(_rename_legacy_variance)
+
+
+def _rename_legacy_variance(module: nn.Module, state_dict: dict[str, Any], prefix: str, *args: Any) -> None:
+    """Load-state-dict pre-hook: a legacy variance key becomes `variance` (`state_dict` is a copy)."""
+    for legacy in LEGACY_VARIANCE_KEYS:
+        if prefix + legacy in state_dict:
+            state_dict[prefix + "variance"] = state_dict.pop(prefix + legacy)
 
 
 class StackedMLP(nn.Module):

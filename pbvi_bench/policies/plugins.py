@@ -17,7 +17,6 @@ import inspect
 import json
 import shutil
 import sys
-import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import ModuleType
@@ -26,12 +25,12 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from pbvi_bench.checks import check_flag
 from pbvi_bench.errors import PbviError, unknown_name
-from pbvi_bench.experts import Normalization
+from pbvi_bench.experts import SB3_ALGORITHMS, Normalization, infer_algorithm
 from pbvi_bench.policies.learner import CONFIG_FILE, read_config_file
 
 SB3_PREFIX = "sb3:"
-SB3_ALGORITHMS = ("A2C", "DDPG", "DQN", "PPO", "SAC", "TD3")
 NORMALIZATION_FILE = "normalization.npz"
 VECNORMALIZE_FILE = "vecnormalize.pkl"
 SB3_CONFIG_KEYS = ("algorithm", "deterministic")
@@ -109,8 +108,7 @@ def make_plugin(spec: str, **config: Any) -> Any:
         for key in config:
             if key not in SB3_CONFIG_KEYS:
                 raise unknown_name("sb3 plug-in config key", key, SB3_CONFIG_KEYS)
-        if not isinstance(config.get("deterministic", True), bool):
-            raise PbviError(f"deterministic must be true or false, got {config['deterministic']!r}")
+        check_flag("deterministic", config.get("deterministic", True))
         return Sb3Policy.from_path(spec[len(SB3_PREFIX) :], **config)
     cls = resolve_class(spec)
     try:
@@ -129,25 +127,6 @@ def load_plugin(directory: Path, record: dict[str, Any]) -> Any:
     if callable(loader):
         return loader(directory)
     return make_plugin(name, **record["config"])
-
-
-def infer_algorithm(model_path: Path) -> str:
-    """The SB3 algorithm of a saved model, from the policy class recorded in its zip."""
-    try:
-        with zipfile.ZipFile(model_path) as archive:
-            data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError) as error:
-        raise PbviError(f"{str(model_path)!r} is not a stable-baselines3 model zip: {error}") from error
-    module = str(data.get("policy_class", {}).get("__module__", ""))
-    parts = module.split(".")
-    if len(parts) >= 2 and parts[0] == "stable_baselines3" and parts[1].upper() in SB3_ALGORITHMS:
-        return parts[1].upper()
-    if module == "stable_baselines3.common.policies":
-        return "PPO" if "clip_range" in data else "A2C"
-    raise PbviError(
-        f"cannot tell the SB3 algorithm of {str(model_path)!r} (policy module {module!r}); "
-        f"pass algorithm= one of {', '.join(SB3_ALGORITHMS)}"
-    )
 
 
 @dataclass(frozen=True)

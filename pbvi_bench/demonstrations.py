@@ -1,0 +1,462 @@
+"""Expert demonstrations as data: the `Demonstrations` container and the checksummed store.
+
+Format (version 1): one folder per task under the data folder (`pbvi_bench/data/datasets`, or
+`$PBVI_DATA_DIR`), holding `train.npz` and/or `validation.npz`, plus one `manifest.json` for all.
+Each `.npz` is a deflate zip with fixed member timestamps, so the same data
+gives the same bytes. Arrays are float32 (bool for flags, int64 for ids); per-episode arrays
+(`episode_seeds`, `episode_returns`) sit beside the per-step ones. The manifest holds a SHA-256
+per file, the dataset version, the task's spec, the expert's provenance and returns, a random
+policy's return and the package versions that made the data.
+
+This module reads and writes that store and needs neither Gymnasium nor stable-baselines3;
+making the data (collection from the experts, replays, the Minari export, `transitions`) is in
+`pbvi_bench.collect`. Users import both through `pbvi_bench.datasets`.
+"""
+
+from __future__ import annotations
+
+import builtins
+import hashlib
+import io
+import json
+import os
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from pbvi_bench.errors import ChecksumError, PbviError, unknown_name
+from pbvi_bench.tasks import get_task
+
+FORMAT_VERSION = 1
+DATASET_VERSION = 0
+SPLITS = ("train", "validation")
+DEFAULT_DATA_DIR = Path(__file__).resolve().parent / "data" / "datasets"
+STEP_FIELDS = (
+    "observations",
+    "actions",
+    "expert_mean",
+    "expert_std",
+    "rewards",
+    "terminated",
+    "truncated",
+    "episode_ids",
+)
+
+
+@dataclass(frozen=True, repr=False)
+class Demonstrations:
+    """One split of expert demonstrations, steps of all episodes concatenated.
+
+    Attributes:
+        observations: (T, obs_dim) float32, the observation the expert acted on: the exact
+            float32 cast of the environment's float64 observation (the env's `observation_space`
+            stays v5's float64 `Box`; compare after the same cast).
+        actions: (T, act_dim) float32, the action the expert sampled: a Gaussian's sample is
+            stored unclipped (the environment clips it to the action space); this is the action
+            the harness scores NLL against (Minari exports it by default, `actions="sampled"`).
+        expert_mean: (T, act_dim) float32, the mean of the expert's Gaussian policy. For a SAC
+            expert (`squash_bounds` is not None) it is the Gaussian before the tanh squash.
+        expert_std: (T, act_dim) float32, its standard deviation.
+        rewards: (T,) float64.
+        terminated: (T,) bool.
+        truncated: (T,) bool.
+        episode_ids: (T,) int64, the episode each step belongs to (0 .. num_episodes-1).
+        metadata: the dataset's manifest entry (task id, seeds, expert returns, checksums...).
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    expert_mean: np.ndarray
+    expert_std: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    episode_ids: np.ndarray
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        obs, act = self.observations, self.actions
+        if obs.ndim != 2 or act.ndim != 2:
+            raise PbviError(
+                f"observations and actions must be 2-D (T, dim), got shapes {obs.shape} and {act.shape}"
+            )
+        num_steps = obs.shape[0]
+        if num_steps == 0:
+            raise PbviError("demonstrations are empty: 0 steps")
+        for name in ("actions", "expert_mean", "expert_std"):
+            shape = getattr(self, name).shape
+            if shape != (num_steps, act.shape[1]):
+                raise PbviError(f"{name} has shape {shape}, expected {(num_steps, act.shape[1])}")
+        for name in ("rewards", "terminated", "truncated", "episode_ids"):
+            shape = getattr(self, name).shape
+            if shape != (num_steps,):
+                raise PbviError(f"{name} has shape {shape}, expected {(num_steps,)}")
+        for name in ("observations", "actions"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise PbviError(f"{name} contains NaN or infinite values")
+
+    @property
+    def squash_bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(low, high) when the expert's actions are `low + (tanh(u) + 1) (high - low) / 2` with
+        u ~ N(expert_mean, expert_std^2) (a SAC expert); None when its policy is the Gaussian itself."""
+        expert = self.metadata.get("expert", {})
+        if expert.get("distribution", "gaussian") == "gaussian":
+            return None
+        return np.asarray(expert["action_low"], np.float64), np.asarray(expert["action_high"], np.float64)
+
+    @property
+    def expert_actions(self) -> np.ndarray:
+        """(T, act_dim) float64: the expert's deterministic action, in the environment's units."""
+        mean = self.expert_mean.astype(np.float64)
+        bounds = self.squash_bounds
+        if bounds is None:
+            return mean
+        low, high = bounds
+        return low + (np.tanh(mean) + 1.0) * (high - low) / 2.0
+
+    @property
+    def num_steps(self) -> int:
+        """T, the number of steps."""
+        return int(self.observations.shape[0])
+
+    @property
+    def num_episodes(self) -> int:
+        """The number of distinct episodes."""
+        return int(np.unique(self.episode_ids).size)
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def act_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    def episode_returns(self) -> np.ndarray:
+        """(num_episodes,) float64: undiscounted return of each episode, in episode-id order."""
+        ids, inverse = np.unique(self.episode_ids, return_inverse=True)
+        return np.bincount(inverse, weights=self.rewards.astype(np.float64), minlength=ids.size)
+
+    def __repr__(self) -> str:
+        task = self.metadata.get("task_id", "?")
+        split = self.metadata.get("split", "?")
+        return (
+            f"Demonstrations(task={task!r}, split={split!r}, episodes={self.num_episodes}, "
+            f"observations={self.observations.shape}, actions={self.actions.shape})"
+        )
+
+    @classmethod
+    def synthetic(
+        cls, *, num_episodes: int = 2, steps: int = 50, obs_dim: int = 3, act_dim: int = 2, seed: int = 0
+    ) -> Demonstrations:
+        """A small linear-Gaussian dataset for tests and examples.
+
+        actions = observations @ W + 0.1 * noise, with W drawn from the seed; the "expert" mean is
+        observations @ W and its std is 0.1. The weight matrix is stored in `metadata["weights"]`.
+        """
+        rng = np.random.default_rng(seed)
+        weights = rng.normal(size=(obs_dim, act_dim))
+        total = num_episodes * steps
+        observations = rng.normal(size=(total, obs_dim)).astype(np.float32)
+        mean = (observations @ weights).astype(np.float32)
+        std = np.full_like(mean, 0.1)
+        actions = (mean + std * rng.standard_normal(mean.shape)).astype(np.float32)
+        truncated = np.zeros(total, dtype=bool)
+        truncated[steps - 1 :: steps] = True
+        return cls(
+            observations=observations,
+            actions=actions,
+            expert_mean=mean,
+            expert_std=std,
+            rewards=np.ones(total, dtype=np.float32),
+            terminated=np.zeros(total, dtype=bool),
+            truncated=truncated,
+            episode_ids=np.repeat(np.arange(num_episodes), steps).astype(np.int64),
+            metadata={"task_id": "synthetic", "split": "train", "seed": seed, "weights": weights.tolist()},
+        )
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """One row of `list()`: a split of a task's demonstrations as recorded in the manifest."""
+
+    dataset_id: str
+    task_id: str
+    split: str
+    num_episodes: int
+    num_steps: int
+    return_mean: float
+    expert_return_mean: float
+    size_bytes: int
+    path: str
+
+
+def data_dir() -> Path:
+    """The data folder in use: `$PBVI_DATA_DIR` if set, else the one shipped in the package."""
+    return Path(os.environ.get("PBVI_DATA_DIR") or DEFAULT_DATA_DIR)
+
+
+def dataset_id(task_id: str) -> str:
+    """Minari-style id of a task's expert data: `pbvi/SwimmerHeavy-v0` -> `pbvi/swimmerheavy/expert-v0`."""
+    name = task_id.split("/", 1)[-1].rsplit("-v", 1)[0].lower()
+    return f"pbvi/{name}/expert-v{DATASET_VERSION}"
+
+
+def splits_for(task_id: str) -> tuple[str, ...]:
+    """Nominal tasks ship train and validation splits; the paper's shifted tasks validation only."""
+    role = get_task(task_id).role
+    return SPLITS if role == "nominal" else ("validation",) if role == "paper-shift" else ()
+
+
+def task_folder(task_id: str) -> str:
+    """The folder of a task's files under the data folder: `pbvi/Swimmer-v0` -> `Swimmer-v0`."""
+    return task_id.split("/", 1)[-1]
+
+
+def read_manifest(folder: Path | None = None) -> dict[str, Any]:
+    """The manifest of a data folder (`{"format_version": 1, "datasets": {task_id: entry}}`).
+
+    Args:
+        folder: the data folder; None for the one in use (`data_dir()`).
+
+    Returns:
+        The parsed manifest; each entry of `datasets` is an object with a `files` object that maps
+        a split to an object holding at least its `path` and `sha256` strings.
+
+    Raises:
+        PbviError: when the manifest is missing, unreadable, not UTF-8 JSON, of an unsupported
+            `format_version`, or not of that shape; the message names the file.
+    """
+    path = (folder or data_dir()) / "manifest.json"
+    if not path.exists():
+        raise PbviError(
+            f"no dataset manifest at {str(path)!r}; set PBVI_DATA_DIR to a pbvi-bench data folder"
+        )
+    try:
+        manifest = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as error:
+        raise PbviError(
+            f"dataset manifest {str(path)!r} cannot be read: {error.strerror or error}"
+        ) from error
+    except UnicodeDecodeError as error:
+        raise PbviError(
+            f"dataset manifest {str(path)!r} is not UTF-8 text (byte {error.start}); it must be a JSON object"
+        ) from error
+    except json.JSONDecodeError as error:
+        raise PbviError(
+            f"dataset manifest {str(path)!r} is not valid JSON: {error.msg} at line {error.lineno} "
+            f"column {error.colno}"
+        ) from error
+    if not isinstance(manifest, dict):
+        raise PbviError(
+            f"dataset manifest {str(path)!r} must hold a JSON object, got a JSON {_json_kind(manifest)}"
+        )
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise PbviError(
+            f"{path}: unsupported dataset format_version {manifest.get('format_version')!r}; "
+            f"supported: [{FORMAT_VERSION}]"
+        )
+    _check_manifest_shape(path, manifest)
+    return manifest
+
+
+_MISSING = object()
+"""Stands for a key that a manifest lacks."""
+
+
+def _json_kind(value: object) -> str:
+    """The JSON type name of a parsed value, for messages: object, array, string, number, ..."""
+    if isinstance(value, dict):
+        return "object"
+    if isinstance(value, builtins.list):
+        return "array"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, bool):
+        return "boolean"
+    if value is None:
+        return "null"
+    return "number"
+
+
+def _check_manifest_shape(path: Path, manifest: dict[str, Any]) -> None:
+    """A `PbviError` naming the manifest and the first key whose value has the wrong JSON type."""
+
+    def expect(keys: tuple[str, ...], value: object, kind: str) -> None:
+        if value is _MISSING or _json_kind(value) != kind:
+            where = "".join(f"[{json.dumps(key)}]" for key in keys)
+            found = "nothing" if value is _MISSING else f"a JSON {_json_kind(value)}"
+            raise PbviError(f"dataset manifest {str(path)!r}: {where} must be a JSON {kind}, got {found}")
+
+    entries = manifest.get("datasets", _MISSING)
+    expect(("datasets",), entries, "object")
+    for task_id, entry in entries.items():
+        expect(("datasets", task_id), entry, "object")
+        files = entry.get("files", _MISSING)
+        expect(("datasets", task_id, "files"), files, "object")
+        for split, file in files.items():
+            expect(("datasets", task_id, "files", split), file, "object")
+            for key in ("path", "sha256"):
+                expect(("datasets", task_id, "files", split, key), file.get(key, _MISSING), "string")
+
+
+def record_entry(task_id: str, entry: dict[str, Any], folder: Path | None = None) -> None:
+    """Put a task's entry into a data folder's manifest, replacing its old one.
+
+    A folder without a readable manifest gets a new one. The manifest is written beside the old
+    one and renamed over it, so a reader never sees half of it.
+
+    Args:
+        task_id: the task the entry is for.
+        entry: its manifest entry; `files` maps each split to `write_split`'s record.
+        folder: the data folder; None for the one in use (`data_dir()`).
+    """
+    folder = folder or data_dir()
+    try:
+        manifest = read_manifest(folder)
+    except PbviError:
+        manifest = {"format_version": FORMAT_VERSION, "datasets": {}}
+    manifest["datasets"][task_id] = entry
+    tmp = folder / f"manifest.json.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, folder / "manifest.json")
+
+
+def write_split(
+    task_id: str, split: str, arrays: dict[str, np.ndarray], folder: Path | None = None
+) -> dict[str, Any]:
+    """Store one split's arrays as `<folder>/<task>/<split>.npz` (see `write_arrays`).
+
+    Args:
+        task_id: the task the data is of.
+        split: `train` or `validation`.
+        arrays: the step arrays of `Demonstrations` (`STEP_FIELDS`) plus the per-episode
+            `episode_seeds` and `episode_returns`.
+        folder: the data folder; None for the one in use (`data_dir()`).
+
+    Returns:
+        The split's record for the manifest's `files`: `path` (relative to the folder), `sha256`,
+        `size_bytes`, `num_steps`, `episode_seeds` and `episode_returns`.
+    """
+    folder = folder or data_dir()
+    relative = f"{task_folder(task_id)}/{split}.npz"
+    (folder / relative).parent.mkdir(parents=True, exist_ok=True)
+    write_arrays(folder / relative, arrays)
+    return {
+        "path": relative,
+        "sha256": sha256_of(folder / relative),
+        "size_bytes": (folder / relative).stat().st_size,
+        "num_steps": int(arrays["observations"].shape[0]),
+        "episode_seeds": arrays["episode_seeds"].tolist(),
+        "episode_returns": arrays["episode_returns"].tolist(),
+    }
+
+
+def sha256_of(path: Path) -> str:
+    """The SHA-256 hex digest of a file."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write arrays as a deflate-compressed `.npz` whose bytes depend only on the arrays."""
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=9) as archive:
+        for name in sorted(arrays):
+            buffer = io.BytesIO()
+            np.lib.format.write_array(buffer, np.ascontiguousarray(arrays[name]), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            archive.writestr(info, buffer.getvalue(), compresslevel=9)
+    os.replace(tmp, path)
+
+
+def verify_file(folder: Path, relative: str, expected_sha256: str) -> Path:
+    """Check one data file against its manifest checksum.
+
+    Raises:
+        ChecksumError: the file is missing or its SHA-256 differs; names the file and both sums.
+    """
+    path = folder / relative
+    if not path.exists():
+        raise ChecksumError(f"dataset file {str(path)!r} is missing (expected sha256 {expected_sha256})")
+    found = sha256_of(path)
+    if found != expected_sha256:
+        raise ChecksumError(
+            f"dataset file {str(path)!r} is corrupted or altered: expected sha256 {expected_sha256}, found {found}"
+        )
+    return path
+
+
+def _entry(task_id: str, folder: Path) -> dict[str, Any]:
+    entries = read_manifest(folder)["datasets"]
+    if task_id not in entries:
+        raise unknown_name("dataset task id", task_id, entries)
+    return entries[task_id]
+
+
+def load(task_id: str, split: Literal["train", "validation"] = "train") -> Demonstrations:
+    """Load one split of a task's shipped demonstrations, after checking its SHA-256.
+
+    Args:
+        task_id: a pbvi task id with shipped data, e.g. `pbvi/Swimmer-v0` (see `list()`).
+        split: `train` or `validation`.
+
+    Returns:
+        The split's `Demonstrations`; `metadata` is the task's manifest entry plus `split`.
+
+    Raises:
+        PbviError: unknown task or split (listing the available ones), or a missing, truncated
+            or altered file (`ChecksumError`, naming the file and both checksums).
+    """
+    if split not in SPLITS:
+        raise unknown_name("split", split, SPLITS)
+    folder = data_dir()
+    entry = _entry(task_id, folder)
+    if split not in entry["files"]:
+        raise unknown_name(f"split of {task_id}", split, entry["files"])
+    file = entry["files"][split]
+    path = verify_file(folder, file["path"], file["sha256"])
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {name: data[name] for name in STEP_FIELDS}
+    metadata = {**entry, "split": split, "sha256": file["sha256"]}
+    return Demonstrations(**arrays, metadata=metadata)
+
+
+def list() -> builtins.list[DatasetInfo]:  # noqa: A001  (the documented API name)
+    """Every shipped split of every task, as recorded in the manifest (nothing is read but it)."""
+    folder = data_dir()
+    rows = []
+    for task_id, entry in sorted(read_manifest(folder)["datasets"].items()):
+        for split, file in entry["files"].items():
+            rows.append(
+                DatasetInfo(
+                    dataset_id=entry["dataset_id"],
+                    task_id=task_id,
+                    split=split,
+                    num_episodes=len(file["episode_returns"]),
+                    num_steps=file["num_steps"],
+                    return_mean=float(np.mean(file["episode_returns"])),
+                    expert_return_mean=entry["expert"]["return_stochastic_mean"],
+                    size_bytes=file["size_bytes"],
+                    path=str(folder / file["path"]),
+                )
+            )
+    return rows
+
+
+def verify() -> builtins.list[tuple[str, str]]:
+    """Check every file of the manifest; returns `(path, sha256)` pairs, raises on the first bad one."""
+    folder = data_dir()
+    checked = []
+    for entry in read_manifest(folder)["datasets"].values():
+        for file in entry["files"].values():
+            checked.append((str(verify_file(folder, file["path"], file["sha256"])), file["sha256"]))
+    return checked

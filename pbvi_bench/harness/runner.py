@@ -1,0 +1,283 @@
+"""A run: every seed's policy built (or loaded) and fitted, scored on each env, its rows appended."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import random
+import shutil
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pbvi_bench import bounds, datasets
+from pbvi_bench.demonstrations import Demonstrations
+from pbvi_bench.errors import PbviError
+from pbvi_bench.harness.scoring import certificate, env_columns, has_posterior, paper_terms
+from pbvi_bench.harness.spec import RunSpec, identify, protocol_of
+from pbvi_bench.harness.trace import (
+    finish_trace,
+    publish_traces,
+    save_trace,
+    trace_callback,
+    trace_correlations,
+)
+from pbvi_bench.leaderboard import ScoreResult, append_rows, csv_path, read
+from pbvi_bench.policies.base import Saveable
+from pbvi_bench.policies.identity import (
+    IDENTITY_FILE,
+    PolicyIdentity,
+)
+from pbvi_bench.protocol import Protocol
+from pbvi_bench.provenance import git_commit, package_versions
+
+
+def _seed_everything(seed: int) -> None:
+    """Seed Python's, numpy's and torch's global generators (what an unseeded plug-in draws from)."""
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _fit_keywords(fit: Callable[..., Any], offered: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of `offered` that `fit`'s signature accepts (all of them with **kwargs)."""
+    try:
+        parameters = inspect.signature(fit).parameters.values()
+    except (TypeError, ValueError):
+        return {}
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+        return offered
+    names = {p.name for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)}
+    return {key: value for key, value in offered.items() if key in names}
+
+
+def build_policy(
+    spec: RunSpec, identity: PolicyIdentity, seed: int, train: Demonstrations | None, seed_dir: Path
+) -> Any:
+    """The seed's policy: loaded from the checkpoint, or built (RNGs seeded before and after) and fitted.
+
+    A built-in learner gets `seed` in its config; a plug-in is called as `Class(**overrides)`
+    and its `fit(demonstrations, ...)` gets those of `on_epoch`, `progress`, `seed` it accepts.
+    A fitted policy with `save` is saved to `seed_dir/checkpoint` with its identity.
+    """
+    from pbvi_bench import policies
+
+    if spec.checkpoint:
+        policy = policies.load(spec.checkpoint)
+        _seed_everything(seed)
+        return policy
+    _seed_everything(seed)
+    config = dict(identity.config)
+    if identity.build in policies.available():
+        config["seed"] = seed
+    policy = policies.make(identity.build, **config)
+    _seed_everything(seed)  # again: loading an SB3 model re-seeds torch with the model's own seed
+    if not identity.trained:
+        return policy
+    epochs = int(config.get("epochs", 1))
+    offered = {
+        "on_epoch": trace_callback(policy, train, spec, epochs),
+        "progress": spec.progress,
+        "seed": seed,
+    }
+    try:
+        policy.fit(train, **_fit_keywords(policy.fit, offered))
+    except PbviError:
+        raise
+    except Exception as error:
+        if identity.build in policies.available():
+            raise
+        raise PbviError(f"plug-in {identity.policy!r}: fit raised {type(error).__name__}: {error}") from error
+    if isinstance(policy, Saveable):
+        checkpoint = seed_dir / "checkpoint"
+        policy.save(checkpoint)
+        if not (checkpoint / "config.json").exists():
+            (checkpoint / "config.json").write_text(
+                json.dumps({"name": identity.build, "config": identity.config}, indent=2, default=str) + "\n"
+            )
+        (checkpoint / IDENTITY_FILE).write_text(json.dumps(identity.record(), indent=2, default=str) + "\n")
+    return policy
+
+
+def _provenance(
+    spec: RunSpec, identity: PolicyIdentity, protocol: Protocol, train: Demonstrations | None
+) -> dict:
+    versions = package_versions()
+    return {
+        "task": spec.task_id,
+        "policy": identity.policy,
+        "config": identity.config_name,
+        "overrides": identity.overrides,
+        "config_hash": identity.config_hash,
+        "policy_hash": identity.policy_hash,
+        "trained": identity.trained,
+        "protocol": protocol.describe(),
+        "protocol_hash": protocol.hash,
+        "pbvi_bench_version": versions["pbvi-bench"],
+        "git_commit": git_commit(),
+        "gymnasium_version": versions["gymnasium"],
+        "mujoco_version": versions["mujoco"],
+        "torch_version": versions["torch"],
+        "dataset_sha256": (train or datasets.load(spec.task_id, "validation")).metadata.get("sha256", ""),
+    }
+
+
+def score_seed(
+    spec: RunSpec,
+    seed: int,
+    run_id: str,
+    run_dir: Path,
+    train: Demonstrations | None,
+    identity: PolicyIdentity | None = None,
+) -> list[ScoreResult]:
+    """Train (or load) one seed's policy and evaluate it on every env of the run.
+
+    The training-split bounds (the paper's, the certificate) are computed once; each env's row is
+    its metric groups: reward, then, on envs with validation episodes, NLL, paper bound and
+    certificate (`env_columns`).
+    """
+    start = time.time()
+    identity = identity or identify(spec)
+    protocol = protocol_of(spec, identity)
+    seed_dir = run_dir / f"seed{seed}"
+    seed_dir.mkdir(parents=True, exist_ok=True)
+    policy = build_policy(spec, identity, seed, train, seed_dir)
+    trace = finish_trace(policy, train)
+    save_trace(trace, seed_dir)
+    # the bounds speak of the data the policy was trained on: without a training split, none
+    paper = paper_terms(policy, train) if train is not None else None
+    cert = certificate(policy, train, spec) if train is not None and has_posterior(policy) else None
+    common = {
+        "run_id": run_id,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "seed": seed,
+        **_provenance(spec, identity, protocol, train),
+        **trace_correlations(trace),
+    }
+    results = []
+    envs = spec.evaluated_envs()
+    for env in tqdm(envs, desc=f"evaluate seed {seed}", unit="env", disable=not spec.progress):
+        row = {**common, **env_columns(policy, env, spec, paper, cert)}
+        results.append(ScoreResult(**row, wall_seconds=round(time.time() - start, 2)))
+    _write_metrics(seed_dir, results, cert, identity, protocol)
+    return results
+
+
+def _write_metrics(
+    seed_dir: Path,
+    results: list[ScoreResult],
+    cert: tuple[bounds.BoundResult, bounds.BoundResult] | None,
+    identity: PolicyIdentity,
+    protocol: Protocol,
+) -> None:
+    """`metrics.json`: the seed's rows, per-episode returns, certificate, identity, protocol, versions."""
+    record = {
+        "rows": [r.to_dict() for r in results],
+        "returns": {r.env: [float(v) for v in r.returns.split(";")] for r in results},
+        "certificate": [c.to_dict() for c in cert] if cert else None,
+        "identity": identity.record(),
+        "protocol": protocol.to_dict(),
+        "versions": package_versions(),
+    }
+    (seed_dir / "metrics.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
+
+
+class RunInterrupted(PbviError):
+    """A run stopped by Ctrl-C; `kept` are the rows of the seeds that finished (already appended)."""
+
+    def __init__(self, kept: list[ScoreResult], lost_seed: int | None, run_dir: Path) -> None:
+        self.kept, self.lost_seed, self.run_dir = kept, lost_seed, run_dir
+        seeds = sorted({row.seed for row in kept})
+        super().__init__(
+            f"interrupted during seed {lost_seed}: kept {len(kept)} rows of seeds {seeds or 'none'}"
+            + (f", artefacts in {run_dir}" if run_dir.exists() else "")
+        )
+
+
+class RunFailed(PbviError):
+    """A `--strict` run in which some episode failed; no row was written."""
+
+
+def failures_of(rows: Sequence[ScoreResult]) -> list[str]:
+    """`env seed k: N failed episodes (first: episode i, step t: cause)` for each row with failures."""
+    return [
+        f"{row.env} seed {row.seed}: {row.failed_episodes} of {row.episodes} episodes failed ({row.failure})"
+        for row in rows
+        if row.failed_episodes
+    ]
+
+
+def run(spec: RunSpec) -> list[ScoreResult]:
+    """Run every seed; each finished seed's rows are appended to the leaderboard at once.
+
+    With `spec.strict`, rows are appended only after every seed finished without a failed
+    episode; a failure raises `RunFailed` and writes none. A Ctrl-C raises `RunInterrupted`
+    after removing the unfinished seed's folder (and the run folder when nothing was kept).
+
+    Returns:
+        The rows, one per (seed, evaluated env).
+    """
+    identity = identify(spec)  # fails on a bad policy, config or checkpoint before any training
+    spec.evaluated_envs()
+    splits = datasets.splits_for(spec.task_id)
+    if not splits:
+        raise PbviError(f"{spec.task_id!r} has no demonstrations (a ladder task): score on its nominal task")
+    train = datasets.load(spec.task_id, "train") if "train" in splits else None
+    if train is None:
+        datasets.load(spec.task_id, splits[0])  # checks the data is there before any rollout
+    if spec.leaderboard_dir is not None and csv_path(spec.leaderboard_dir, spec.task_id).exists():
+        read(spec.leaderboard_dir, spec.task_id)  # a malformed leaderboard fails now, not after training
+    run_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
+    run_dir = Path(spec.out_dir) / run_id
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "run.json").write_text(
+        json.dumps(
+            {
+                "spec": dataclasses.asdict(spec),
+                "identity": identity.record(),
+                "protocol": protocol_of(spec, identity).to_dict(),
+                "versions": package_versions(),
+                "git_commit": git_commit(),
+            },
+            indent=2,
+            default=str,
+        )
+        + "\n"
+    )
+    results: list[ScoreResult] = []
+    seed: int | None = None
+    try:
+        for seed in spec.seeds:
+            rows = score_seed(spec, seed, run_id, run_dir, train, identity)
+            if spec.strict and failures_of(rows):
+                raise RunFailed(f"--strict: {'; '.join(failures_of(rows))}; no rows written")
+            if spec.leaderboard_dir is not None and not spec.strict:
+                append_rows(spec.leaderboard_dir, spec.task_id, rows)
+                publish_traces(run_dir, Path(spec.leaderboard_dir), seeds=[seed])
+            results.extend(rows)
+        seed = None
+    except KeyboardInterrupt:
+        _discard(run_dir, seed, keep_run=bool(results) and not spec.strict)
+        raise RunInterrupted([] if spec.strict else results, seed, run_dir) from None
+    except BaseException:
+        _discard(run_dir, seed, keep_run=bool(results) and not spec.strict)
+        raise
+    if spec.leaderboard_dir is not None and spec.strict:
+        append_rows(spec.leaderboard_dir, spec.task_id, results)
+        publish_traces(run_dir, Path(spec.leaderboard_dir), seeds=list(spec.seeds))
+    return results
+
+
+def _discard(run_dir: Path, seed: int | None, *, keep_run: bool) -> None:
+    """Remove an unfinished seed's folder, and the whole run folder when none of it is kept."""
+    if not keep_run:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    elif seed is not None:
+        shutil.rmtree(run_dir / f"seed{seed}", ignore_errors=True)

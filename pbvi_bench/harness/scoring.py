@@ -1,0 +1,230 @@
+"""The metric groups of one evaluated env: reward, validation NLL, the paper's bound, the certificate.
+
+Each group is a function of the policy, the run's settings and the data, returning its columns.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from pbvi_bench import bounds, datasets, metrics
+from pbvi_bench.demonstrations import Demonstrations
+from pbvi_bench.errors import PbviError, UnknownNameError
+from pbvi_bench.harness.spec import RunSpec
+from pbvi_bench.policies.base import HasPaperBound, HasPosterior, Policy
+from pbvi_bench.rollout import RolloutResult, rollout
+from pbvi_bench.tasks import TaskSpec
+
+CERT_SEED = 777
+"""Seed of the posterior samples drawn for the certificate (validation uses CERT_SEED + 1)."""
+
+
+def nll_metrics(policy: Any, data: Demonstrations) -> dict[str, Any]:
+    """Validation metrics of a policy's predictive on the demonstrator's executed actions."""
+    means, variances = policy.predictive(data.observations)
+    actions = data.actions.astype(np.float64)
+    mean_actions = np.asarray(policy.act(data.observations), dtype=np.float64)
+    return {
+        "validation_steps": data.num_steps,
+        "nll_gibbs": metrics.gibbs_nll(means, variances, actions),
+        "nll_predictive": metrics.predictive_nll(means, variances, actions),
+        "nll_gibbs_per_dim": _per_dim(metrics.gibbs_nll_per_dim(means, variances, actions)),
+        "nll_predictive_per_dim": _per_dim(metrics.predictive_nll_per_dim(means, variances, actions)),
+        "nll_expert": metrics.expert_nll(
+            data.expert_mean, data.expert_std, actions, squash_bounds=data.squash_bounds
+        ),
+        "action_rmse": metrics.action_rmse(mean_actions, data.expert_actions),
+        "coverage90": metrics.coverage(means, variances, actions, level=0.9),
+    }
+
+
+def _per_dim(values: np.ndarray) -> str:
+    return ";".join(f"{v:.6g}" for v in values)
+
+
+def has_posterior(policy: Any) -> bool:
+    """Whether a policy offers what a PAC-Bayes certificate needs (a KL and posterior samples)."""
+    return isinstance(policy, HasPosterior)
+
+
+def sample_risks(
+    policy: Any, data: Demonstrations, loss: bounds.BoundedNLL, *, num_samples: int, seed: int
+) -> np.ndarray:
+    """(num_samples, T) bounded losses of `num_samples` posterior networks at every step of `data`."""
+    means, variances = policy.posterior_predictive(data.observations, num_samples, seed)
+    return loss(means, variances, data.actions.astype(np.float64))
+
+
+def episode_means(losses: np.ndarray, episode_ids: np.ndarray) -> np.ndarray:
+    """(m, T) step losses -> (m, num_episodes) mean loss of each episode."""
+    _, inverse, counts = np.unique(episode_ids, return_inverse=True, return_counts=True)
+    sums = np.zeros((losses.shape[0], counts.size))
+    np.add.at(sums, (slice(None), inverse), losses)
+    return sums / counts
+
+
+def certificate(
+    policy: Any, train: Demonstrations, spec: RunSpec
+) -> tuple[bounds.BoundResult, bounds.BoundResult]:
+    """The certified bound with n = training steps, and with n = training episodes.
+
+    Both use the closed-form KL of the posterior to the prior and `spec.posterior_samples`
+    networks; the episode version treats each episode's mean bounded loss as one i.i.d. draw.
+    """
+    kl = float(policy.kl_divergence())
+    losses = sample_risks(policy, train, spec.loss, num_samples=spec.posterior_samples, seed=CERT_SEED)
+    description = spec.loss.describe()
+    per_step = bounds.certified_bound(
+        losses.mean(axis=1), kl, train.num_steps, delta=spec.delta, loss_description=description
+    )
+    per_episode_losses = episode_means(losses, train.episode_ids)
+    per_episode = bounds.certified_bound(
+        per_episode_losses.mean(axis=1),
+        kl,
+        train.num_episodes,
+        delta=spec.delta,
+        loss_description=description + "; unit: one episode's mean loss, episodes i.i.d.",
+    )
+    return per_step, per_episode
+
+
+def paper_terms(policy: Any, train: Demonstrations) -> dict[str, float] | None:
+    """The paper's bound on the training split, or None for a policy it does not apply to.
+
+    Needs a posterior trained with the paper's objective (`HasPaperBound`: its λ and β). The
+    training NLL is the Gibbs NLL in z-scored action units (the paper's).
+    """
+    if not isinstance(policy, HasPaperBound):
+        return None
+    terms = policy.paper_bound_terms()
+    means, variances = policy.predictive(train.observations)
+    action_std = train.actions.astype(np.float64).std(axis=0)
+    nll = metrics.gibbs_nll(means, variances, train.actions.astype(np.float64))
+    train_nll = metrics.nll_to_standardized_units(nll, action_std)
+    bound = bounds.paper_bound(
+        float(policy.kl_divergence()),
+        train_nll,
+        train.num_steps,
+        likelihood_weight=terms.likelihood_weight,
+        likelihood_variance=terms.likelihood_variance,
+    )
+    return {"bound": bound, "train_nll": train_nll, "action_std": action_std}
+
+
+def _references(env: TaskSpec) -> tuple[float, float, str] | None:
+    """(random return, expert return, reference task) for the normalized score of an env."""
+    try:
+        entries = datasets.read_manifest()["datasets"]
+    except PbviError:
+        return None
+    for task_id in (env.id, env.nominal):
+        if task_id in entries:
+            entry = entries[task_id]
+            return entry["random_return_mean"], entry["expert"]["return_stochastic_mean"], task_id
+    return None
+
+
+def _validation(env: TaskSpec) -> Demonstrations | None:
+    if "validation" not in datasets.splits_for(env.id):
+        return None
+    try:
+        return datasets.load(env.id, "validation")
+    except UnknownNameError:
+        return None
+
+
+def reward_columns(policy: Any, env: TaskSpec, episodes: int) -> tuple[dict[str, Any], RolloutResult]:
+    """Rollout columns of one evaluated env: returns, failures, normalized score."""
+    outcome = rollout(policy.act, env.id, episodes=episodes)
+    references = _references(env)
+    mean = float(outcome.returns.mean())
+    columns = {
+        "env": env.id,
+        "env_role": env.role,
+        "shift_value": env.shift_value,
+        "episodes": episodes,
+        "failed_episodes": int(outcome.failed.sum()),
+        "failure": outcome.first_failure,
+        "return_mean": mean,
+        "return_std": float(outcome.returns.std()),
+        "returns": ";".join(repr(float(r)) for r in outcome.returns),
+        "normalized_score": metrics.normalized_score(mean, references[0], references[1])
+        if references
+        else None,
+        "score_reference": references[2] if references else None,
+    }
+    return columns, outcome
+
+
+def nll_columns(policy: Any, validation: Demonstrations, spec: RunSpec) -> dict[str, Any]:
+    """Validation NLL and calibration of a policy's predictive, and its held-out test-set bound."""
+    return {**nll_metrics(policy, validation), "heldout_bound": _heldout_bound(policy, validation, spec)}
+
+
+def paper_bound_columns(nll_gibbs: float, paper: dict[str, Any]) -> dict[str, Any]:
+    """The paper's bound beside the validation NLL in the paper's units (z-scored actions)."""
+    nll_paper = metrics.nll_to_standardized_units(nll_gibbs, paper["action_std"])
+    return {
+        "nll_paper_units": nll_paper,
+        "paper_bound": paper["bound"],
+        "paper_bound_holds": bool(nll_paper <= paper["bound"]),
+        "paper_bound_margin": paper["bound"] - nll_paper,
+    }
+
+
+def certificate_columns(
+    policy: Any,
+    validation: Demonstrations,
+    spec: RunSpec,
+    cert: tuple[bounds.BoundResult, bounds.BoundResult],
+) -> dict[str, Any]:
+    """The certificate (computed on the training split) against the bounded risk on held-out episodes."""
+    per_step, per_episode = cert
+    risk_val = float(
+        sample_risks(
+            policy, validation, spec.loss, num_samples=spec.posterior_samples, seed=CERT_SEED + 1
+        ).mean()
+    )
+    return {
+        "cert_bound": per_step.bound,
+        "cert_bound_episodes": per_episode.bound,
+        "cert_risk_train": per_step.empirical_risk,
+        "cert_risk_val": risk_val,
+        "cert_bound_holds": bool(risk_val <= per_step.bound),
+        "cert_gap": per_step.bound - risk_val,
+        "cert_kl": per_step.kl,
+        "cert_assumption": per_step.assumption,
+    }
+
+
+def env_columns(
+    policy: Any,
+    env: TaskSpec,
+    spec: RunSpec,
+    paper: dict[str, Any] | None,
+    cert: tuple[bounds.BoundResult, bounds.BoundResult] | None,
+) -> dict[str, Any]:
+    """One evaluated env's metric groups: reward; NLL, paper bound, certificate where they apply."""
+    columns, _ = reward_columns(policy, env, spec.episodes)
+    validation = _validation(env) if isinstance(policy, Policy) else None
+    if validation is None:
+        return columns
+    columns.update(nll_columns(policy, validation, spec))
+    if paper is not None:
+        columns.update(paper_bound_columns(columns["nll_gibbs"], paper))
+    if cert is not None:
+        columns.update(certificate_columns(policy, validation, spec, cert))
+    return columns
+
+
+def _heldout_bound(policy: Any, validation: Demonstrations, spec: RunSpec) -> float:
+    """kl⁻¹ test-set bound on the bounded Gibbs risk from the validation steps (any policy).
+
+    Assumes the validation steps are i.i.d. draws (they are not: steps of an episode depend on
+    each other), like the per-step certificate.
+    """
+    means, variances = policy.predictive(validation.observations)
+    risk = float(spec.loss(means, variances, validation.actions.astype(np.float64)).mean())
+    return bounds.test_set_bound(risk, validation.num_steps, spec.delta)

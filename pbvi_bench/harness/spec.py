@@ -1,0 +1,178 @@
+"""What a run is: the `RunSpec`, the identity its rows will carry, and its protocol."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pbvi_bench import bounds
+from pbvi_bench.errors import PbviError, unknown_name
+from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
+from pbvi_bench.policies.identity import (
+    PolicyIdentity,
+    checkpoint_identity,
+    expert_identity,
+    learner_identity,
+    plugin_identity,
+)
+from pbvi_bench.protocol import QUICK, Protocol
+from pbvi_bench.tasks import TaskSpec, get_task, shifts_of
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything that defines a run (one row per seed and evaluated env).
+
+    Attributes:
+        task_id: the nominal task trained on, e.g. `pbvi/Swimmer-v0`.
+        policy: a registered learner (`bvi`, `dnn`, `mcdropout`, `ensemble`), `expert` (the task's
+            committed SB3 expert) or a plug-in spec (`module:Class`, `file.py:Class`,
+            `sb3:model.zip`); None with a checkpoint (its own policy is used).
+        config: a named config of the learner's TOML (`C3`), a TOML file of overrides, or None.
+        overrides: config keys set on top (`--set key=value`); for a plug-in, its constructor's
+            keyword arguments.
+        seeds: training seeds, distinct; each gives its own rows.
+        episodes: reward rollouts per evaluated env.
+        shifts: `default` (the task's paper shifts and ladder), `none`, or a list of ids.
+        checkpoint: a saved policy folder to evaluate instead of training.
+        out_dir: run artefacts go to `out_dir/<run_id>/`.
+        leaderboard_dir: leaderboard folder the rows are appended to (None: write no rows).
+        quick: a small real run (see `protocol.QUICK`).
+        delta: confidence of the certified bound (1 - delta), split between its two steps.
+        posterior_samples: posterior samples m for the certificate's Monte-Carlo risk estimate.
+        loss: the bounded NLL the certificate speaks of.
+        trace_points: how many epochs of training get a monitored bound in the trace.
+        strict: a failed episode (unusable action) fails the run and no row is written.
+        progress: show progress bars.
+    """
+
+    task_id: str
+    policy: str | None
+    config: str | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    seeds: tuple[int, ...] = (0,)
+    episodes: int = 10
+    shifts: str | tuple[str, ...] = "default"
+    checkpoint: str | None = None
+    out_dir: str = "runs"
+    leaderboard_dir: str | None = DEFAULT_LEADERBOARD
+    quick: bool = False
+    delta: float = 0.05
+    posterior_samples: int = 100
+    loss: bounds.BoundedNLL = field(default_factory=bounds.BoundedNLL)
+    trace_points: int = 100
+    strict: bool = False
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        task = get_task(self.task_id)
+        if self.policy is None and self.checkpoint is None:
+            raise PbviError("name a policy (--policy) or a checkpoint to evaluate (--checkpoint)")
+        if task.role != "nominal" and not self.evaluates_only:
+            raise PbviError(
+                f"train on a nominal task, got {self.task_id!r}; its nominal task is {task.nominal!r} "
+                "(a shifted task with demonstrations scores a checkpoint, an sb3: model or its expert)"
+            )
+        object.__setattr__(self, "seeds", tuple(self.seeds))
+        if not self.seeds:
+            raise PbviError("seeds must not be empty")
+        for seed in self.seeds:
+            if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+                raise PbviError(f"seeds must be integers >= 0, got {seed!r}")
+        repeated = sorted({s for s in self.seeds if self.seeds.count(s) > 1})
+        if repeated:
+            raise PbviError(f"seeds must be distinct, got {list(self.seeds)!r} (repeated: {repeated})")
+        for name in ("episodes", "posterior_samples", "trace_points"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise PbviError(f"{name} must be a positive integer, got {value!r}")
+        if not 0 < self.delta < 1:
+            raise PbviError(f"delta must be in (0, 1), got {self.delta!r}")
+        if self.quick:
+            object.__setattr__(self, "episodes", min(self.episodes, QUICK["episodes"]))
+            object.__setattr__(
+                self, "posterior_samples", min(self.posterior_samples, QUICK["posterior_samples"])
+            )
+            object.__setattr__(self, "trace_points", min(self.trace_points, QUICK["trace_points"]))
+
+    @property
+    def evaluates_only(self) -> bool:
+        """Whether the run only evaluates (a checkpoint, an `sb3:` model or the expert): no training split needed."""
+        return bool(self.checkpoint) or self.policy == "expert" or str(self.policy).startswith("sb3:")
+
+    def evaluated_envs(self) -> list[TaskSpec]:
+        """The task itself, then its family: the nominal task's shifts (and, for a shifted task, the nominal one)."""
+        task = get_task(self.task_id)
+        if self.shifts == "none":
+            return [task]
+        if self.shifts == "default":
+            family = [get_task(task.nominal), *shifts_of(task.nominal)]
+            return [task, *(env for env in family if env.id != task.id)]
+        return [task, *(get_task(env_id) for env_id in self.shifts if env_id != task.id)]
+
+
+def identify(spec: RunSpec) -> PolicyIdentity:
+    """What the run's rows will say produced them; validates the policy and its config.
+
+    With a checkpoint, the identity is the checkpoint's: a `--policy`, `--config` or `--set`
+    that contradicts it is an error.
+
+    Raises:
+        PbviError: an unknown policy, a bad config value, or a checkpoint that is not one, was
+            trained for another task, or contradicts the spec.
+    """
+    from pbvi_bench import policies
+
+    if spec.checkpoint:
+        return _checkpoint_identity(spec)
+    if spec.policy == "expert":
+        return expert_identity(spec.task_id, spec.overrides)
+    if spec.policy in policies.available():
+        return learner_identity(spec.task_id, spec.policy, spec.config, spec.overrides, quick=spec.quick)
+    if ":" not in spec.policy:
+        raise unknown_name("policy", spec.policy, [*policies.available(), "expert"])
+    if spec.config is not None:
+        raise PbviError(f"--config applies to built-in learners; plug-in {spec.policy!r} takes --set values")
+    return plugin_identity(spec.task_id, spec.policy, spec.overrides)
+
+
+def _checkpoint_identity(spec: RunSpec) -> PolicyIdentity:
+    folder = spec.checkpoint
+    identity = checkpoint_identity(folder)
+    if identity.task_id != spec.task_id:
+        raise PbviError(f"checkpoint {folder!r} was trained on {identity.task_id!r}, not {spec.task_id!r}")
+    if spec.policy is not None and spec.policy not in (identity.policy, identity.build):
+        raise PbviError(
+            f"--policy {spec.policy!r} contradicts checkpoint {folder!r}, which holds {identity.policy!r} "
+            "(leave --policy out to use the checkpoint's)"
+        )
+    if spec.config is not None and spec.config != identity.config_name:
+        raise PbviError(
+            f"--config {spec.config!r} contradicts checkpoint {folder!r}, trained with config "
+            f"{identity.config_name!r} (leave --config out)"
+        )
+    contradicting = {k: v for k, v in spec.overrides.items() if identity.config.get(k, object()) != v}
+    if contradicting:
+        raise PbviError(
+            f"--set {contradicting!r} contradicts checkpoint {folder!r}, trained with config "
+            f"{identity.config_name!r} and overrides {identity.overrides or 'none'!r} (leave --set out)"
+        )
+    return identity
+
+
+def protocol_of(spec: RunSpec, identity: PolicyIdentity) -> Protocol:
+    """The run's protocol: the identity's training overrides and the spec's evaluation settings."""
+    deterministic = identity.config.get("deterministic", True)
+    return Protocol(
+        training=identity.overrides,
+        deterministic=deterministic if isinstance(deterministic, bool) else True,
+        quick=spec.quick,
+        episodes=spec.episodes,
+        envs=tuple(env.id for env in spec.evaluated_envs()),
+        posterior_samples=spec.posterior_samples,
+        delta=spec.delta,
+        loss=(spec.loss.sigma_min, spec.loss.sigma_max, spec.loss.z_max),
+        trace_points=spec.trace_points,
+    )

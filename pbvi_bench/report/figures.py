@@ -1,0 +1,350 @@
+"""The report's figures, each returning the Markdown that embeds it (or says why it was omitted).
+
+PNGs are drawn on a plain `Figure` (no pyplot state) and saved without software metadata, so the
+same rows give byte-identical files. `plot_trace` draws one training trace the way the report
+does; the harness uses it for each seed's `trace.png`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import MappingProxyType
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+from pbvi_bench import leaderboard
+from pbvi_bench.errors import PbviError
+from pbvi_bench.report.frames import select, shift_axis, shift_value
+from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate
+from pbvi_bench.report.text import count, short
+from pbvi_bench.report.traces import read_traces, trace_r
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+__all__ = [
+    "FIGURE_FILES",
+    "certificate_figure",
+    "generalization_figure",
+    "plot_trace",
+    "profile_figure",
+    "trace_figure",
+]
+
+FIGURE_FILES = MappingProxyType(
+    {
+        "trace": "report_elbo_bound.png",
+        "generalization": "report_generalization.png",
+        "certificate": "report_certificate.png",
+        "profile": "report_profile.png",
+    }
+)
+"""Figure name -> PNG file written beside the report."""
+_MARKERS = ("s", "D", "^", "v", "P", "X")
+
+
+def _save(fig: Figure, path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=100, metadata={"Software": None})
+
+
+def _figure(width: float, height: float) -> Figure:
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), layout="constrained")
+
+
+def _colors(number: int) -> list[tuple[float, float, float, float]]:
+    from matplotlib import colormaps
+
+    palette = colormaps["tab10"]
+    return [palette(i % 10) for i in range(number)]
+
+
+def _line(**style: object) -> Line2D:
+    """A legend entry without data."""
+    from matplotlib.lines import Line2D
+
+    return Line2D([], [], **style)
+
+
+def _relative(path: Path, folder: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(folder.resolve()))
+    except ValueError:
+        return str(path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Training traces
+
+
+def _set_scale(axis: Axes, values: np.ndarray) -> None:
+    finite = values[np.isfinite(values)]
+    if finite.size and finite.min() > 0 and finite.max() / finite.min() > 100:
+        axis.set_yscale("log")
+
+
+def _has_cert(data: pd.DataFrame) -> bool:
+    return bool("cert_bound" in data and data["cert_bound"].notna().any())
+
+
+def _r_text(r: float) -> str:
+    return f"{r:.3f}" if math.isfinite(r) else "n/a"
+
+
+def _draw_trace(top: Axes, bottom: Axes | None, data: pd.DataFrame, label: str) -> None:
+    """−ELBO and the paper's bound (a second y axis) against epoch on `top`; the certified bound on `bottom`."""
+    epoch = data["epoch"].to_numpy(dtype=float)
+    negative_elbo = -data["elbo"].to_numpy(dtype=float)
+    top.plot(epoch, negative_elbo, color="tab:blue", label="−ELBO")
+    _set_scale(top, negative_elbo)
+    top.set_xlabel("epoch")
+    top.set_ylabel("−ELBO (nats, summed over steps)", color="tab:blue")
+    title = label
+    if "paper_bound" in data:
+        right = top.twinx()
+        bound = data["paper_bound"].to_numpy(dtype=float)
+        right.plot(epoch, bound, color="tab:orange", linestyle="--", label="paper bound")
+        _set_scale(right, bound)
+        right.set_ylabel("paper bound (eq. 9, nats per step)", color="tab:orange")
+        title = f"{label}\nPearson r(−ELBO, paper bound) = {_r_text(trace_r(data))}"
+    top.set_title(title, fontsize=9)
+    if bottom is None:
+        return
+    if _has_cert(data):
+        points = data[["epoch", "cert_bound"]].dropna()
+        bottom.plot(points["epoch"], points["cert_bound"], "o-", color="tab:green", markersize=3)
+        bottom.set_ylim(0, 1)
+        bottom.set_xlabel("epoch")
+        bottom.set_ylabel("certified bound (bounded NLL)", color="tab:green")
+    else:
+        bottom.set_axis_off()
+        bottom.text(0.5, 0.5, "no certified bound in this trace", ha="center", va="center")
+
+
+def plot_trace(frame: pd.DataFrame, path: Path, *, label: str = "training trace") -> None:
+    """Draw one training trace as a PNG: −ELBO and the paper's bound over epochs, the certified bound below.
+
+    The panel is the one the report's ELBO-against-bound figure draws per trace.
+
+    Args:
+        frame: the trace, one row per epoch: `epoch`, `elbo`, optionally `paper_bound` and
+            `cert_bound` (empty at epochs without one).
+        path: the PNG to write.
+        label: the panel's title.
+    """
+    data = frame.sort_values("epoch", kind="mergesort").reset_index(drop=True)
+    rows = 2 if _has_cert(data) else 1
+    fig = _figure(4.2, 3.2 * rows)
+    axes = fig.subplots(rows, 1, squeeze=False)
+    _draw_trace(axes[0][0], axes[1][0] if rows == 2 else None, data, label)
+    _save(fig, path)
+
+
+def trace_figure(frame: pd.DataFrame, folder: Path, traces_dir: Path, path: Path) -> list[str]:
+    """−ELBO against the paper's bound over training, for a few traces of `traces_dir`."""
+    heading = ["", "### ELBO against the bound over training", ""]
+    shown = _relative(traces_dir, folder)
+    if not traces_dir.is_dir():
+        return [*heading, f"No traces folder `{shown}`: figure omitted."]
+    traces, found = read_traces(traces_dir, frame)
+    if not traces:
+        return [
+            *heading,
+            f"No trace in `{shown}` ({found} trace files) has an ELBO and the paper's bound: figure omitted.",
+        ]
+    with_cert = any(_has_cert(trace.frame) for trace in traces)
+    rows = 2 if with_cert else 1
+    fig = _figure(4.2 * len(traces), 3.2 * rows)
+    axes = fig.subplots(rows, len(traces), squeeze=False)
+    for column, trace in enumerate(traces):
+        _draw_trace(axes[0][column], axes[1][column] if with_cert else None, trace.frame, trace.label)
+    _save(fig, path)
+    correlations = "; ".join(f"r = {_r_text(trace_r(trace.frame))} for {trace.label}" for trace in traces)
+    return [
+        *heading,
+        f"![−ELBO and the paper's bound against epoch]({path.name})",
+        "",
+        "−ELBO (left axis) and the paper's bound (right axis) over training"
+        + (", with the certified bound (in [0, 1]) below" if with_cert else "")
+        + f"; {len(traces)} of {found} trace files, one per (task, policy, config) first. The paper reports "
+        "r = 1 for every task; here " + correlations + ". With λ = 1 the trace's paper bound is "
+        "−ELBO/N plus a constant, so r = 1 there by construction. With λ > 1 the bound weighs the training NLL "
+        "λ times while the ELBO (plotted unweighted) weighs it once against the KL, so the two move together "
+        "only while N times the fall of the NLL outweighs the growth of the KL; r < 0 means it did not.",
+    ]
+
+
+# ---------------------------------------------------------------------------------------------
+# Reward against the shift
+
+
+def _generalization_panel(
+    axis: Axes, rows: pd.DataFrame, task: str, axis_name: str, colors: dict[tuple[str, str], tuple]
+) -> None:
+    """One (task, shift axis): a line per (policy, config) over the ladder, hollow markers for the paper's shifts."""
+    special = sorted(rows.loc[rows["env_role"] == "paper-shift", "env"].unique())
+    handles = []
+    for key in colors:
+        group = select(rows, policy=key[0], config=key[1])
+        if group.empty:
+            continue
+        line_points, special_points = [], []
+        for env, env_rows in group.groupby("env", sort=True):
+            value = estimate(env_rows, "return_mean")
+            if value is None:
+                continue
+            point = (shift_value(env_rows), value.mean, value.mean - value.low, value.high - value.mean, env)
+            (special_points if env in special else line_points).append(point)
+        line_points.sort()
+        if line_points:
+            xs, ys, below, above, _ = zip(*line_points, strict=True)
+            axis.errorbar(xs, ys, yerr=[below, above], fmt="o-", color=colors[key], capsize=3, markersize=4)
+        for x, y, below, above, env in special_points:
+            axis.errorbar([x], [y], yerr=[[below], [above]], fmt=_MARKERS[special.index(env) % len(_MARKERS)],
+                          color=colors[key], capsize=3, markersize=6, fillstyle="none")  # fmt: skip
+        handles.append(_line(color=colors[key], marker="o", label=f"{key[0]} {key[1]}"))
+    for index, env in enumerate(special):
+        handles.append(_line(color="grey", marker=_MARKERS[index % len(_MARKERS)], linestyle="none",
+                             fillstyle="none", label=short(env)))  # fmt: skip
+    axis.axvline(1.0, color="grey", linestyle=":", linewidth=1)
+    axis.set_xlabel(f"{axis_name} (nominal = 1)")
+    axis.set_ylabel("return (mean, 95% CI)")
+    axis.set_title(f"{short(task)}: {axis_name}", fontsize=10)
+    axis.legend(handles=handles, fontsize=7)
+
+
+def generalization_figure(frame: pd.DataFrame, path: Path) -> list[str]:
+    """Return against the shift's value, one panel per (task, shift axis)."""
+    heading = ["", "### Generalization: reward against the shift", ""]
+    frame = frame[frame["return_mean"].notna()]
+    pairs = list(zip(frame["task"], frame["env"], strict=True))
+    panels = sorted({(t, a) for t, e in pairs if (a := shift_axis(e, t)) is not None})
+    if not panels:
+        return [*heading, "No rows on a shifted env with a known shift axis: figure omitted."]
+    series = sorted(set(zip(frame["policy"], frame["config"], strict=True)))
+    colors = dict(zip(series, _colors(len(series)), strict=True))
+    fig = _figure(5.5 * len(panels), 4.0)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for axis, (task, axis_name) in zip(axes, panels, strict=True):
+        in_panel = [t == task and (e == t or shift_axis(e, t) == axis_name) for t, e in pairs]
+        _generalization_panel(axis, frame[np.array(in_panel, dtype=bool)], task, axis_name, colors)
+    _save(fig, path)
+    return [
+        *heading,
+        f"![Return against the shift value]({path.name})",
+        "",
+        "Return (mean and 95% CI across seeds) of each policy and config against the shift's value, one panel "
+        "per (task, shift axis); the nominal env sits at 1 (dotted line), ladder envs are joined by lines and "
+        "the paper's modified tasks are the hollow markers.",
+    ]
+
+
+# ---------------------------------------------------------------------------------------------
+# Performance profiles
+
+
+def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
+    """rliable's performance profiles of the normalized score over each task's shifted envs."""
+    from pbvi_bench.aggregates import PROFILE_REPS, performance_profile, performance_profile_ci, score_matrix
+
+    heading = ["", "### Performance profiles over the shifts", ""]
+    panels = []
+    for task in sorted(set(frame["task"]), key=leaderboard.natural_key):
+        try:
+            panels.append((task, score_matrix(frame, metric="normalized_score", over="shifts", task=task)))
+        except PbviError:
+            continue  # no normalized score on a shifted env of this task
+    if not panels:
+        return [*heading, "No task has normalized scores on a shifted env: figure omitted."]
+    series = sorted({label for _, scores in panels for label in scores}, key=leaderboard.natural_key)
+    colors = dict(zip(series, _colors(len(series)), strict=True))
+    fig = _figure(5.5 * len(panels), 4.0)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for axis, (task, scores) in zip(axes, panels, strict=True):
+        values = np.concatenate([matrix.ravel() for matrix in scores.values()])
+        taus = np.linspace(math.floor(values.min()), math.ceil(values.max()), 101)
+        for label, matrix in scores.items():
+            low, high = performance_profile_ci(matrix, taus, seed=BOOTSTRAP_SEED)
+            axis.fill_between(taus, low, high, color=colors[label], alpha=0.2, linewidth=0)
+            axis.plot(taus, performance_profile(matrix, taus), color=colors[label],
+                      label=f"{label} ({count(matrix.shape[0], 'run')})")  # fmt: skip
+        axis.set_ylim(0, 1.02)
+        axis.set_xlabel("normalized score τ (random = 0, expert = 100)")
+        axis.set_ylabel("fraction of seeds × shifts with score > τ")
+        axis.set_title(f"{short(task)}: {count(len(scores.columns), 'shift')}", fontsize=10)
+        axis.legend(fontsize=7)
+    _save(fig, path)
+    return [
+        *heading,
+        f"![Performance profiles of normalized score over the shifts]({path.name})",
+        "",
+        "Per task, the fraction of each policy's (seed, shifted env) scores above each normalized score τ "
+        "(rliable's performance profile, `aggregates.performance_profile`), shaded: its 95% stratified-bootstrap "
+        f"band ({PROFILE_REPS:,} resamples); a curve above another scores higher across the shifts.",
+    ]
+
+
+# ---------------------------------------------------------------------------------------------
+# Certified bound against held-out risk
+
+
+def _certificate_points(axis: Axes, rows: pd.DataFrame) -> list[Line2D]:
+    """A point per row, filled on the nominal env and hollow on a shifted one; the legend entries."""
+    series = sorted(set(zip(rows["task"], rows["policy"], rows["config"], strict=True)))
+    colors = dict(zip(series, _colors(len(series)), strict=True))
+    handles = []
+    for key in series:
+        group = select(rows, task=key[0], policy=key[1], config=key[2])
+        for on_nominal in (True, False):
+            part = group[(group["env"] == group["task"]) == on_nominal]
+            if part.empty:
+                continue
+            axis.scatter(part["cert_risk_val"].to_numpy(dtype=float), part["cert_bound"].to_numpy(dtype=float),
+                         s=22, color=colors[key] if on_nominal else "none", edgecolors=colors[key])  # fmt: skip
+        label = f"{short(key[0])} {key[1]} {key[2]}"
+        handles.append(_line(color=colors[key], marker="o", linestyle="none", label=label))
+    return handles
+
+
+def certificate_figure(frame: pd.DataFrame, path: Path) -> list[str]:
+    """The certified bound against the held-out risk, one point per row; above y = x the bound held."""
+    heading = ["", "### Certified bound against held-out risk", ""]
+    rows = frame[frame["cert_bound"].notna() & frame["cert_risk_val"].notna()]
+    if rows.empty:
+        return [*heading, "No row has both a certified bound and a held-out risk: figure omitted."]
+    fig = _figure(5.5, 4.5)
+    axis = fig.subplots()
+    values = np.concatenate(
+        [rows["cert_bound"].to_numpy(dtype=float), rows["cert_risk_val"].to_numpy(dtype=float)]
+    )
+    pad = 0.05 * max(float(values.max() - values.min()), 0.05)
+    low, high = max(0.0, float(values.min()) - pad), min(1.0, float(values.max()) + pad)
+    axis.plot([low, high], [low, high], color="black", linewidth=1, label="y = x")
+    handles = [_line(color="black", linewidth=1, label="y = x (above: the bound held)")]
+    handles += _certificate_points(axis, rows)
+    if (rows["env"] != rows["task"]).any():
+        handles.append(_line(color="grey", marker="o", fillstyle="none", linestyle="none",
+                             label="shifted env (outside the assumption)"))  # fmt: skip
+    axis.set_xlim(low, high)
+    axis.set_ylim(low, high)
+    axis.set_xlabel("held-out bounded risk (cert_risk_val)")
+    axis.set_ylabel("certified bound (cert_bound)")
+    axis.set_title("Certified bound against held-out risk", fontsize=10)
+    axis.legend(handles=handles, fontsize=7)
+    _save(fig, path)
+    return [
+        *heading,
+        f"![Certified bound against held-out risk]({path.name})",
+        "",
+        "One point per leaderboard row (run, seed, env); filled: the nominal env, hollow: a shifted env, outside "
+        "the certificate's assumption. Points above the line are rows where the bound held.",
+    ]

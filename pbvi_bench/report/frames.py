@@ -1,0 +1,163 @@
+"""The rows the report reads: loading a leaderboard folder, one protocol per cell, selections.
+
+Everything here is read from the CSVs, except the shift axis of an env (its name, e.g. `torso
+length`, and so which shifted envs share a panel of the generalization figure): no column holds
+it, so `shift_axis` reads it from the task registry (`tasks.get_task`, package data).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pbvi_bench import leaderboard
+from pbvi_bench.errors import PbviError
+from pbvi_bench.report import paper
+from pbvi_bench.tasks import get_task
+
+__all__ = [
+    "LeftOut",
+    "action_dims",
+    "configs",
+    "load",
+    "nominal",
+    "one_protocol",
+    "original_or",
+    "select",
+    "shift_axis",
+    "shift_value",
+]
+
+
+def load(folder: Path) -> pd.DataFrame:
+    """Every row of a leaderboard folder, sorted, with empty configs, roles and overrides filled in.
+
+    Raises:
+        PbviError: a missing folder, a folder without rows or a malformed leaderboard file.
+    """
+    if not folder.is_dir():
+        raise PbviError(
+            f"leaderboard folder {str(folder)!r} does not exist (run `pbvi-bench run` to fill it)"
+        )
+    frame = leaderboard.fill_legacy(leaderboard.read(folder))
+    if frame.empty:
+        raise PbviError(
+            f"leaderboard folder {str(folder)!r} has no rows: expected <Task>-v<N>.csv files written by `pbvi-bench run`"
+        )
+    frame = frame.copy()
+    frame["config"] = frame["config"].fillna("default").astype(str)
+    frame["env_role"] = frame["env_role"].fillna("").astype(str)
+    frame["overrides"] = frame["overrides"].fillna("").astype(str)
+    return frame.sort_values(
+        ["task", "env", "policy", "config", "seed", "run_id"], kind="mergesort"
+    ).reset_index(drop=True)
+
+
+@dataclass(frozen=True)
+class LeftOut:
+    """A protocol of a (task, policy, config) that `one_protocol` left out of the report's cells.
+
+    Attributes:
+        task, policy, config: whose rows.
+        overrides: the protocol's overrides (empty: the config's own values).
+        protocol: the protocol's description.
+        seeds: its number of seeds.
+        same_overrides: whether the kept protocol has the same overrides (so only the protocol tells them apart).
+    """
+
+    task: str
+    policy: str
+    config: str
+    overrides: str
+    protocol: str
+    seeds: int
+    same_overrides: bool
+
+
+def _preference(item: tuple[object, pd.DataFrame]) -> tuple[int, bool, str, str]:
+    """Most seeds first; on a tie, the config's own values (no overrides)."""
+    key, rows = item
+    overrides = rows["overrides"].iloc[0]
+    return -rows["seed"].nunique(), overrides != "", overrides, str(key)
+
+
+def one_protocol(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[LeftOut]]:
+    """Keep one protocol (config hash and protocol hash) per (task, policy, config), so no cell pools two.
+
+    Returns:
+        The kept rows, in their order, and the protocols left out, by (task, policy, config).
+    """
+    kept, left_out = [], []
+    for (task, policy, config), rows in frame.groupby(["task", "policy", "config"], sort=True):
+        protocols = sorted(
+            rows.groupby(["config_hash", "protocol_hash"], sort=True, dropna=False), key=_preference
+        )
+        best = protocols[0][1]
+        kept.append(best)
+        for _, dropped in protocols[1:]:
+            overrides = dropped["overrides"].iloc[0]
+            left_out.append(
+                LeftOut(
+                    task=task,
+                    policy=policy,
+                    config=config,
+                    overrides=overrides,
+                    protocol=str(dropped["protocol"].iloc[0]),
+                    seeds=int(dropped["seed"].nunique()),
+                    same_overrides=overrides == best["overrides"].iloc[0],
+                )
+            )
+    return pd.concat(kept).sort_index(), left_out
+
+
+def select(frame: pd.DataFrame, **equal: object) -> pd.DataFrame:
+    """The rows whose columns equal the given values, e.g. `select(frame, policy="bvi")`."""
+    mask = np.ones(len(frame), dtype=bool)
+    for column, value in equal.items():
+        mask &= (frame[column] == value).to_numpy()
+    return frame[mask]
+
+
+def configs(frame: pd.DataFrame, policy: str) -> list[str]:
+    """The configs of `policy` among the rows, sorted."""
+    return sorted(select(frame, policy=policy)["config"].unique())
+
+
+def original_or(frame: pd.DataFrame, task: str, env: str) -> pd.DataFrame:
+    """The rows of `task` on its nominal env or on the modified env `env`."""
+    return frame[(frame["task"] == task) & frame["env"].isin([task, env])]
+
+
+def nominal(frame: pd.DataFrame) -> pd.DataFrame:
+    """The rows evaluated on their task's nominal env."""
+    return frame[frame["env"] == frame["task"]]
+
+
+def action_dims(frame: pd.DataFrame, task: str) -> int | None:
+    """The action dims of a task: the most common length of its rows' `nll_gibbs_per_dim`, else `paper.ACTION_DIMS`."""
+    lengths = Counter(
+        len(str(text).split(";")) for text in select(frame, task=task)["nll_gibbs_per_dim"].dropna()
+    )
+    if lengths:
+        return sorted(lengths.items(), key=lambda item: (-item[1], item[0]))[0][0]
+    return paper.ACTION_DIMS.get(task)
+
+
+def shift_axis(env: str, task: str) -> str | None:
+    """The registered shift axis of an env; None for the nominal env or an env unknown to the registry."""
+    if env == task:
+        return None
+    try:
+        return get_task(env).shift_axis or None
+    except PbviError:
+        return None
+
+
+def shift_value(rows: pd.DataFrame) -> float:
+    """The rows' `shift_value` (a column of every row); 1, the nominal value, where it is empty."""
+    values = rows["shift_value"].dropna()
+    return float(values.iloc[0]) if not values.empty else 1.0

@@ -1,0 +1,71 @@
+"""The report's one statistic: a column's mean across seeds with a 95% bootstrap interval.
+
+Each seed counts once (`leaderboard.seed_values`: the mean of that seed's rows) and the interval
+is `metrics.bootstrap_ci` of those values with the fixed seed `BOOTSTRAP_SEED`, as in
+`leaderboard.aggregate`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pandas as pd
+
+from pbvi_bench import leaderboard
+from pbvi_bench.metrics import bootstrap_ci
+
+__all__ = ["BOOTSTRAP_SEED", "Estimate", "estimate", "from_aggregate"]
+
+BOOTSTRAP_SEED = 0
+"""Seed of every bootstrap interval in the report (the same as `leaderboard.aggregate`'s)."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A metric across seeds.
+
+    Attributes:
+        mean: mean of the values.
+        low: lower end of the 95% percentile-bootstrap interval of the mean.
+        high: upper end of that interval.
+        count: number of values (one per seed; one for a deterministic untrained policy).
+        seeds: number of distinct seeds among the rows.
+    """
+
+    mean: float
+    low: float
+    high: float
+    count: int
+    seeds: int
+
+    def overlaps(self, other: Estimate) -> bool:
+        """Whether the two intervals share a point; an estimate without an interval (n < 2) overlaps all."""
+        if any(math.isnan(v) for v in (self.low, self.high, other.low, other.high)):
+            return True
+        return self.low <= other.high and other.low <= self.high
+
+
+def estimate(rows: pd.DataFrame, column: str) -> Estimate | None:
+    """The mean and bootstrap interval of `column` over `rows`, one value per seed.
+
+    Args:
+        rows: leaderboard rows (of one policy and config under one protocol).
+        column: a numeric leaderboard column.
+
+    Returns:
+        The estimate, or None when no row has a value.
+    """
+    present = rows[pd.to_numeric(rows[column], errors="coerce").notna()]
+    if present.empty:
+        return None
+    values, seeds = leaderboard.seed_values(present, column)
+    low, high = bootstrap_ci(values, seed=BOOTSTRAP_SEED)
+    return Estimate(float(values.mean()), low, high, int(values.size), seeds)
+
+
+def from_aggregate(mean: float, low: float, high: float, count: float, seeds: float) -> Estimate | None:
+    """An estimate from the columns of a `leaderboard.aggregate` row; None where its mean is empty."""
+    if pd.isna(mean):
+        return None
+    return Estimate(float(mean), float(low), float(high), int(count), int(seeds))

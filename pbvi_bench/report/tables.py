@@ -1,0 +1,324 @@
+"""The report's tables: the paper's Tables 1-3 beside ours, the certified bound, a leaderboard per task.
+
+Rendering only: the numbers come from `stats.estimate` (or `leaderboard.aggregate`), the verdicts
+from `claims`, their sentences from `sentences`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import pandas as pd
+
+from pbvi_bench import leaderboard
+from pbvi_bench.report import paper, sentences
+from pbvi_bench.report.claims import FAILS_BELOW, LEARNS_ABOVE, ClaimVerdict
+from pbvi_bench.report.frames import action_dims, configs, nominal, original_or, select
+from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate, from_aggregate
+from pbvi_bench.report.text import DASH, format_estimate, format_number, format_paper, markdown, short
+
+__all__ = ["certificate_section", "leaderboard_section", "table1", "table2", "table3"]
+
+_OTHER_POLICIES = ("expert", "mcdropout", "ensemble")
+_BETA = f"{paper.LIKELIHOOD_VARIANCE:g}"
+_CONSTANT_COLUMN = f"d·½ln(2π·{_BETA})"
+
+
+def _fraction(rows: pd.DataFrame, column: str) -> str:
+    """`k/n`: rows where a boolean column is true, of those where it is set; `–` if none is."""
+    values = rows[column].dropna()
+    if values.empty:
+        return DASH
+    return f"{int(sum(bool(v) for v in values))}/{len(values)}"
+
+
+def _table1_records(frame: pd.DataFrame, row: paper.BoundRow) -> list[dict[str, object]]:
+    """One record per `bvi` config on the row's nominal task (one of dashes without any)."""
+    rows = select(nominal(frame), policy="bvi", task=row.task)
+    dims = action_dims(frame, row.task)
+    base = {
+        "task": row.row,
+        "paper NLL": format_paper(row.nll),
+        "paper bound": format_paper(row.bound),
+        "d": dims if dims is not None else DASH,
+        _CONSTANT_COLUMN: format_number(dims * paper.NLL_CONSTANT_PER_DIM) if dims is not None else DASH,
+    }
+    names = configs(rows, "bvi")
+    if not names:
+        empty = ("config", "seeds", "our NLL", "our bound", "bound holds")
+        return [{**base, **dict.fromkeys(empty, DASH)}]
+    records = []
+    for config in names:
+        group = select(rows, config=config)
+        records.append(
+            {
+                **base,
+                "config": config,
+                "seeds": int(group["seed"].nunique()),
+                "our NLL": format_estimate(estimate(group, "nll_paper_units")),
+                "our bound": format_estimate(estimate(group, "paper_bound")),
+                "bound holds": _fraction(group, "paper_bound_holds"),
+            }
+        )
+    return records
+
+
+def table1(frame: pd.DataFrame, verdict: ClaimVerdict) -> list[str]:
+    """Table 1 (validation NLL and the paper's bound) beside ours, and its claim's verdict."""
+    records = [record for row in paper.TABLE1 for record in _table1_records(frame, row)]
+    columns = ["task", "paper NLL", "paper bound", "config", "seeds", "our NLL", "our bound", "bound holds", "d",
+               _CONSTANT_COLUMN]  # fmt: skip
+    beta = paper.LIKELIHOOD_VARIANCE
+    line = (
+        f'The claim "the bound always holds": {sentences.bound_always_holds(verdict)}. It is uninformative: '
+        f"with the fixed likelihood variance {_BETA} the NLL is nearly the constant d·½·ln(2π·{_BETA}) = "
+        f"{paper.NLL_CONSTANT_PER_DIM:.4f}·d nats (last column; the errors (a − f(x))²/{2 * beta:g} add little), "
+        f"and the bound adds s²/2 = ({_BETA} + λ)/2 ≥ {beta / 2:g} nats to λ times the training NLL, so it holds "
+        "for almost any network whose errors are small against a standard deviation of "
+        f"{math.sqrt(beta):g} z-score units."
+    )
+    return [
+        "",
+        "## Table 1: validation NLL and the paper's bound",
+        "",
+        "Validation NLL per step (z-scored actions, the paper's units) and the paper's bound (equation 9, "
+        "computed on the training split) for `bvi` on each nominal task, per config; `bound holds` counts "
+        "rows with NLL ≤ bound.",
+        "",
+        markdown(records, columns),
+        "",
+        line,
+    ]
+
+
+def _table2_records(frame: pd.DataFrame, row: paper.ShiftRow, modified: paper.ModifiedEnv) -> list[dict]:
+    """bvi's configs and dnn's beside the paper's numbers (a dash config without rows), then other policies."""
+    task, env = row.task, modified.env
+    relevant = original_or(frame, task, env)
+    pairs = set(zip(relevant["policy"], relevant["config"], strict=True))
+    others = sorted(
+        (pair for pair in pairs if pair[0] not in ("bvi", "dnn")),
+        key=lambda pair: (pair[0] not in _OTHER_POLICIES, pair),
+    )
+    entries: list[tuple[str, str | None, float | None, float | None]] = []
+    entries += [("bvi", c, row.ours_original, row.ours_modified) for c in configs(relevant, "bvi") or [None]]
+    entries += [("dnn", c, row.dnn_original, row.dnn_modified) for c in configs(relevant, "dnn") or [None]]
+    entries += [(p, c, None, None) for p, c in others]
+    records = []
+    for policy, config, paper_original, paper_modified in entries:
+        cells = {e: select(frame, task=task, env=e, policy=policy, config=config) for e in (task, env)}
+        original = estimate(cells[task], "return_mean") if config is not None else None
+        shifted = estimate(cells[env], "return_mean") if config is not None else None
+        records.append(
+            {
+                "task": row.row,
+                "modified task": f"{short(env)} ({modified.label})",
+                "policy": "ours (bvi)" if policy == "bvi" else policy,
+                "config": config or DASH,
+                "paper original": format_paper(paper_original),
+                "ours original": format_estimate(original),
+                "paper modified": format_paper(paper_modified),
+                "ours modified": format_estimate(shifted),
+            }
+        )
+    return records
+
+
+def table2(frame: pd.DataFrame, verdicts: Sequence[ClaimVerdict]) -> list[str]:
+    """Table 2 (reward on the original and the modified task) beside ours, and a verdict per modified env."""
+    by_env = {(v.scope.task, v.scope.env): v for v in verdicts}
+    records, lines_after = [], []
+    for row in paper.TABLE2:
+        for modified in row.modified_envs:
+            records += _table2_records(frame, row, modified)
+            verdict = sentences.beats_dnn(by_env[(row.task, modified.env)])
+            lines_after.append(
+                f"- {short(row.task)} → {short(modified.env)} ({modified.label}), "
+                f'"ours beats DNN on the modified task": {verdict}.'
+            )
+    columns = ["task", "modified task", "policy", "config", "paper original", "ours original", "paper modified",
+               "ours modified"]  # fmt: skip
+    return [
+        "",
+        "## Table 2: reward on the original and the modified task",
+        "",
+        "Undiscounted episode return of `bvi` (the paper's technique, each config) and `dnn`, trained on the "
+        "nominal task and evaluated on it (original) and on the modified task; other policies are extra rows. "
+        "The paper reports one modified Swimmer; `SwimmerHeavy-v0` is the task of its supplementary table, "
+        "`SwimmerLongTorso-v0` what its original code ran, so the paper's numbers stand beside both.",
+        "",
+        markdown(records, columns),
+        "",
+        *lines_after,
+    ]
+
+
+def table3(frame: pd.DataFrame, verdicts: Sequence[ClaimVerdict]) -> list[str]:
+    """Table 3 (reward under the likelihood emphases) beside ours, and its claim's verdict."""
+    by_task = {v.scope.task: v for v in verdicts}
+    bvi = select(nominal(frame), policy="bvi")
+    records = []
+    for row in paper.TABLE3:
+        record: dict[str, object] = {"task": row.row}
+        for config, paper_value in zip(paper.EMPHASIS_CONFIGS, row.rewards, strict=True):
+            ours = estimate(select(bvi, task=row.task, config=config), "return_mean")
+            record[f"paper {config}"] = format_paper(paper_value)
+            record[f"ours {config}"] = format_estimate(ours)
+        scores = [item.estimate for item in by_task[row.task].evidence]
+        record["normalized C1 / C2 / C3"] = " / ".join(format_number(s.mean if s else None) for s in scores)
+        records.append(record)
+    columns = [
+        "task",
+        *(f"{kind} {c}" for c in paper.EMPHASIS_CONFIGS for kind in ("paper", "ours")),
+        "normalized C1 / C2 / C3",
+    ]
+    return [
+        "",
+        "## Table 3: reward under the likelihood emphases C1–C3",
+        "",
+        "Undiscounted episode return of `bvi` on each nominal task with likelihood weight λ = 1 (C1), 10⁶ (C2) "
+        "and 10¹² (C3) (rows whose config is named C1, C2 or C3); the last column is our expert-normalized score "
+        "(0 = random policy, 100 = expert).",
+        "",
+        markdown(records, columns),
+        "",
+        f'The claim "C1 fails to learn, C2 and C3 learn" (normalized score of C1 < {FAILS_BELOW:g}, of C2 and '
+        f"C3 > {LEARNS_ABOVE:g}, by their means): {sentences.emphasis_learns(verdicts)}.",
+    ]
+
+
+_CERT_COLUMNS = (
+    "cert_bound",
+    "cert_bound_episodes",
+    "cert_risk_val",
+    "paper_bound",
+    "nll_paper_units",
+    "heldout_bound",
+)
+_CERT_ESTIMATES = {
+    "cert bound (steps)": "cert_bound",
+    "cert bound (episodes)": "cert_bound_episodes",
+    "held-out risk": "cert_risk_val",
+    "gap": "cert_gap",
+}
+_BOUND_ESTIMATES = {
+    "held-out test-set bound": "heldout_bound",
+    "paper bound": "paper_bound",
+    "NLL (paper units)": "nll_paper_units",
+}
+
+
+def _estimates(rows: pd.DataFrame, columns: dict[str, str]) -> dict[str, str]:
+    """Table cell name -> the formatted estimate of its leaderboard column."""
+    return {name: format_estimate(estimate(rows, column)) for name, column in columns.items()}
+
+
+def _certificate_records(frame: pd.DataFrame, envs: set[tuple[str, str]]) -> list[dict[str, object]]:
+    """One record per (task, env, policy, config) on an env where some row has a bound."""
+    records = []
+    for (task, env, policy, config), group in frame.groupby(["task", "env", "policy", "config"], sort=True):
+        if (task, env) not in envs:
+            continue
+        if not group["cert_bound"].notna().any():
+            within = DASH
+        else:
+            within = "yes" if env == task else "no (shifted env)"
+        records.append(
+            {
+                "task": short(task),
+                "env": short(env),
+                "policy": policy,
+                "config": config,
+                "seeds": int(group["seed"].nunique()),
+                **_estimates(group, _CERT_ESTIMATES),
+                "cert holds": _fraction(group, "cert_bound_holds"),
+                **_estimates(group, _BOUND_ESTIMATES),
+                "within the assumption": within,
+            }
+        )
+    return records
+
+
+def _assumption(frame: pd.DataFrame) -> str:
+    """The certificate's assumption, quoted from a nominal row's `cert_assumption`."""
+    assumptions = sorted({str(a) for a in frame["cert_assumption"].dropna()})
+    if not assumptions:
+        return "No row has a certified bound."
+    first = nominal(frame)["cert_assumption"].dropna()
+    quoted = str(first.iloc[0]) if not first.empty else assumptions[0]
+    varies = " (the numbers of steps and samples differ between runs)" if len(assumptions) > 1 else ""
+    return f'The certificate assumes{varies}: "{quoted}".'
+
+
+def certificate_section(frame: pd.DataFrame) -> list[str]:
+    """The certified bound beside the paper's heuristic bound and the held-out test-set bound."""
+    has_bound = frame[list(_CERT_COLUMNS)].notna().any(axis=1)
+    envs = set(zip(frame.loc[has_bound, "task"], frame.loc[has_bound, "env"], strict=True))
+    lines = ["", "## The certified bound beside the paper's heuristic bound", ""]
+    if not envs:
+        return [*lines, "No rows have a bound or a validation NLL: nothing to show."]
+    records = _certificate_records(frame, envs)
+    return [
+        *lines,
+        "The certified bound (Maurer/Seeger kl⁻¹ bound with a Monte-Carlo estimate of the posterior's risk, "
+        "confidence 1 − δ) bounds the expected bounded NLL, a loss in [0, 1]; `held-out risk` is the same loss "
+        "on the held-out episodes, `gap` = bound − held-out risk, `cert holds` counts rows with held-out risk ≤ "
+        "bound. The `episodes` variant counts each training episode's mean loss as one draw. Beside it: the "
+        "held-out test-set bound (kl⁻¹ on the validation loss, any policy with a predictive) and the paper's "
+        "heuristic bound with the validation NLL in its units. Policies without a posterior (a point "
+        "estimate or dropout) have no finite KL to the prior and get no certificate (`–`).",
+        "",
+        _assumption(frame),
+        "",
+        "Rows on a shifted env (env ≠ task) are outside that assumption: their held-out data come from a "
+        "different body, hence a different distribution than the training data, and the certificate says "
+        "nothing about them (`within the assumption` = no).",
+        "",
+        markdown(records, list(records[0])),
+    ]
+
+
+def _leaderboard_records(group: pd.DataFrame) -> list[dict[str, object]]:
+    records = []
+    for row in group.itertuples(index=False):
+        seeds = row.seeds_return if not pd.isna(row.seeds_return) else row.seeds_nll
+        returns = from_aggregate(row.mean_return, row.ci_low_return, row.ci_high_return, row.n_return, seeds)
+        nlls = from_aggregate(row.mean_nll, row.ci_low_nll, row.ci_high_nll, row.n_nll, row.seeds_nll)
+        records.append(
+            {
+                "env": short(row.env),
+                "policy": row.policy,
+                "config": row.config,
+                "overrides": row.overrides or DASH,
+                "seeds": int(seeds),
+                "return": format_estimate(returns),
+                "return rank": DASH if pd.isna(row.rank_return) else int(row.rank_return),
+                "validation NLL": format_estimate(nlls),
+                "NLL rank": DASH if pd.isna(row.rank_nll) else int(row.rank_nll),
+            }
+        )
+    return records
+
+
+def leaderboard_section(frame: pd.DataFrame) -> list[str]:
+    """Per task, return and validation NLL of every (env, policy, config) with their ranks."""
+    returns = leaderboard.aggregate(frame, "return_mean", seed=BOOTSTRAP_SEED)
+    nlls = leaderboard.aggregate(frame, "nll_gibbs", seed=BOOTSTRAP_SEED)
+    lines = [
+        "",
+        "## Leaderboard per task",
+        "",
+        "Per (env, policy, config): episode return and the validation Gibbs NLL (nats per step, action units), "
+        "each `mean [95% CI]` with its rank within the env (1 = best).",
+    ]
+    keys = [*leaderboard.GROUP_KEYS, "overrides", "protocol"]
+    merged = returns.merge(nlls, on=keys, how="outer", suffixes=("_return", "_nll"))
+    merged["nominal_last"] = merged["env"] != merged["task"]
+    merged = merged.sort_values(
+        ["task", "nominal_last", "env", "rank_return", "policy", "config"], kind="mergesort"
+    )
+    for task, group in merged.groupby("task", sort=True):
+        records = _leaderboard_records(group)
+        lines += ["", f"### {short(task)}", "", markdown(records, list(records[0]))]
+    return lines
