@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from pbvi_bench import __version__
+from pbvi_bench.checks import check_choice
 from pbvi_bench.demonstrations import (
     DATASET_VERSION,
     Demonstrations,
@@ -36,7 +37,6 @@ from pbvi_bench.demonstrations import (
     splits_for,
     write_split,
 )
-from pbvi_bench.checks import check_choice
 from pbvi_bench.errors import PbviError
 from pbvi_bench.provenance import git_commit, package_versions
 from pbvi_bench.rollout import Replay, rollout
@@ -373,8 +373,6 @@ def export_minari(
         raise PbviError(
             "the Minari export needs minari with HDF5: pip install 'pbvi-bench[minari]'"
         ) from None
-    from pbvi_bench.experts import EXPERTS_DIR, Expert, expert_name  # lazy: torch (see the module docstring)
-
     minari_id = minari_dataset_id(task_id, split, actions)
     out_dir = Path(out_dir).resolve()
     if (out_dir / minari_id).exists():
@@ -383,6 +381,35 @@ def export_minari(
             "another output folder"
         )
     data = load(task_id, split)
+    buffers = _episode_buffers(data, task_id, split, actions, EpisodeBuffer)
+    space = _action_space(task_id)
+    if actions == "sampled" and data.squash_bounds is None:
+        space = gym.spaces.Box(-np.inf, np.inf, shape=space.shape, dtype=np.float32)
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(out_dir)
+    try:
+        dataset = minari.create_dataset_from_buffers(
+            dataset_id=minari_id,
+            buffer=buffers,
+            env=task_id,
+            action_space=space,
+            **_minari_metadata(data, task_id, split, actions),
+        )
+        dataset.storage.update_metadata({"pbvi_actions": actions})
+    finally:
+        if previous is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+    return minari_id
+
+
+def _episode_buffers(
+    data: Demonstrations, task_id: str, split: str, actions: str, episode_buffer: type
+) -> list[Any]:
+    """One Minari `EpisodeBuffer` per episode: T + 1 observations, the chosen actions, the rest in infos."""
+    from pbvi_bench.experts import EXPERTS_DIR, Expert, expert_name  # lazy: torch (see the module docstring)
+
     finals = _replay_final_observations(data, task_id, split)
     expert = Expert.load(EXPERTS_DIR / expert_name(task_id))
     executed_all = _clip(data.actions, _action_space(task_id))
@@ -395,7 +422,7 @@ def export_minari(
         variants = {"sampled": data.actions[steps], "executed": executed_all[steps]}
         final_mean, final_std = expert.distribution(final[None])
         buffers.append(
-            EpisodeBuffer(
+            episode_buffer(
                 id=episode,
                 seed=int(seed),
                 observations=np.concatenate([data.observations[steps], final[None]]),
@@ -410,45 +437,31 @@ def export_minari(
                 },
             )
         )
-    space = _action_space(task_id)
-    if actions == "sampled" and data.squash_bounds is None:
-        space = gym.spaces.Box(-np.inf, np.inf, shape=space.shape, dtype=np.float32)
+    return buffers
+
+
+def _minari_metadata(data: Demonstrations, task_id: str, split: str, actions: str) -> dict[str, Any]:
+    """The metadata Minari asks for, the variant of the actions named in the description."""
     meaning = {
         "sampled": "the expert's sampled actions, unclipped (what pbvi-bench scores NLL against); "
         "infos['executed_action'] holds them clipped to the action space, as executed",
         "executed": "the executed actions, clipped to the action space; infos['sampled_action'] holds the "
         "expert's unclipped samples, which pbvi-bench scores NLL against",
     }[actions]
-    previous = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(out_dir)
-    try:
-        dataset = minari.create_dataset_from_buffers(
-            dataset_id=minari_id,
-            buffer=buffers,
-            env=task_id,
-            eval_env=task_id,
-            algorithm_name=(
-                f"stable-baselines3 {data.metadata['expert']['algorithm']} expert, {stored_name} actions"
-            ),
-            author="pbvi-bench",
-            author_email=MINARI_AUTHOR_EMAIL,
-            code_permalink=(
-                f"pbvi-bench {__version__} (git commit {git_commit()}), "
-                "pbvi_bench/collect.py export_minari; see the pbvi-bench README"
-            ),
-            action_space=space,
-            ref_min_score=data.metadata["random_return_mean"],
-            ref_max_score=data.metadata["expert"]["return_stochastic_mean"],
-            description=(
-                f"{task_id} {split} split of {dataset_id(task_id)} (sha256 {data.metadata['sha256']}); "
-                f"actions are {meaning}"
-            ),
-            data_format="hdf5",
-        )
-        dataset.storage.update_metadata({"pbvi_actions": actions})
-    finally:
-        if previous is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = previous
-    return minari_id
+    return {
+        "eval_env": task_id,
+        "algorithm_name": f"stable-baselines3 {data.metadata['expert']['algorithm']} expert, {actions} actions",
+        "author": "pbvi-bench",
+        "author_email": MINARI_AUTHOR_EMAIL,
+        "code_permalink": (
+            f"pbvi-bench {__version__} (git commit {git_commit()}), "
+            "pbvi_bench/collect.py export_minari; see the pbvi-bench README"
+        ),
+        "ref_min_score": data.metadata["random_return_mean"],
+        "ref_max_score": data.metadata["expert"]["return_stochastic_mean"],
+        "description": (
+            f"{task_id} {split} split of {dataset_id(task_id)} (sha256 {data.metadata['sha256']}); "
+            f"actions are {meaning}"
+        ),
+        "data_format": "hdf5",
+    }

@@ -1,4 +1,4 @@
-"""Leaderboard CSVs: the versioned schema, locked atomic appends, strict reading, aggregation.
+"""Leaderboard CSVs: the versioned schema, locked atomic appends, strict reading and migration.
 
 One file per task, `<folder>/<TaskName>-v<N>.csv` (e.g. `leaderboard/Swimmer-v0.csv`), one row
 per (run, seed, evaluated env). Only this module writes them. An append takes a file lock
@@ -11,6 +11,10 @@ The schema is versioned (`SCHEMA_VERSION`, the `schema_version` column). A file 
 version is read with the newer columns empty; `migrate` (and any append) rewrites it in the
 current version, filling in what the old rows determine (the protocol) and leaving unknown cells
 empty (per-episode returns).
+
+The statistics across seeds are `pbvi_bench.stats`: `aggregate` here checks the metric against
+the schema and fills in schema-1 protocols, then calls `stats.aggregate`; `seed_values`,
+`natural_key`, `GROUP_KEYS` and the metric directions are re-exported from there.
 """
 
 from __future__ import annotations
@@ -20,10 +24,8 @@ import hashlib
 import io
 import math
 import os
-import re
 import tempfile
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -31,113 +33,26 @@ import numpy as np
 import pandas as pd
 from filelock import FileLock
 
+from pbvi_bench import stats
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.protocol import legacy_protocol
+from pbvi_bench.schema import _TEXT_COLUMNS
+from pbvi_bench.schema import COLUMNS as COLUMNS
+from pbvi_bench.schema import NUMERIC_COLUMNS as NUMERIC_COLUMNS
+from pbvi_bench.schema import SCHEMA_VERSION as SCHEMA_VERSION
+from pbvi_bench.schema import SCHEMAS as SCHEMAS
+from pbvi_bench.schema import ScoreResult as ScoreResult
+
+# Across-seed aggregation lives in `pbvi_bench.stats` (which never imports this module); its
+# names are re-exported here, where they were first defined.
+from pbvi_bench.stats import GROUP_KEYS as GROUP_KEYS
+from pbvi_bench.stats import HIGHER_IS_BETTER as HIGHER_IS_BETTER
+from pbvi_bench.stats import LOWER_IS_BETTER as LOWER_IS_BETTER
+from pbvi_bench.stats import natural_key as natural_key
+from pbvi_bench.stats import seed_values as seed_values
 
 DEFAULT_LEADERBOARD = "runs/leaderboard"
 """Where `run` and `sweep` append rows unless told otherwise (the committed `leaderboard/` only when named)."""
-SCHEMA_VERSION = 2
-"""The leaderboard schema written by this version (1: before protocol identity)."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class ScoreResult:
-    """One leaderboard row: a policy trained with one seed, evaluated on one env.
-
-    Units: returns are undiscounted episode sums; NLLs are nats per step in the actions' own
-    units (summed over action dimensions) unless named `paper_units` (z-scored actions, the
-    paper's); bounded-loss risks and certified bounds lie in [0, 1]. `None` means "does not
-    apply" (e.g. no certificate for a policy without a posterior) and is written as an empty cell.
-    The identifiers say exactly what produced the row: rows pool across seeds only when their
-    (task, env, policy, config, config_hash, protocol_hash) agree.
-    """
-
-    # identifiers
-    schema_version: int = SCHEMA_VERSION
-    run_id: str
-    time: str
-    task: str
-    env: str
-    env_role: str
-    shift_value: float
-    policy: str
-    config: str
-    overrides: str
-    config_hash: str
-    policy_hash: str = ""
-    trained: bool | None = None
-    protocol: str | None = None
-    protocol_hash: str | None = None
-    seed: int
-    # reward
-    episodes: int
-    failed_episodes: int
-    failure: str | None = None
-    return_mean: float
-    return_std: float
-    returns: str | None = None
-    normalized_score: float | None
-    score_reference: str | None
-    # validation NLL of the demonstrator's executed actions
-    validation_steps: int | None = None
-    nll_gibbs: float | None = None
-    nll_predictive: float | None = None
-    nll_gibbs_per_dim: str | None = None
-    nll_predictive_per_dim: str | None = None
-    nll_expert: float | None = None
-    action_rmse: float | None = None
-    coverage90: float | None = None
-    # the paper's heuristic bound, in its units (z-scored actions)
-    nll_paper_units: float | None = None
-    paper_bound: float | None = None
-    paper_bound_holds: bool | None = None
-    paper_bound_margin: float | None = None
-    # the certified bound on the bounded NLL
-    cert_bound: float | None = None
-    cert_bound_episodes: float | None = None
-    cert_risk_train: float | None = None
-    cert_risk_val: float | None = None
-    cert_bound_holds: bool | None = None
-    cert_gap: float | None = None
-    cert_kl: float | None = None
-    cert_assumption: str | None = None
-    heldout_bound: float | None = None
-    # the training trace: Pearson r of the training loss (-ELBO) with each bound over epochs
-    trace_r_paper: float | None = None
-    trace_r_cert: float | None = None
-    # provenance
-    pbvi_bench_version: str = ""
-    git_commit: str = ""
-    gymnasium_version: str = ""
-    mujoco_version: str = ""
-    torch_version: str = ""
-    dataset_sha256: str = ""
-    wall_seconds: float = 0.0
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> ScoreResult:
-        return cls(**data)
-
-
-COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(ScoreResult))
-"""The schema, in file order (the fields of `ScoreResult`)."""
-_ADDED_IN_2 = {"schema_version", "policy_hash", "trained", "protocol", "protocol_hash", "failure", "returns"}
-SCHEMAS: dict[int, tuple[str, ...]] = {
-    1: tuple(c for c in COLUMNS if c not in _ADDED_IN_2),
-    SCHEMA_VERSION: COLUMNS,
-}
-"""The columns of every schema version this reader accepts."""
-
-HIGHER_IS_BETTER = {"return_mean", "normalized_score", "cert_gap", "paper_bound_margin"}
-LOWER_IS_BETTER = {
-    "nll_gibbs", "nll_predictive", "nll_expert", "action_rmse", "nll_paper_units", "paper_bound", "cert_bound",
-    "cert_risk_val", "heldout_bound", "return_std",
-}  # fmt: skip
-GROUP_KEYS = ["task", "env", "policy", "config", "config_hash", "protocol_hash"]
-"""What rows must share to be pooled across seeds: the same policy and config under one protocol."""
 
 
 def csv_path(folder: str | Path, task_id: str) -> Path:
@@ -295,14 +210,6 @@ def _parse(path: Path, text: str) -> pd.DataFrame:
     return frame
 
 
-_TEXT_COLUMNS = {
-    "run_id", "time", "task", "env", "env_role", "policy", "config", "overrides", "config_hash", "policy_hash",
-    "protocol", "protocol_hash", "failure", "returns", "score_reference", "nll_gibbs_per_dim",
-    "nll_predictive_per_dim", "cert_assumption", "pbvi_bench_version", "git_commit", "gymnasium_version",
-    "mujoco_version", "torch_version", "dataset_sha256",
-}  # fmt: skip
-
-
 def fill_legacy(frame: pd.DataFrame) -> pd.DataFrame:
     """Rows without a protocol (schema 1) get the one their recorded columns determine.
 
@@ -402,105 +309,30 @@ def read(folder: str | Path, task_id: str | None = None) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
-def natural_key(text: str) -> tuple:
-    """Sort key that orders the numbers inside a name by value (`Torso6` before `Torso10`)."""
-    return tuple(
-        (0, float(part), "") if index % 2 else (1, 0.0, part)
-        for index, part in enumerate(re.split(r"(\d+(?:\.\d+)?)", str(text)))
-    )
-
-
-def seed_values(group: pd.DataFrame, metric: str) -> tuple[np.ndarray, int]:
-    """One value per seed (the mean of that seed's rows), sorted by seed, and the number of seeds.
-
-    A policy that is not trained and acts deterministically (the committed expert) gives the
-    same numbers for every seed: its identical per-seed values count as one.
-    """
-    values = pd.to_numeric(group[metric], errors="coerce")
-    per_seed = values.groupby(group["seed"]).mean().dropna().sort_index()
-    result = per_seed.to_numpy(dtype=float)
-    untrained = (
-        {"trained", "protocol"} <= set(group.columns)
-        and group["trained"].eq(False).all()
-        and group["protocol"].astype(str).str.contains("actions=deterministic", regex=False).all()
-    )
-    if untrained and result.size > 1 and np.all(result == result[0]):
-        result = result[:1]
-    return result, int(per_seed.size)
-
-
 def aggregate(frame: pd.DataFrame, metric: str, *, seed: int = 0) -> pd.DataFrame:
-    """Aggregate a metric across seeds per (task, env, policy, config, config_hash, protocol_hash).
+    """Aggregate a metric of leaderboard rows across seeds: `stats.aggregate` on the schema.
 
-    Rows of different protocols never pool; with a `source` column (rows of several folders,
-    `read_many`), neither do rows of different folders. Each seed counts once (its rows'
-    mean); schema-1 rows get the protocol they determine (`fill_legacy`).
+    What only the schema knows happens here: the metric must be a numeric column of the schema,
+    and schema-1 rows get the protocol they determine (`fill_legacy`); `stats.aggregate` then
+    pools each (task, env, policy, config, config_hash, protocol_hash) group (and `source`, for
+    rows of several folders from `read_many`), each seed counting once.
+
+    Args:
+        frame: leaderboard rows (`read` or `read_many`).
+        metric: a numeric column of the schema (`NUMERIC_COLUMNS`).
+        seed: seed of the bootstrap intervals (used only for more than 6 seeds).
 
     Returns:
-        One row per group: `seeds`, `n` (independent values: seeds, or 1 for an untrained
-        deterministic policy), `mean`, `ci_low`, `ci_high` (95% percentile bootstrap of the mean,
-        `metrics.bootstrap_ci`: exact for n <= 6; empty for n < 2), `iqm` (interquartile mean,
-        n >= 5) and `rank` within (task, env) among groups with n >= 2 (1 = best; the direction
-        depends on the metric, coverage ranks by distance to 0.9; empty for n < 2). Sorted by
-        task, env (numbers in names by value), rank.
-    """
-    from pbvi_bench.metrics import bootstrap_ci, iqm
+        One row per group, as `stats.aggregate` gives it: `seeds`, `n`, `mean`, `ci_low`,
+        `ci_high` (exact 95% percentile bootstrap for n <= 6), `iqm` (n >= 5) and `rank` within
+        (task, env), sorted by task, env (numbers in names by value) and rank.
 
-    if metric not in COLUMNS or metric in _TEXT_COLUMNS:
-        numeric = [c for c in COLUMNS if c not in _TEXT_COLUMNS]
-        raise unknown_name("metric", metric, numeric)
-    keys = [*GROUP_KEYS, *(["source"] if "source" in frame else [])]
-    frame = fill_legacy(frame)
-    rows = []
-    for values_of_keys, group in frame.groupby(keys, sort=True, dropna=False):
-        values, seeds = seed_values(group, metric)
-        if values.size == 0:
-            continue
-        low, high = bootstrap_ci(values, seed=seed)
-        named = dict(zip(keys, values_of_keys, strict=True))
-        rows.append(
-            {
-                **{key: named[key] for key in ("source", "task", "env", "policy", "config") if key in named},
-                "overrides": group["overrides"].fillna("").iloc[0],
-                "config_hash": named["config_hash"],
-                "protocol_hash": named["protocol_hash"],
-                "seeds": seeds,
-                "n": int(values.size),
-                "mean": float(values.mean()),
-                "ci_low": low,
-                "ci_high": high,
-                "iqm": iqm(values) if values.size >= 5 else np.nan,
-                "rank": pd.NA,
-                "protocol": group["protocol"].iloc[0],
-            }
-        )
-    columns = [*(["source"] if "source" in keys else []), "task", "env", "policy", "config", "overrides"]
-    columns += ["config_hash", "protocol_hash", "seeds", "n", "mean", "ci_low", "ci_high", "iqm", "rank"]
-    result = pd.DataFrame(rows, columns=[*columns, "protocol"])
-    result["rank"] = result["rank"].astype("Int64")
-    if result.empty:
-        return result
-    if metric == "coverage90":
-        score = -(result["mean"] - 0.9).abs()
-    else:
-        score = result["mean"] if metric not in LOWER_IS_BETTER else -result["mean"]
-    rankable = result["n"] >= 2
-    ranks = (
-        score[rankable]
-        .groupby([result["task"][rankable], result["env"][rankable]])
-        .rank(ascending=False, method="min")
-    )
-    result.loc[rankable, "rank"] = ranks.astype(int)
-    order = sorted(
-        result.index,
-        key=lambda i: (
-            natural_key(result.at[i, "task"]),
-            natural_key(result.at[i, "env"]),
-            pd.isna(result.at[i, "rank"]),
-            0 if pd.isna(result.at[i, "rank"]) else int(result.at[i, "rank"]),
-        ),
-    )
-    return result.loc[order].reset_index(drop=True)
+    Raises:
+        PbviError: a text or unknown metric.
+    """
+    if metric not in NUMERIC_COLUMNS:
+        raise unknown_name("metric", metric, NUMERIC_COLUMNS)
+    return stats.aggregate(fill_legacy(frame), metric, seed=seed)
 
 
 def read_many(folders: Sequence[str | Path], *, references: Sequence[str | Path] = ()) -> pd.DataFrame:

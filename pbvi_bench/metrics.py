@@ -8,21 +8,24 @@ predictive distribution is the mixture (1/S) sum_s N(mu_s, sigma_s^2). NLLs are 
 (summed over action dimensions, averaged over steps) unless a name ends in `_per_dim`.
 
 Every function rejects NaN or infinite inputs and inconsistent shapes with a `PbviError`.
+
+These are the scores of one run. Statistics of several runs' scores (`bootstrap_ci`, `iqm`,
+`pearson_r`) are `pbvi_bench.stats`, re-exported here under their old names.
 """
 
 from __future__ import annotations
 
-import functools
-import itertools
 import math
 
 import numpy as np
 import scipy.special
-import scipy.stats
 from numpy.typing import ArrayLike
 
-from pbvi_bench.checks import check_integer, check_probability, finite_array
+from pbvi_bench.checks import check_probability, finite_array
 from pbvi_bench.errors import PbviError
+
+# Statistics across seeds live in `pbvi_bench.stats`; re-exported under their old names here.
+from pbvi_bench.stats import bootstrap_ci, iqm, pearson_r
 
 __all__ = [
     "action_rmse",
@@ -40,10 +43,6 @@ __all__ = [
     "predictive_nll_per_dim",
     "validate_predictive",
 ]
-
-
-# `pbvi_bench.aggregates` still imports this name; new code uses `checks.finite_array`.
-_finite_array = finite_array
 
 
 def validate_predictive(
@@ -315,146 +314,6 @@ def normalized_score(returns: ArrayLike, random_return: float, expert_return: fl
         raise PbviError(f"expert_return must differ from random_return, got both equal to {expert_return!r}")
     normalized = 100.0 * (scores - random_return) / (expert_return - random_return)
     return float(normalized) if normalized.ndim == 0 else normalized
-
-
-_EXACT_BOOTSTRAP_MAX_N = 6
-"""Up to this many values `bootstrap_ci` enumerates the bootstrap distribution (462 multisets at 6)."""
-
-_MIN_BOOTSTRAP_REPS = 10_000
-"""The fewest resamples `bootstrap_ci` accepts for its Monte-Carlo branch."""
-
-
-@functools.cache
-def _bootstrap_multisets(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Every multiset of `n` draws with replacement from `range(n)`, and how many draws give each.
-
-    Returns:
-        (M, n) intp, one multiset per row as non-decreasing indices, and (M,) int64, its
-        multinomial coefficient n! / prod_i k_i! (k_i: how often index i occurs), the number of
-        the n^n ordered draws that give it; the coefficients sum to n^n. Both are read-only.
-    """
-    rows = np.array(list(itertools.combinations_with_replacement(range(n), n)), dtype=np.intp)
-    occurrences = (rows[:, :, None] == np.arange(n)).sum(axis=1)  # (M, n): k_i of each row
-    ways = np.array(
-        [math.factorial(n) // math.prod(math.factorial(k) for k in row) for row in occurrences.tolist()],
-        dtype=np.int64,
-    )
-    rows.setflags(write=False)
-    ways.setflags(write=False)
-    return rows, ways
-
-
-def _exact_bootstrap_ci(values: np.ndarray, level: float) -> tuple[float, float]:
-    """The percentile interval of the exact bootstrap distribution of the mean of sorted `values`."""
-    n = values.shape[0]
-    rows, ways = _bootstrap_multisets(n)
-    means = values[rows].mean(axis=1)
-    order = np.argsort(means, kind="stable")
-    means, ways = means[order], ways[order]
-    # tail mass alpha as a count of the n^n equally likely ordered draws
-    tail = (1.0 - level) / 2.0 * n**n
-    at_most = np.cumsum(ways)  # draws whose mean is <= means[i]
-    at_least = n**n - at_most + ways  # draws whose mean is >= means[i]
-    lower = means[int(np.argmax(at_most >= tail))]
-    upper = means[means.shape[0] - 1 - int(np.argmax(at_least[::-1] >= tail))]
-    return float(lower), float(upper)
-
-
-def bootstrap_ci(
-    values: ArrayLike, *, level: float = 0.95, reps: int = _MIN_BOOTSTRAP_REPS, seed: int = 0
-) -> tuple[float, float]:
-    """Percentile bootstrap confidence interval of the mean, e.g. over one score per training seed.
-
-    The values are sorted first, so that any order of the same values gives a bit-identical
-    interval. With alpha = (1 - level)/2 and X the mean of n draws with replacement from the
-    values:
-
-    - n <= 6: the exact bootstrap distribution of X, by enumerating the multisets of n draws
-      (each with probability multinomial(n; k) / n^n). The interval is [lower, upper] with
-      lower the smallest atom m with P(X <= m) >= alpha (the inverse of the CDF) and upper the
-      largest atom m with P(X >= m) >= alpha (the same rule from the top, so negated values
-      give (-upper, -lower)). Both are resample means, not interpolations; `reps` and `seed`
-      are unused.
-    - n > 6: `scipy.stats.bootstrap` with `method="percentile"`, `reps` resamples from
-      `np.random.default_rng(seed)` (quantiles by linear interpolation).
-
-    Args:
-        values: (N,) float64, e.g. one score per seed.
-        level: confidence level, in (0, 1).
-        reps: number of bootstrap resamples for n > 6, an integer >= 10_000 (checked for any n).
-        seed: seed of the resampling generator for n > 6, an integer >= 0; the same seed gives
-            the same interval.
-
-    Returns:
-        (lower, upper); (nan, nan) for a single value (no interval from one value), (v, v) when
-        every value is v.
-
-    Raises:
-        PbviError: on empty or non-1-D values, NaN/inf, `level` outside (0, 1), `reps` < 10_000
-            or a negative `seed`.
-    """
-    values = finite_array("values", values, ndim=1)
-    level = check_probability("level", level, open_interval=True)
-    reps = check_integer("reps", reps, minimum=_MIN_BOOTSTRAP_REPS)
-    seed = check_integer("seed", seed, minimum=0)
-    if values.shape[0] < 2:
-        return math.nan, math.nan
-    # + 0.0 turns -0.0 into 0.0: equal values must be identical bits for the sort to fix the order
-    values = np.sort(values + 0.0)
-    if values[0] == values[-1]:
-        return float(values[0]), float(values[0])
-    if values.shape[0] <= _EXACT_BOOTSTRAP_MAX_N:
-        return _exact_bootstrap_ci(values, level)
-    result = scipy.stats.bootstrap(
-        (values,),
-        np.mean,
-        n_resamples=reps,
-        method="percentile",
-        confidence_level=level,
-        rng=np.random.default_rng(seed),
-        vectorized=True,
-    )
-    return float(result.confidence_interval.low), float(result.confidence_interval.high)
-
-
-def iqm(values: ArrayLike) -> float:
-    """Interquartile mean: the mean of the middle 50% (`scipy.stats.trim_mean(values, 0.25)`).
-
-    Args:
-        values: (N,) float64.
-
-    Returns:
-        The mean after trimming 25% of the values from each end.
-
-    Raises:
-        PbviError: on empty or non-1-D values, or NaN/inf.
-    """
-    return float(scipy.stats.trim_mean(finite_array("values", values, ndim=1), 0.25))
-
-
-def pearson_r(x: ArrayLike, y: ArrayLike) -> float:
-    """Pearson correlation sum (x - x̄)(y - ȳ) / sqrt(sum (x - x̄)^2 sum (y - ȳ)^2).
-
-    Args:
-        x: (N,) float64, N >= 2.
-        y: (N,) float64.
-
-    Returns:
-        r in [-1, 1], or nan when x or y is constant.
-
-    Raises:
-        PbviError: on mismatched or non-1-D shapes, fewer than 2 values, or NaN/inf.
-    """
-    x = finite_array("x", x, ndim=1, min_length=2)
-    y = finite_array("y", y, ndim=1, min_length=2)
-    if x.shape != y.shape:
-        raise PbviError(f"x and y must have the same shape (N,), got shapes {x.shape} and {y.shape}")
-    x_centered = x - x.mean()
-    y_centered = y - y.mean()
-    denominator = math.sqrt(float(np.sum(x_centered**2)) * float(np.sum(y_centered**2)))
-    if denominator == 0.0:
-        return math.nan
-    return float(np.clip(np.sum(x_centered * y_centered) / denominator, -1.0, 1.0))
 
 
 def nll_to_standardized_units(nll_per_step: float, action_std: ArrayLike) -> float:

@@ -187,7 +187,7 @@ def test_any_aggregate_fn_is_resampled_like_the_module_ones():
 def test_batches_give_the_same_interval_as_one_resample_at_a_time(monkeypatch):
     scores = random_scores(13, 5, 4)
     whole = ag.stratified_bootstrap_ci(scores, ag.mean, reps=REPS, seed=1)
-    monkeypatch.setattr(ag, "_CHUNK_CELLS", 7)  # batches of one resample
+    monkeypatch.setattr(ag.intervals, "_CHUNK_CELLS", 7)  # batches of one resample
     assert ag.stratified_bootstrap_ci(scores, ag.mean, reps=REPS, seed=1) == whole
 
 

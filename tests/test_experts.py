@@ -7,15 +7,14 @@ import numpy as np
 import pytest
 
 from pbvi_bench.errors import PbviError
-from pbvi_bench.experts import (
+from pbvi_bench.expert_training import (
     CHECKPOINT_DIR,
-    EXPERTS_DIR,
     REPLAY_BUFFER,
-    Expert,
     ExpertConfig,
     config_path_for,
     train_expert,
 )
+from pbvi_bench.experts import EXPERTS_DIR, Expert
 
 TINY = ExpertConfig(
     total_timesteps=256,

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pbvi_bench import leaderboard
+from pbvi_bench import leaderboard, stats
 from pbvi_bench.errors import PbviError
 from pbvi_bench.leaderboard import COLUMNS, ScoreResult, aggregate, append_rows, completed, csv_path, read
 
@@ -264,6 +264,30 @@ def test_several_folders_rank_together_with_the_reference_marked(tmp_path):
     summary = aggregate(frame, "return_mean").set_index("source")
     assert summary.loc[str(tmp_path / "mine"), "rank"] == 1
     assert summary.loc[f"reference:{tmp_path / 'ref'}", "rank"] == 2
+
+
+# --- the statistics are pbvi_bench.stats; the leaderboard adds the schema ----------------------
+
+
+def test_the_leaderboard_re_exports_the_statistics_of_stats():
+    for name in ("seed_values", "natural_key", "GROUP_KEYS", "HIGHER_IS_BETTER", "LOWER_IS_BETTER"):
+        assert getattr(leaderboard, name) is getattr(stats, name), name
+
+
+def test_aggregate_is_stats_aggregate_once_legacy_rows_have_their_protocol():
+    legacy = [{**row(s, float(s)), "protocol_hash": None, "episodes": 10} for s in range(3)]
+    frame = read_rows(legacy + [row(s, 5.0 + s) for s in range(2)])
+    result = aggregate(frame, "return_mean")
+    assert result["protocol_hash"].notna().all() and len(result) == 2
+    assert result.equals(stats.aggregate(leaderboard.fill_legacy(frame), "return_mean"))
+
+
+def test_stats_depends_on_neither_the_leaderboard_nor_the_metrics():
+    code = (
+        "import sys, pbvi_bench.stats\n"
+        "assert not {'pbvi_bench.leaderboard', 'pbvi_bench.metrics', 'pbvi_bench.aggregates'} & set(sys.modules)"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 # --- schema versions ---------------------------------------------------------------------------

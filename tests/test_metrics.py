@@ -9,22 +9,21 @@ import warnings
 import numpy as np
 import pytest
 
+from pbvi_bench import metrics, stats
 from pbvi_bench.errors import PbviError
 from pbvi_bench.metrics import (
     action_rmse,
-    bootstrap_ci,
     coverage,
     expert_nll,
     gaussian_log_density,
     gibbs_nll,
     gibbs_nll_per_dim,
-    iqm,
     nll_to_standardized_units,
     normalized_score,
-    pearson_r,
     predictive_nll,
     predictive_nll_per_dim,
 )
+from pbvi_bench.stats import bootstrap_ci, iqm, pearson_r
 
 HALF_LOG_TWO_PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -187,6 +186,15 @@ def test_normalized_score():
     np.testing.assert_allclose(scores, [50.0, 200.0])
     with pytest.raises(PbviError, match="expert_return must differ from random_return"):
         normalized_score(1.0, random_return=2.0, expert_return=2.0)
+
+
+# Across seeds: `pbvi_bench.stats`, still importable from `pbvi_bench.metrics`
+
+
+def test_metrics_re_exports_the_statistics_of_stats():
+    for name in ("bootstrap_ci", "iqm", "pearson_r"):
+        assert getattr(metrics, name) is getattr(stats, name), name
+        assert name in metrics.__all__
 
 
 def _brute_force_bootstrap_ci(values: np.ndarray, level: float) -> tuple[float, float]:

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pbvi_bench import bounds, datasets
+from pbvi_bench import bounds, datasets, policies
 from pbvi_bench.demonstrations import Demonstrations
 from pbvi_bench.errors import PbviError
 from pbvi_bench.harness.scoring import certificate, env_columns, has_posterior, paper_terms
@@ -67,8 +67,6 @@ def build_policy(
     and its `fit(demonstrations, ...)` gets those of `on_epoch`, `progress`, `seed` it accepts.
     A fitted policy with `save` is saved to `seed_dir/checkpoint` with its identity.
     """
-    from pbvi_bench import policies
-
     if spec.checkpoint:
         policy = policies.load(spec.checkpoint)
         _seed_everything(seed)

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from pbvi_bench import bounds
+from pbvi_bench import bounds, policies
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
 from pbvi_bench.policies.identity import (
@@ -123,8 +123,6 @@ def identify(spec: RunSpec) -> PolicyIdentity:
         PbviError: an unknown policy, a bad config value, or a checkpoint that is not one, was
             trained for another task, or contradicts the spec.
     """
-    from pbvi_bench import policies
-
     if spec.checkpoint:
         return _checkpoint_identity(spec)
     if spec.policy == "expert":

@@ -10,11 +10,12 @@ from typing import Any
 
 import numpy as np
 
-from pbvi_bench import bounds, metrics
+from pbvi_bench import bounds
 from pbvi_bench.demonstrations import Demonstrations
 from pbvi_bench.harness.scoring import CERT_SEED, has_posterior, sample_risks
 from pbvi_bench.harness.spec import RunSpec
 from pbvi_bench.policies.base import HasPaperBound, HasTrainingTrace
+from pbvi_bench.stats import pearson_r
 
 
 def trace_callback(
@@ -67,7 +68,7 @@ def trace_correlations(trace: Sequence[dict[str, float]]) -> dict[str, float | N
     result: dict[str, float | None] = {}
     for key, column in (("paper_bound", "trace_r_paper"), ("cert_bound", "trace_r_cert")):
         pairs = [(-r["elbo"], r[key]) for r in trace if "elbo" in r and key in r]
-        result[column] = metrics.pearson_r(*zip(*pairs, strict=True)) if len(pairs) >= 3 else None
+        result[column] = pearson_r(*zip(*pairs, strict=True)) if len(pairs) >= 3 else None
     return result
 
 

@@ -17,8 +17,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pbvi_bench import policies
 from pbvi_bench.errors import PbviError
+from pbvi_bench.experts import EXPERTS_DIR, expert_name
 from pbvi_bench.policies.learner import read_config_file
+from pbvi_bench.policies.plugins import SB3_PREFIX, resolve_class
 from pbvi_bench.protocol import QUICK, format_overrides
 
 IDENTITY_FILE = "task.json"
@@ -104,8 +107,6 @@ def learner_identity(
     task_id: str, name: str, config_name: str | None, overrides: dict[str, Any], *, quick: bool
 ) -> PolicyIdentity:
     """The identity of a built-in learner; the config is validated here, before any training."""
-    from pbvi_bench import policies
-
     base = policies.load_config(name, config_name)
     config = policies.load_config(name, config_name, overrides or None)
     if quick and "epochs" in config:
@@ -124,15 +125,11 @@ def learner_identity(
 
 
 def _validated(name: str, config: dict[str, Any]) -> None:
-    from pbvi_bench import policies
-
     policies.LEARNERS[name].config_class.from_dict(config, learner=name)
 
 
 def plugin_identity(task_id: str, spec: str, overrides: dict[str, Any]) -> PolicyIdentity:
     """The identity of a plug-in class (`module:Class`, `file.py:Class`) or an `sb3:` model."""
-    from pbvi_bench.policies.plugins import SB3_PREFIX, resolve_class
-
     if spec.startswith(SB3_PREFIX):
         files = sb3_files(spec[len(SB3_PREFIX) :])
         return PolicyIdentity(
@@ -176,8 +173,6 @@ def plugin_identity(task_id: str, spec: str, overrides: dict[str, Any]) -> Polic
 
 def expert_identity(task_id: str, overrides: dict[str, Any]) -> PolicyIdentity:
     """The identity of a task's committed expert (an SB3 model shipped with the package)."""
-    from pbvi_bench.experts import EXPERTS_DIR, expert_name
-
     model = EXPERTS_DIR / expert_name(task_id) / "model.zip"
     if not model.exists():
         raise PbviError(f"no committed expert for {task_id!r} at {str(model)!r}")
@@ -231,8 +226,6 @@ def checkpoint_identity(folder: str | Path) -> PolicyIdentity:
 
 
 def _legacy_checkpoint_identity(folder: Path, task_id: str) -> PolicyIdentity:
-    from pbvi_bench import policies
-
     saved = read_config_file(folder)
     name = saved["name"]
     if name not in policies.LEARNERS:

@@ -11,7 +11,7 @@ sorted, bootstrap intervals use a fixed seed and PNGs are saved without software
 regenerating from the same files gives byte-identical output.
 
 Our numbers are the mean across seeds with a 95% percentile-bootstrap interval of that mean
-(`stats.estimate`: `leaderboard.seed_values` and `metrics.bootstrap_ci`, seed `BOOTSTRAP_SEED`),
+(`stats.estimate`: `pbvi_bench.stats.seed_values` and `bootstrap_ci`, seed `BOOTSTRAP_SEED`),
 written `mean [low, high]`; a cell without data is `–`.
 
 Modules: `paper` (the paper's numbers), `stats` (the estimate), `frames` (the rows read),

@@ -15,12 +15,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from pbvi_bench import leaderboard
 from pbvi_bench.errors import PbviError
 from pbvi_bench.report.frames import select, shift_axis, shift_value
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate
 from pbvi_bench.report.text import count, short
 from pbvi_bench.report.traces import read_traces, trace_r
+from pbvi_bench.stats import natural_key
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -258,14 +258,14 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
 
     heading = ["", "### Performance profiles over the shifts", ""]
     panels = []
-    for task in sorted(set(frame["task"]), key=leaderboard.natural_key):
+    for task in sorted(set(frame["task"]), key=natural_key):
         try:
             panels.append((task, score_matrix(frame, metric="normalized_score", over="shifts", task=task)))
         except PbviError:
             continue  # no normalized score on a shifted env of this task
     if not panels:
         return [*heading, "No task has normalized scores on a shifted env: figure omitted."]
-    series = sorted({label for _, scores in panels for label in scores}, key=leaderboard.natural_key)
+    series = sorted({label for _, scores in panels for label in scores}, key=natural_key)
     colors = dict(zip(series, _colors(len(series)), strict=True))
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]

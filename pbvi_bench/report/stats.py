@@ -1,8 +1,8 @@
 """The report's one statistic: a column's mean across seeds with a 95% bootstrap interval.
 
-Each seed counts once (`leaderboard.seed_values`: the mean of that seed's rows) and the interval
-is `metrics.bootstrap_ci` of those values with the fixed seed `BOOTSTRAP_SEED`, as in
-`leaderboard.aggregate`.
+Each seed counts once (`pbvi_bench.stats.seed_values`: the mean of that seed's rows) and the
+interval is `pbvi_bench.stats.bootstrap_ci` of those values with the fixed seed `BOOTSTRAP_SEED`,
+as in `pbvi_bench.stats.aggregate`.
 """
 
 from __future__ import annotations
@@ -12,13 +12,12 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from pbvi_bench import leaderboard
-from pbvi_bench.metrics import bootstrap_ci
+from pbvi_bench.stats import bootstrap_ci, seed_values
 
 __all__ = ["BOOTSTRAP_SEED", "Estimate", "estimate", "from_aggregate"]
 
 BOOTSTRAP_SEED = 0
-"""Seed of every bootstrap interval in the report (the same as `leaderboard.aggregate`'s)."""
+"""Seed of every bootstrap interval in the report (the same as `pbvi_bench.stats.aggregate`'s)."""
 
 
 @dataclass(frozen=True)
@@ -59,13 +58,13 @@ def estimate(rows: pd.DataFrame, column: str) -> Estimate | None:
     present = rows[pd.to_numeric(rows[column], errors="coerce").notna()]
     if present.empty:
         return None
-    values, seeds = leaderboard.seed_values(present, column)
+    values, seeds = seed_values(present, column)
     low, high = bootstrap_ci(values, seed=BOOTSTRAP_SEED)
     return Estimate(float(values.mean()), low, high, int(values.size), seeds)
 
 
 def from_aggregate(mean: float, low: float, high: float, count: float, seeds: float) -> Estimate | None:
-    """An estimate from the columns of a `leaderboard.aggregate` row; None where its mean is empty."""
+    """An estimate from the columns of a `pbvi_bench.stats.aggregate` row; None where its mean is empty."""
     if pd.isna(mean):
         return None
     return Estimate(float(mean), float(low), float(high), int(count), int(seeds))

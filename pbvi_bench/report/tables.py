@@ -1,6 +1,6 @@
 """The report's tables: the paper's Tables 1-3 beside ours, the certified bound, a leaderboard per task.
 
-Rendering only: the numbers come from `stats.estimate` (or `leaderboard.aggregate`), the verdicts
+Rendering only: the numbers come from `stats.estimate` (or `pbvi_bench.stats.aggregate`), the verdicts
 from `claims`, their sentences from `sentences`.
 """
 
@@ -11,12 +11,12 @@ from collections.abc import Sequence
 
 import pandas as pd
 
-from pbvi_bench import leaderboard
 from pbvi_bench.report import paper, sentences
 from pbvi_bench.report.claims import FAILS_BELOW, LEARNS_ABOVE, ClaimVerdict
 from pbvi_bench.report.frames import action_dims, configs, nominal, original_or, select
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate, from_aggregate
 from pbvi_bench.report.text import DASH, format_estimate, format_number, format_paper, markdown, short
+from pbvi_bench.stats import GROUP_KEYS, aggregate
 
 __all__ = ["certificate_section", "leaderboard_section", "table1", "table2", "table3"]
 
@@ -303,8 +303,9 @@ def _leaderboard_records(group: pd.DataFrame) -> list[dict[str, object]]:
 
 def leaderboard_section(frame: pd.DataFrame) -> list[str]:
     """Per task, return and validation NLL of every (env, policy, config) with their ranks."""
-    returns = leaderboard.aggregate(frame, "return_mean", seed=BOOTSTRAP_SEED)
-    nlls = leaderboard.aggregate(frame, "nll_gibbs", seed=BOOTSTRAP_SEED)
+    # the report's rows already carry their protocol (`frames.load` fills in schema-1 rows)
+    returns = aggregate(frame, "return_mean", seed=BOOTSTRAP_SEED)
+    nlls = aggregate(frame, "nll_gibbs", seed=BOOTSTRAP_SEED)
     lines = [
         "",
         "## Leaderboard per task",
@@ -312,7 +313,7 @@ def leaderboard_section(frame: pd.DataFrame) -> list[str]:
         "Per (env, policy, config): episode return and the validation Gibbs NLL (nats per step, action units), "
         "each `mean [95% CI]` with its rank within the env (1 = best).",
     ]
-    keys = [*leaderboard.GROUP_KEYS, "overrides", "protocol"]
+    keys = [*GROUP_KEYS, "overrides", "protocol"]
     merged = returns.merge(nlls, on=keys, how="outer", suffixes=("_return", "_nll"))
     merged["nominal_last"] = merged["env"] != merged["task"]
     merged = merged.sort_values(

@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 
 from pbvi_bench.errors import PbviError
-from pbvi_bench.metrics import pearson_r
 from pbvi_bench.report.text import short
+from pbvi_bench.stats import pearson_r
 
 __all__ = ["MAX_TRACES", "TRACE_NAME", "Trace", "read_traces", "trace_r"]
 

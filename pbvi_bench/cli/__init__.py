@@ -1,0 +1,65 @@
+"""The `pbvi-bench` command line: thin wrappers over the library, one subcommand group each.
+
+The commands live in one module per group (`catalog`, `data`, `runs`, `board`) and import the
+heavy libraries (torch, the harness, pandas' aggregates) inside themselves, so the command line
+starts fast; this module only puts them together.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from pbvi_bench.cli.board import AGGREGATE_REPS, compare, leaderboard_command, report
+from pbvi_bench.cli.catalog import tasks
+from pbvi_bench.cli.common import THREADS_HELP, console, fail
+from pbvi_bench.cli.data import (
+    datasets_app,
+    datasets_collect,
+    datasets_export_minari,
+    datasets_list,
+    datasets_path,
+    datasets_verify,
+    experts_app,
+    experts_list,
+    experts_train,
+)
+from pbvi_bench.cli.runs import run, sweep
+
+app = typer.Typer(help="pbvi-bench: generalization and certified uncertainty of learned MuJoCo controllers.")
+app.add_typer(datasets_app, name="datasets")
+app.add_typer(experts_app, name="experts")
+app.command()(tasks)
+app.command()(run)
+app.command("leaderboard")(leaderboard_command)
+app.command()(sweep)
+app.command()(report)
+app.command()(compare)
+
+__all__ = [
+    "AGGREGATE_REPS",
+    "THREADS_HELP",
+    "app",
+    "compare",
+    "console",
+    "datasets_app",
+    "datasets_collect",
+    "datasets_export_minari",
+    "datasets_list",
+    "datasets_path",
+    "datasets_verify",
+    "experts_app",
+    "experts_list",
+    "experts_train",
+    "fail",
+    "leaderboard_command",
+    "main",
+    "report",
+    "run",
+    "sweep",
+    "tasks",
+]
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()

@@ -1,0 +1,96 @@
+"""What every command shares: the console, the error exit, tables and the parsing of options."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from pbvi_bench.errors import PbviError
+
+console = Console(width=None if sys.stdout.isatty() else 200)  # no wrapping when piped
+
+THREADS_HELP = "Torch intra-op threads of this process (1: fastest when other work shares the cores)."
+
+
+def fail(error: Exception) -> typer.Exit:
+    """Print a one-line error and return the exit to raise (status 2)."""
+    Console(stderr=True).print(f"[bold red]error:[/] {escape(str(error))}", highlight=False, soft_wrap=True)
+    return typer.Exit(code=2)
+
+
+def _pin_threads(threads: int) -> None:
+    """One torch intra-op thread per process by default: on a busy machine more threads run slower."""
+    import torch
+
+    if threads < 1:
+        raise PbviError(f"--threads must be an integer >= 1, got {threads}")
+    torch.set_num_threads(threads)
+
+
+def _print_table(title: str, columns: list[str], rows: list[list[str]]) -> None:
+    table = Table(title=title)
+    for column in columns:
+        table.add_column(column, overflow="fold")
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
+
+
+def _print_lines(lines: list[str], *, stderr: bool) -> None:
+    out = Console(stderr=True, width=200) if stderr else console
+    for line in lines:
+        out.print(line, highlight=False, markup=False, soft_wrap=True)
+
+
+def _cell(value: object) -> str:
+    if value is None or value is pd_na() or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def pd_na() -> object:
+    """pandas' missing-value marker (imported lazily: pandas is slow to import)."""
+    import pandas as pd
+
+    return pd.NA
+
+
+def _parse_sets(values: list[str]) -> dict[str, object]:
+    """`key=value` pairs; a value is JSON where it parses (numbers, booleans, lists), else a string.
+
+    Integers stay integers and `2.5` stays a float, so a config check refuses `epochs=2.5`
+    instead of truncating it; a repeated key is an error.
+    """
+    parsed: dict[str, object] = {}
+    for item in values:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise PbviError(f"--set expects key=value, got {item!r}")
+        if key in parsed:
+            raise PbviError(f"--set {key} is given twice ({parsed[key]!r} and {raw!r})")
+        try:
+            parsed[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            parsed[key] = raw
+    return parsed
+
+
+def _parse_seeds(text: str) -> tuple[int, ...]:
+    """`0,1,2` -> (0, 1, 2): non-negative integers written as such, each once."""
+    parts = [part.strip() for part in text.split(",")]
+    if not text.strip() or any(not part.isdigit() for part in parts):
+        raise PbviError(f"--seeds expects comma-separated integers >= 0 like 0,1,2, got {text!r}")
+    seeds = tuple(int(part) for part in parts)
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise PbviError(f"--seeds lists seed {repeated[0]} more than once ({text!r}); each seed runs once")
+    return seeds

@@ -1,0 +1,176 @@
+"""`pbvi-bench datasets ...` and `pbvi-bench experts ...`: the shipped demonstrations and their experts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from pbvi_bench.cli.common import THREADS_HELP, _pin_threads, _print_table, fail
+from pbvi_bench.errors import PbviError
+
+datasets_app = typer.Typer(help="Shipped expert demonstrations: list, verify, re-collect.")
+experts_app = typer.Typer(help="Expert demonstrators: train and list.")
+
+
+@datasets_app.command("list")
+def datasets_list() -> None:
+    """Table of shipped splits: id, episodes, steps, expert return, size."""
+    from pbvi_bench import datasets
+
+    try:
+        infos = datasets.list()
+    except PbviError as error:
+        raise fail(error) from None
+    rows = [
+        [
+            i.dataset_id,
+            i.task_id,
+            i.split,
+            str(i.num_episodes),
+            str(i.num_steps),
+            f"{i.return_mean:.1f}",
+            f"{i.expert_return_mean:.1f}",
+            f"{i.size_bytes / 1e6:.2f} MB",
+        ]
+        for i in infos
+    ]
+    _print_table(
+        "pbvi datasets",
+        ["id", "task", "split", "episodes", "steps", "data return", "expert return", "size"],
+        rows,
+    )
+
+
+@datasets_app.command("path")
+def datasets_path() -> None:
+    """Print the data folder in use ($PBVI_DATA_DIR or the shipped one)."""
+    from pbvi_bench import datasets
+
+    typer.echo(str(datasets.data_dir()))
+
+
+@datasets_app.command("verify")
+def datasets_verify() -> None:
+    """Check the SHA-256 of every shipped file against the manifest."""
+    from pbvi_bench import datasets
+
+    try:
+        checked = datasets.verify()
+    except PbviError as error:
+        raise fail(error) from None
+    for path, digest in checked:
+        typer.echo(f"ok  {digest[:16]}  {path}")
+    typer.echo(f"{len(checked)} files verified")
+
+
+@datasets_app.command("collect")
+def datasets_collect(
+    task: Annotated[str, typer.Option(help="Task id, e.g. pbvi/Swimmer-v0.")],
+    out: Annotated[
+        Path | None, typer.Option(help="Folder to write to (default: the data folder in use).")
+    ] = None,
+) -> None:
+    """Re-collect a task's splits from its committed expert (seeded, byte-identical on one machine)."""
+    from pbvi_bench import datasets
+
+    try:
+        entry = datasets.collect(task, folder=out)
+    except PbviError as error:
+        raise fail(error) from None
+    for split, file in entry["files"].items():
+        typer.echo(f"{split}: {file['num_steps']} steps, sha256 {file['sha256']}")
+
+
+@datasets_app.command("export-minari")
+def datasets_export_minari(
+    task: Annotated[str, typer.Option(help="Task id, e.g. pbvi/Swimmer-v0.")],
+    out: Annotated[Path, typer.Option(help="Minari datasets folder (MINARI_DATASETS_PATH) to write to.")],
+    split: Annotated[str, typer.Option(help="train | validation")] = "train",
+    actions: Annotated[
+        str,
+        typer.Option(
+            help="sampled (the expert's unclipped samples, what the harness scores NLL against) | "
+            "executed (clipped to the action space, as the env ran them)"
+        ),
+    ] = "sampled",
+) -> None:
+    """Write a shipped split as a Minari dataset (needs pip install 'pbvi-bench[minari]')."""
+    from pbvi_bench import datasets
+
+    try:
+        minari_id = datasets.export_minari(task, split, out, actions=actions)
+    except PbviError as error:
+        raise fail(error) from None
+    typer.echo(
+        f"wrote {minari_id} under {out}; read it with MINARI_DATASETS_PATH={out} minari.load_dataset({minari_id!r})"
+    )
+
+
+@experts_app.command("train")
+def experts_train(
+    task: Annotated[str, typer.Option(help="Task id, e.g. pbvi/SwimmerHeavy-v0.")],
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder (default: the shipped experts folder).")
+    ] = None,
+    config: Annotated[
+        Path | None, typer.Option(help="Expert TOML (default: baselines/experts/<family>.toml).")
+    ] = None,
+    timesteps: Annotated[
+        int | None, typer.Option(help="Override total_timesteps (short trial runs, or extending one).")
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option(help="Go on from the output folder's checkpoint/ when it has one.")
+    ] = False,
+    keep_checkpoint: Annotated[
+        bool, typer.Option(help="Keep checkpoint/ after training, to extend the run later.")
+    ] = False,
+    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
+) -> None:
+    """Train a task's expert (PPO or SAC) from its committed config, with a progress bar."""
+    import dataclasses
+
+    from pbvi_bench.expert_training import ExpertConfig, config_path_for, train_expert
+    from pbvi_bench.experts import EXPERTS_DIR, expert_name
+
+    try:
+        _pin_threads(threads)
+        recipe = ExpertConfig.from_toml(config or config_path_for(task))
+        if timesteps is not None:
+            recipe = dataclasses.replace(
+                recipe, total_timesteps=timesteps, eval_every=min(recipe.eval_every, timesteps)
+            )
+        record = train_expert(
+            task,
+            recipe,
+            out or EXPERTS_DIR / expert_name(task),
+            resume=resume,
+            keep_checkpoint=keep_checkpoint,
+        )
+    except PbviError as error:
+        raise fail(error) from None
+    typer.echo(json.dumps({k: v for k, v in record.items() if k.startswith("return_")}, indent=2))
+
+
+@experts_app.command("list")
+def experts_list() -> None:
+    """Table of committed experts with their evaluated returns."""
+    from pbvi_bench.experts import EXPERTS_DIR
+
+    rows = []
+    for path in sorted(EXPERTS_DIR.glob("*/expert.json")):
+        record = json.loads(path.read_text())
+        rows.append(
+            [
+                record["task_id"],
+                record["config"]["algorithm"],
+                str(record["best_timesteps"]),
+                f"{record['return_stochastic_mean']:.1f} ± {record['return_stochastic_std']:.1f}",
+                f"{record['return_deterministic_mean']:.1f} ± {record['return_deterministic_std']:.1f}",
+            ]
+        )
+    _print_table(
+        "pbvi experts", ["task", "algorithm", "steps", "stochastic return", "deterministic return"], rows
+    )

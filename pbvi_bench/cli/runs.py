@@ -1,0 +1,179 @@
+"""`pbvi-bench run` (one policy on one task, scored and recorded) and `pbvi-bench sweep` (a grid of runs)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from pbvi_bench.cli.common import (
+    THREADS_HELP,
+    _cell,
+    _parse_seeds,
+    _parse_sets,
+    _pin_threads,
+    _print_table,
+    console,
+    fail,
+)
+from pbvi_bench.errors import PbviError
+from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
+
+SUMMARY_COLUMNS = (
+    ("env", "env"), ("seed", "seed"), ("return", "return_mean"), ("failed", "failed_episodes"),
+    ("score", "normalized_score"), ("NLL gibbs", "nll_gibbs"), ("NLL expert", "nll_expert"),
+    ("cov90", "coverage90"), ("paper bound", "paper_bound"), ("holds", "paper_bound_holds"),
+    ("cert bound", "cert_bound"), ("val risk", "cert_risk_val"), ("holds", "cert_bound_holds"),
+)  # fmt: skip
+
+
+@contextmanager
+def _run_errors(leaderboard: Path) -> Iterator[None]:
+    """A run's exits: interrupted 130 (saying whether rows were kept), failed 1, refused 2."""
+    from pbvi_bench.harness import RunFailed, RunInterrupted
+
+    try:
+        yield
+    except RunInterrupted as interrupted:
+        where = f" in {leaderboard}" if interrupted.kept else ""
+        Console(stderr=True).print(
+            f"[bold yellow]{escape(str(interrupted))}[/]{where}", highlight=False, soft_wrap=True
+        )
+        raise typer.Exit(code=130) from None
+    except RunFailed as error:
+        Console(stderr=True).print(
+            f"[bold red]failed:[/] {escape(str(error))}", highlight=False, soft_wrap=True
+        )
+        raise typer.Exit(code=1) from None
+    except PbviError as error:
+        raise fail(error) from None
+
+
+def _print_run_summary(results: Sequence[object], task: str, out: Path, leaderboard: Path) -> None:
+    """The scored rows of a run, where they went, what its bounds assume, and its failed episodes."""
+    from pbvi_bench.harness import failures_of
+
+    rows = [[_cell(getattr(r, column)) for _, column in SUMMARY_COLUMNS] for r in results]
+    first = results[0]
+    _print_table(
+        f"{first.policy} ({first.config}) on {task} (run {first.run_id})",
+        [title for title, _ in SUMMARY_COLUMNS],
+        rows,
+    )
+    console.print(f"protocol {first.protocol_hash}: {first.protocol}", highlight=False, markup=False)
+    console.print(f"rows appended to {leaderboard}; artefacts in {out / first.run_id}")
+    if first.paper_bound is not None:
+        console.print(
+            "paper bound: the paper's equation 9 with a guessed s² = β + λ; a heuristic, not a certificate"
+        )
+    if first.cert_assumption:
+        console.print(f"certified bound assumes: {first.cert_assumption}", highlight=False, markup=False)
+    for line in failures_of(results):
+        Console(stderr=True).print(
+            f"[bold yellow]warning:[/] {escape(line)}", highlight=False, soft_wrap=True
+        )
+
+
+def run(
+    task: Annotated[str, typer.Option(help="Nominal task to train on, e.g. pbvi/Swimmer-v0.")],
+    policy: Annotated[
+        str | None,
+        typer.Option(
+            help="bvi | dnn | mcdropout | ensemble | expert | module:Class | file.py:Class | sb3:model.zip "
+            "(with --checkpoint: the checkpoint's own)"
+        ),
+    ] = None,
+    config: Annotated[
+        str | None, typer.Option(help="Named config (e.g. C3) or a TOML file of overrides.")
+    ] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Config override key=value (repeatable).")
+    ] = None,
+    seeds: Annotated[str, typer.Option(help="Comma-separated training seeds.")] = "0",
+    episodes: Annotated[int, typer.Option(help="Reward rollouts per evaluated env.")] = 10,
+    shifts: Annotated[str, typer.Option(help="default | none | comma-separated task ids.")] = "default",
+    checkpoint: Annotated[
+        Path | None, typer.Option(help="Evaluate a saved policy folder instead of training.")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
+    leaderboard: Annotated[
+        Path, typer.Option(help="Leaderboard folder the rows are appended to (the reference: leaderboard).")
+    ] = Path(DEFAULT_LEADERBOARD),
+    quick: Annotated[bool, typer.Option(help="A small real run: few epochs, few rollouts.")] = False,
+    strict: Annotated[
+        bool, typer.Option(help="Fail (exit 1, no rows written) when any episode fails.")
+    ] = False,
+    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
+) -> None:
+    """Train a policy on a task's demonstrations, score it on the task and its shifts, record rows."""
+    from pbvi_bench.harness import RunSpec
+    from pbvi_bench.harness import run as run_harness
+
+    with _run_errors(leaderboard):
+        _pin_threads(threads)
+        spec = RunSpec(
+            task_id=task,
+            policy=policy,
+            config=config,
+            overrides=_parse_sets(set_ or []),
+            seeds=_parse_seeds(seeds),
+            episodes=episodes,
+            shifts=shifts if shifts in ("default", "none") else tuple(s for s in shifts.split(",") if s),
+            checkpoint=str(checkpoint) if checkpoint else None,
+            out_dir=str(out),
+            leaderboard_dir=str(leaderboard),
+            quick=quick,
+            strict=strict,
+        )
+        results = run_harness(spec)
+    _print_run_summary(results, task, out, leaderboard)
+
+
+def sweep(
+    grid: Annotated[Path, typer.Argument(help="Grid TOML, e.g. baselines/paper.toml.")],
+    executor: Annotated[str, typer.Option(help="local (process pool) | ray")] = "local",
+    address: Annotated[
+        str | None, typer.Option(help="Ray cluster address (default: a local Ray instance).")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option(help="Local worker processes (default: the machine's cores).")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
+    leaderboard: Annotated[
+        Path, typer.Option(help="Leaderboard folder (the reference: leaderboard).")
+    ] = Path(DEFAULT_LEADERBOARD),
+) -> None:
+    """Run a grid of (task × policy × config × seed); runs already in the leaderboard are skipped."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
+
+    from pbvi_bench.sweep import load_grid, pending, run_sweep
+
+    try:
+        specs = load_grid(grid, out_dir=str(out), leaderboard_dir=str(leaderboard))
+        todo = len(pending(specs))
+        console.print(
+            f"{len(specs)} runs in the grid, {len(specs) - todo} already in the leaderboard, {todo} to run"
+        )
+        columns = (
+            "{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+        )
+        with Progress(*columns, console=console) as progress:
+            bar = progress.add_task("sweep", total=todo)
+            run_sweep(
+                specs,
+                executor=executor,
+                address=address,
+                workers=workers,
+                on_result=lambda spec, rows: progress.advance(bar),
+            )
+    except PbviError as error:
+        raise fail(error) from None

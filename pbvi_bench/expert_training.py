@@ -1,0 +1,400 @@
+"""Expert training: the recipe of an expert (`ExpertConfig`) and its resumable stable-baselines3
+run (`train_expert`), PPO or SAC where PPO falls short.
+
+A run evaluates its stochastic policy every `eval_every` steps and keeps the best one as the
+expert folder that `pbvi_bench.experts.Expert.load` reads. At each evaluation it also saves a
+checkpoint of the whole training state, swapped in whole, so a run cut off mid-way (even while
+saving) goes on with `resume=True`.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+
+from pbvi_bench.errors import PbviError, unknown_name
+from pbvi_bench.experts import PACKAGE_DIR, Expert, Normalization, algorithm_class, evaluate
+from pbvi_bench.provenance import package_versions
+
+EXPERT_CONFIG_DIR = PACKAGE_DIR / "baseline_configs" / "experts"
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Training recipe of one expert (one TOML file under `baselines/experts/`)."""
+
+    algorithm: str = "PPO"
+    """stable-baselines3 algorithm: "PPO", or "SAC" for a task where PPO cannot reach its target."""
+    total_timesteps: int = 1_000_000
+    """environment steps of training."""
+    seed: int = 0
+    """seed of the training run (networks, rollouts, environment resets)."""
+    n_envs: int = 1
+    """parallel training environments (vectorized in-process)."""
+    normalize_observations: bool = True
+    """wrap the training envs in VecNormalize (observations and rewards)."""
+    eval_every: int = 50_000
+    """environment steps between evaluations of the stochastic policy."""
+    eval_episodes: int = 10
+    """episodes per intermediate evaluation; the best checkpoint is kept."""
+    hyperparameters: dict[str, Any] = field(default_factory=dict)
+    """keyword arguments of the SB3 algorithm."""
+    policy: dict[str, Any] = field(default_factory=dict)
+    """policy options: log_std_init, ortho_init (PPO only), activation ("relu"|"tanh"), net_arch."""
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ExpertConfig:
+        """Read a config file; unknown keys are an error."""
+        data = tomllib.loads(Path(path).read_text())
+        known = set(cls.__dataclass_fields__)
+        unknown = set(data) - known
+        if unknown:
+            raise PbviError(
+                f"{path}: unknown expert config keys {sorted(unknown)!r}; allowed: {sorted(known)}"
+            )
+        return cls(**data)
+
+
+def config_path_for(task_id: str) -> Path:
+    """The committed expert config of a task: its base family's file under `baselines/experts/`."""
+    from pbvi_bench.tasks import get_task
+
+    family = get_task(task_id).family
+    path = EXPERT_CONFIG_DIR / f"{family}.toml"
+    if not path.exists():
+        available = sorted(p.stem for p in EXPERT_CONFIG_DIR.glob("*.toml"))
+        raise unknown_name("expert config family", family, available)
+    return path
+
+
+def _policy_kwargs(policy: dict[str, Any], algorithm: str) -> dict[str, Any]:
+    kwargs: dict[str, Any] = {}
+    if "log_std_init" in policy:
+        kwargs["log_std_init"] = float(policy["log_std_init"])
+    if "ortho_init" in policy:
+        if algorithm != "PPO":
+            raise PbviError(f"policy option ortho_init exists only for PPO, not {algorithm}")
+        kwargs["ortho_init"] = bool(policy["ortho_init"])
+    if "activation" in policy:
+        activations = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}
+        if policy["activation"] not in activations:
+            raise unknown_name("activation", policy["activation"], activations)
+        kwargs["activation_fn"] = activations[policy["activation"]]
+    if "net_arch" in policy:
+        arch = list(policy["net_arch"])
+        kwargs["net_arch"] = {"pi": arch, "vf": arch} if algorithm == "PPO" else {"pi": arch, "qf": arch}
+    return kwargs
+
+
+CHECKPOINT_DIR = "checkpoint"
+"""Subfolder of an expert's output folder holding the resumable training state."""
+REPLAY_BUFFER = "replay_buffer.pkl"
+_PARTIAL = ".partial"
+_PREVIOUS = ".previous"
+
+
+def _write_checkpoint(checkpoint: Path, write: Callable[[Path], None]) -> None:
+    """Write a checkpoint beside the old one and swap it in whole.
+
+    A run killed while saving (SAC's replay buffer takes seconds to write) keeps the previous
+    complete checkpoint instead of a mix of new and half-written files.
+    """
+    partial = checkpoint.with_name(checkpoint.name + _PARTIAL)
+    previous = checkpoint.with_name(checkpoint.name + _PREVIOUS)
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir()
+    write(partial)
+    shutil.rmtree(previous, ignore_errors=True)
+    if checkpoint.exists():
+        checkpoint.rename(previous)
+    partial.rename(checkpoint)
+    shutil.rmtree(previous, ignore_errors=True)
+
+
+def _recover_checkpoint(checkpoint: Path) -> None:
+    """Undo a swap cut off between its two renames; drop an unfinished write."""
+    previous = checkpoint.with_name(checkpoint.name + _PREVIOUS)
+    if not checkpoint.exists() and (previous / "state.json").exists():
+        previous.rename(checkpoint)
+    shutil.rmtree(checkpoint.with_name(checkpoint.name + _PARTIAL), ignore_errors=True)
+
+
+def _recipe(config: dict[str, Any]) -> dict[str, Any]:
+    """A config as JSON gives it back, without `total_timesteps`: the part a resumed run must share
+    (only the length may differ, so a finished run kept with its checkpoint can be extended)."""
+    return {k: v for k, v in json.loads(json.dumps(config)).items() if k != "total_timesteps"}
+
+
+SELECTION_SEED = 1_000_000
+"""Reset seed of the first episode of each intermediate evaluation (the one choosing the best checkpoint)."""
+FINAL_SEED = 2_000_000
+"""Reset seed of the first episode of the final evaluation recorded in `expert.json`."""
+FINAL_EPISODES = 20
+"""Episodes of each final evaluation (stochastic and deterministic)."""
+
+
+@dataclass
+class _TrainingRun:
+    """What the steps of one `train_expert` call share.
+
+    `state` is the run's resumable progress, as `checkpoint/state.json` holds it: `history` (one
+    `{"timesteps", "return_mean"}` per evaluation), `best` and `best_step` (the kept expert's
+    return and step), and `seconds` and `timesteps` as of the checkpoint resumed from (0 for a
+    fresh run).
+    """
+
+    config: ExpertConfig
+    env_id: str
+    out_dir: Path
+    state: dict[str, Any]
+    start: float
+    """`time.time()` when this call started."""
+
+    @property
+    def checkpoint(self) -> Path:
+        return self.out_dir / CHECKPOINT_DIR
+
+    @property
+    def start_timesteps(self) -> int:
+        """The step count this call starts from."""
+        return int(self.state["timesteps"])
+
+    def seconds(self) -> float:
+        """Training seconds so far, earlier (resumed) calls included."""
+        return self.state["seconds"] + time.time() - self.start
+
+
+def _fresh_state() -> dict[str, Any]:
+    return {"history": [], "best": -np.inf, "best_step": 0, "seconds": 0.0, "timesteps": 0}
+
+
+def _resumable_state(checkpoint: Path, config: ExpertConfig) -> dict[str, Any] | None:
+    """The saved progress of the run at `checkpoint`, or None when there is none (start afresh).
+
+    First repairs a checkpoint whose save was cut off (see `_recover_checkpoint`).
+
+    Raises:
+        PbviError: the checkpoint was trained with another recipe, or has already reached
+            `config.total_timesteps`.
+    """
+    _recover_checkpoint(checkpoint)
+    if not (checkpoint / "state.json").exists():
+        return None
+    state = json.loads((checkpoint / "state.json").read_text())
+    if _recipe(state["config"]) != _recipe(asdict(config)):
+        raise PbviError(
+            f"checkpoint {str(checkpoint)!r} was trained with another config; "
+            "remove it or pass the config it was started with"
+        )
+    if state["timesteps"] >= config.total_timesteps:
+        raise PbviError(
+            f"checkpoint {str(checkpoint)!r} is at {state['timesteps']} steps, "
+            f"not below total_timesteps={config.total_timesteps}; nothing to resume"
+        )
+    return state
+
+
+def _build_model(algorithm: Any, run: _TrainingRun, *, resuming: bool) -> Any:
+    """The SB3 model on new training envs: restored from the checkpoint when resuming, else fresh."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    config, checkpoint = run.config, run.checkpoint
+    # A resumed run reseeds its environments from the step count so it does not replay the
+    # first episodes of the original run.
+    env_seed = config.seed + run.start_timesteps
+    vec_env = make_vec_env(run.env_id, n_envs=config.n_envs, seed=env_seed)
+    if resuming:
+        if (checkpoint / "vecnormalize.pkl").exists():
+            vec_env = VecNormalize.load(str(checkpoint / "vecnormalize.pkl"), vec_env)
+        model = algorithm.load(checkpoint / "model.zip", env=vec_env, device="cpu")
+        if (checkpoint / REPLAY_BUFFER).exists():
+            model.load_replay_buffer(checkpoint / REPLAY_BUFFER)
+        model.set_random_seed(env_seed)
+        return model
+    if config.normalize_observations:
+        vec_env = VecNormalize(vec_env, gamma=config.hyperparameters.get("gamma", 0.99))
+    return algorithm(
+        "MlpPolicy",
+        vec_env,
+        seed=config.seed,
+        device="cpu",
+        policy_kwargs=_policy_kwargs(config.policy, config.algorithm),
+        verbose=0,
+        **config.hyperparameters,
+    )
+
+
+def _save_checkpoint(model: Any, run: _TrainingRun) -> None:
+    """Save the full training state under `run.checkpoint`, swapped in whole (see `_write_checkpoint`)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    def write(folder: Path) -> None:
+        model.save(folder / "model.zip")
+        if hasattr(model, "replay_buffer"):
+            model.save_replay_buffer(folder / REPLAY_BUFFER)
+        env = model.get_env()
+        if isinstance(env, VecNormalize):
+            env.save(str(folder / "vecnormalize.pkl"))
+        record = {
+            **run.state,
+            "config": asdict(run.config),
+            "timesteps": int(model.num_timesteps),
+            "seconds": run.seconds(),
+        }
+        (folder / "state.json").write_text(json.dumps(record, indent=2) + "\n")
+
+    _write_checkpoint(run.checkpoint, write)
+
+
+def _save_expert(model: Any, normalization: Normalization | None, out_dir: Path) -> None:
+    """Write `model.zip` and `normalization.npz` of the expert folder `out_dir`.
+
+    Each is written under a temporary name and renamed, so a kill mid-write leaves the previous
+    best expert whole.
+    """
+    model.save(out_dir / "model.partial.zip")
+    if normalization is not None:
+        normalization.save(out_dir / "normalization.partial.npz")
+        (out_dir / "normalization.partial.npz").replace(out_dir / "normalization.npz")
+    (out_dir / "model.partial.zip").replace(out_dir / "model.zip")
+
+
+class _KeepBest(BaseCallback):
+    """Every `eval_every` steps: evaluate the stochastic policy, keep it as the expert when its mean
+    return is the best so far, and checkpoint the run.
+
+    Args:
+        run: the training run; its `state` records each evaluation and the best one.
+    """
+
+    def __init__(self, run: _TrainingRun) -> None:
+        super().__init__()
+        self.run = run
+        every = run.config.eval_every
+        self.next_eval = (run.start_timesteps // every + 1) * every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps < self.next_eval:
+            return True
+        run, state = self.run, self.run.state
+        self.next_eval += run.config.eval_every
+        candidate = Expert(self.model, Normalization.from_vec_env(self.model.get_env()))
+        returns = evaluate(
+            candidate,
+            run.env_id,
+            num_episodes=run.config.eval_episodes,
+            seed=SELECTION_SEED,
+            deterministic=False,
+        )
+        state["history"].append({"timesteps": self.num_timesteps, "return_mean": float(returns.mean())})
+        if returns.mean() > state["best"]:
+            state["best"] = float(returns.mean())
+            state["best_step"] = int(self.num_timesteps)
+            _save_expert(self.model, candidate.normalization, run.out_dir)
+        _save_checkpoint(self.model, run)
+        return True
+
+
+def _expert_record(task_id: str, run: _TrainingRun, *, resumed: bool) -> dict[str, Any]:
+    """Evaluate the kept expert and return what `expert.json` records of it and its training."""
+    expert = Expert.load(run.out_dir)
+    stochastic = evaluate(
+        expert, run.env_id, num_episodes=FINAL_EPISODES, seed=FINAL_SEED, deterministic=False
+    )
+    deterministic = evaluate(
+        expert, run.env_id, num_episodes=FINAL_EPISODES, seed=FINAL_SEED, deterministic=True
+    )
+    return {
+        "task_id": task_id,
+        "env_id": run.env_id,
+        "config": asdict(run.config),
+        "best_timesteps": int(run.state["best_step"]),
+        "eval_history": run.state["history"],
+        "return_stochastic_mean": float(stochastic.mean()),
+        "return_stochastic_std": float(stochastic.std()),
+        "return_deterministic_mean": float(deterministic.mean()),
+        "return_deterministic_std": float(deterministic.std()),
+        "evaluation": (
+            f"{FINAL_EPISODES} episodes, reset seeds {FINAL_SEED}+i, actions clipped to the action space"
+        ),
+        "train_seconds": round(run.seconds(), 1),
+        "resumed": resumed,
+        "versions": package_versions(),
+    }
+
+
+def train_expert(
+    task_id: str,
+    config: ExpertConfig,
+    out_dir: str | Path,
+    *,
+    env_id: str | None = None,
+    progress: bool = True,
+    resume: bool = False,
+    keep_checkpoint: bool = False,
+) -> dict[str, Any]:
+    """Train an expert, keep the best checkpoint by stochastic return, and evaluate it.
+
+    At every evaluation the full training state (model, `VecNormalize` statistics, SAC's replay
+    buffer, evaluation history, best return) is saved under `out_dir/checkpoint/`, written beside
+    it and swapped in whole, so a run cut off mid-way, even while saving, goes on with
+    `resume=True`. A resumed run reaches the same step count and keeps the same best checkpoint
+    rule, but is not bitwise identical to an uninterrupted one: the rollout RNG and the
+    environments restart from a fresh seed derived from the step count.
+
+    Args:
+        task_id: the pbvi task the expert is for (recorded in `expert.json`).
+        config: the training recipe.
+        out_dir: folder written with `model.zip`, `normalization.npz` and `expert.json`.
+        env_id: environment to train on; defaults to `task_id`.
+        progress: show SB3's progress bar (steps, rate, ETA).
+        resume: continue from `out_dir/checkpoint/` when it exists (else start afresh).
+        keep_checkpoint: keep `out_dir/checkpoint/` after training (to extend it later with a
+            larger `total_timesteps`); by default it is removed so the expert folder stays small.
+
+    Returns:
+        The contents of `expert.json`.
+
+    Raises:
+        PbviError: an unknown algorithm or policy option, a checkpoint to resume of another
+            recipe or already finished, or no evaluation within `total_timesteps`.
+    """
+    import pbvi_bench  # noqa: F401  (registers the pbvi ids)
+
+    algorithm = algorithm_class(config.algorithm)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    start = time.time()
+    saved = _resumable_state(out_dir / CHECKPOINT_DIR, config) if resume else None
+    resuming = saved is not None
+    run = _TrainingRun(config, env_id or task_id, out_dir, saved or _fresh_state(), start)
+
+    model = _build_model(algorithm, run, resuming=resuming)
+    model.learn(
+        total_timesteps=config.total_timesteps - run.start_timesteps,
+        callback=_KeepBest(run),
+        progress_bar=progress,
+        reset_num_timesteps=not resuming,
+    )
+    if not (out_dir / "model.zip").exists():
+        raise PbviError(
+            f"no evaluation happened in {config.total_timesteps} steps (eval_every={config.eval_every})"
+        )
+
+    record = _expert_record(task_id, run, resumed=resuming)
+    (out_dir / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
+    if not keep_checkpoint:
+        shutil.rmtree(run.checkpoint, ignore_errors=True)
+    return record
