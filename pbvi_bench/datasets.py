@@ -5,7 +5,7 @@
     train = datasets.load("pbvi/Swimmer-v0", "train")  # checks the file's SHA-256 first
     t = datasets.transitions("pbvi/Swimmer-v0", "train")  # aligned transitions, for d3rlpy or torch
 
-This module only re-exports; the code lives in two modules:
+This module only re-exports; the code lives in three modules:
 
 - `pbvi_bench.demonstrations`: the data and its store, without Gymnasium or stable-baselines3.
   The `Demonstrations` container, `load`, `list`, `verify`, the data folder (`data_dir`), the
@@ -14,26 +14,22 @@ This module only re-exports; the code lives in two modules:
   constants (`FORMAT_VERSION`, `STEP_FIELDS`, ...).
 - `pbvi_bench.collect`: making the data with the environments and the experts. `collect` and
   `collect_episodes` (collection from the committed experts, with its seeds `SPLIT_SEEDS` and
-  `COLLECTION_SEED`), `random_policy_return`, `transitions` and the Minari export
+  `COLLECTION_SEED`) and `random_policy_return`.
+- `pbvi_bench.export`: a shipped split for other tools: `transitions` and the Minari export
   (`export_minari`, `minari_dataset_id`, `ACTION_VARIANTS`).
 
-Code inside the package imports from those two modules directly (a learner needs only
+Code inside the package imports from those modules directly (a learner needs only
 `pbvi_bench.demonstrations.Demonstrations`).
 """
 
 from pbvi_bench.collect import (
     ACTION_RECORDS,
-    ACTION_VARIANTS,
     COLLECTION_SEED,
-    MINARI_AUTHOR_EMAIL,
     NUM_EPISODES,
     SPLIT_SEEDS,
     collect,
     collect_episodes,
-    export_minari,
-    minari_dataset_id,
     random_policy_return,
-    transitions,
 )
 from pbvi_bench.demonstrations import (
     DATASET_VERSION,
@@ -58,6 +54,13 @@ from pbvi_bench.demonstrations import (
     write_split,
 )
 from pbvi_bench.errors import ChecksumError
+from pbvi_bench.export import (
+    ACTION_VARIANTS,
+    MINARI_AUTHOR_EMAIL,
+    export_minari,
+    minari_dataset_id,
+    transitions,
+)
 
 __all__ = [
     # pbvi_bench.demonstrations
@@ -83,16 +86,17 @@ __all__ = [
     "write_split",
     # pbvi_bench.collect
     "ACTION_RECORDS",
-    "ACTION_VARIANTS",
     "COLLECTION_SEED",
-    "MINARI_AUTHOR_EMAIL",
     "NUM_EPISODES",
     "SPLIT_SEEDS",
     "collect",
     "collect_episodes",
+    "random_policy_return",
+    # pbvi_bench.export
+    "ACTION_VARIANTS",
+    "MINARI_AUTHOR_EMAIL",
     "export_minari",
     "minari_dataset_id",
-    "random_policy_return",
     "transitions",
     # pbvi_bench.errors: what `load` and `verify` raise on a damaged file
     "ChecksumError",
