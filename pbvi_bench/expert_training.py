@@ -21,10 +21,13 @@ from typing import Any
 import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
 
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.experts import PACKAGE_DIR, Expert, Normalization, algorithm_class, evaluate
 from pbvi_bench.provenance import package_versions
+from pbvi_bench.tasks import get_task
 
 EXPERT_CONFIG_DIR = PACKAGE_DIR / "baseline_configs" / "experts"
 
@@ -67,8 +70,6 @@ class ExpertConfig:
 
 def config_path_for(task_id: str) -> Path:
     """The committed expert config of a task: its base family's file under `baselines/experts/`."""
-    from pbvi_bench.tasks import get_task
-
     family = get_task(task_id).family
     path = EXPERT_CONFIG_DIR / f"{family}.toml"
     if not path.exists():
@@ -206,9 +207,6 @@ def _resumable_state(checkpoint: Path, config: ExpertConfig) -> dict[str, Any] |
 
 def _build_model(algorithm: Any, run: _TrainingRun, *, resuming: bool) -> Any:
     """The SB3 model on new training envs: restored from the checkpoint when resuming, else fresh."""
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
-
     config, checkpoint = run.config, run.checkpoint
     # A resumed run reseeds its environments from the step count so it does not replay the
     # first episodes of the original run.
@@ -237,7 +235,6 @@ def _build_model(algorithm: Any, run: _TrainingRun, *, resuming: bool) -> Any:
 
 def _save_checkpoint(model: Any, run: _TrainingRun) -> None:
     """Save the full training state under `run.checkpoint`, swapped in whole (see `_write_checkpoint`)."""
-    from stable_baselines3.common.vec_env import VecNormalize
 
     def write(folder: Path) -> None:
         model.save(folder / "model.zip")

@@ -38,7 +38,7 @@ ALGORITHMS = ("PPO", "SAC")
 
 def algorithm_class(name: str) -> Any:
     """The stable-baselines3 class of an expert algorithm in `ALGORITHMS`."""
-    import stable_baselines3
+    import stable_baselines3  # lazy: ~1 s to import, and only loading a model needs it
 
     if name not in ALGORITHMS:
         raise unknown_name("expert algorithm", name, ALGORITHMS)
@@ -73,7 +73,7 @@ class Normalization:
     @classmethod
     def from_vec_env(cls, vec_env: Any) -> Normalization | None:
         """The current statistics of an SB3 `VecNormalize` env; None for any other env."""
-        from stable_baselines3.common.vec_env import VecNormalize
+        from stable_baselines3.common.vec_env import VecNormalize  # lazy: see algorithm_class
 
         if not isinstance(vec_env, VecNormalize):
             return None
@@ -113,7 +113,7 @@ class Expert:
     """
 
     def __init__(self, model: Any, normalization: Normalization | None) -> None:
-        from stable_baselines3 import SAC
+        from stable_baselines3 import SAC  # lazy: see algorithm_class
 
         self.model = model
         self.normalization = normalization

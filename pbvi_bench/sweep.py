@@ -104,7 +104,7 @@ def pending(specs: list[RunSpec]) -> list[RunSpec]:
 
 def run_one(spec: RunSpec) -> list[ScoreResult]:
     """Worker body: one run with one torch thread, rows returned instead of written."""
-    import torch
+    import torch  # a worker process sets its own threads (a Ray worker starts bare)
 
     import pbvi_bench  # noqa: F401  (registers the envs in this process)
     from pbvi_bench import harness

@@ -126,7 +126,7 @@ def reward_threshold(spec: TaskSpec) -> float | None:
     the nominal body says nothing about what return "solves" it (a heavier swimmer may never reach
     it, a lighter cheetah may pass it easily), so those ids register None.
     """
-    import gymnasium as gym
+    import gymnasium as gym  # lazy: reading task specs (e.g. for the data store) needs no Gymnasium
 
     return gym.spec(spec.base_env).reward_threshold if spec.role == "nominal" else None
 
@@ -149,7 +149,7 @@ def register_all() -> None:
     cannot give a clearer error in such a worker: the error is raised by Gymnasium before any
     code of ours runs there (Gymnasium >= 1.0 has no plug-in entry point that would import us).
     """
-    import gymnasium as gym
+    import gymnasium as gym  # lazy: reading task specs (e.g. for the data store) needs no Gymnasium
 
     for spec in all_tasks().values():
         if spec.id in gym.registry:

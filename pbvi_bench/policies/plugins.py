@@ -163,7 +163,9 @@ def load_normalization(folder: Path) -> Normalization | None:
 def _from_vecnormalize(path: Path) -> Normalization | None:
     import pickle
 
-    from stable_baselines3.common.vec_env import VecNormalize
+    from stable_baselines3.common.vec_env import (
+        VecNormalize,  # lazy: SB3 is slow to import, needed for sb3: only
+    )
 
     try:
         with open(path, "rb") as handle:
@@ -230,7 +232,7 @@ class Sb3Policy:
         Raises:
             PbviError: when the file is missing or not an SB3 zip, or the algorithm is unknown.
         """
-        import stable_baselines3
+        import stable_baselines3  # lazy: SB3 is slow to import, needed for sb3: only
         from stable_baselines3.common.distributions import (
             DiagGaussianDistribution,
             StateDependentNoiseDistribution,
