@@ -99,6 +99,13 @@ def test_leaderboard_ranks_your_rows_against_the_reference_and_filters_envs(tmp_
     lines = result.output.splitlines()
     assert lines[0].startswith("source,task,env,policy")
     assert [line.split(",")[0] for line in lines[1:]] == ["runs/leaderboard", "reference:ref"]
+    default = runner.invoke(
+        app, ["leaderboard", "--against", "ref", "--env", "pbvi/Swimmer-v0", "--format", "csv"]
+    )
+    assert [line.split(",")[0] for line in default.output.splitlines()[1:]] == [
+        "runs/leaderboard",
+        "reference:ref",
+    ]
     bad_env = runner.invoke(app, ["leaderboard", "--env", "pbvi/SwimmerHeavy"])
     assert bad_env.exit_code == 2 and "Did you mean 'pbvi/SwimmerHeavy-v0'" in bad_env.output
 

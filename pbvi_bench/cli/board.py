@@ -141,6 +141,12 @@ def _migrate(folders: Sequence[Path]) -> None:
             typer.echo(f"{path}: schema {version} -> {board.SCHEMA_VERSION}")
 
 
+def _default_folders(against: list[Path] | None) -> list[Path]:
+    """Your default folder; with `--against` only when it exists (ranking the reference alone is fine)."""
+    default = Path(DEFAULT_LEADERBOARD)
+    return [default] if default.is_dir() or not against else []
+
+
 def _print_ranking(summary: object, metric: str, format_: str) -> None:
     """`leaderboard` without --aggregate: each method's across-seed aggregate as a table, markdown or CSV."""
     from pbvi_bench import leaderboard as board
@@ -150,8 +156,10 @@ def _print_ranking(summary: object, metric: str, format_: str) -> None:
     elif format_ == "markdown":
         typer.echo(board.markdown_table(summary))
     else:
-        rows = [[_cell(v) for v in record] for record in summary.itertuples(index=False)]
-        _print_table(f"leaderboard: {metric}", list(summary.columns), rows)
+        # the readable protocol is long: the terminal table names it by its hash (csv and markdown keep both)
+        table = summary.drop(columns=["protocol"])
+        rows = [[_cell(v) for v in record] for record in table.itertuples(index=False)]
+        _print_table(f"leaderboard: {metric}", list(table.columns), rows)
 
 
 def leaderboard_command(
@@ -190,7 +198,7 @@ def leaderboard_command(
     from pbvi_bench import leaderboard as board
 
     metric = metric or ("normalized_score" if aggregate is not None else "return_mean")
-    folders = leaderboard or ([] if against else [Path(DEFAULT_LEADERBOARD)])
+    folders = leaderboard or _default_folders(against)
     try:
         if format_ not in FORMATS:
             raise PbviError(f"--format must be one of table, markdown, csv; got {format_!r}")
