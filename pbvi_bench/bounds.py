@@ -9,7 +9,7 @@ posterior samples and that estimate's error bounded as in Pérez-Ortiz, Rivaspla
 are i.i.d. draws from the data distribution; steps within an episode are not, and
 `BoundResult.assumption` says so in every result file.
 
-`paper_bound` reproduces the paper's equation 9 as its original code computed it; it is a
+`paper_bound` reproduces the paper's equation 8 as its original code computed it; it is a
 heuristic, not a certificate. `test_set_bound` is the held-out bound for policies without a
 posterior (a point estimate or MC-dropout has no finite KL to the prior).
 """
@@ -394,7 +394,7 @@ def paper_bound(
     likelihood_variance: float = 100.0,
     delta: float = 0.1,
 ) -> float:
-    """The paper's equation 9 as its original code computed it. A heuristic, NOT a certificate.
+    """The paper's equation 8 as its original code computed it. A heuristic, NOT a certificate.
 
     bound = (KL + ln(1 / delta)) / N + s^2 / 2 + lambda * train_nll_mean, with s^2 = beta + lambda,
     where beta is the likelihood variance and lambda the likelihood weight: the code's
@@ -412,7 +412,7 @@ def paper_bound(
         delta: confidence parameter, in (0, 1).
 
     Returns:
-        The value of equation 9 (unbounded above).
+        The value of equation 8 (unbounded above).
 
     Raises:
         PbviError: on arguments outside those ranges or a NaN/inf `train_nll_mean`.

@@ -45,7 +45,7 @@ def quick(name: str, seed: int = 0, epochs: int = 3, **config: Any) -> Any:
     return policies.make(name, seed=seed, epochs=epochs, **(SMALL | config))
 
 
-# -- equation 8 ---------------------------------------------------------------------------------
+# -- equation 6 ---------------------------------------------------------------------------------
 
 
 def test_minibatch_weights_sum_to_one_and_follow_the_formula():

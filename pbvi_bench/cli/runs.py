@@ -69,7 +69,7 @@ def _print_run_summary(results: Sequence[object], task: str, out: Path, leaderbo
     console.print(f"rows appended to {leaderboard}; artefacts in {out / first.run_id}")
     if first.paper_bound is not None:
         console.print(
-            "paper bound: the paper's equation 9 with a guessed s² = β + λ; a heuristic, not a certificate"
+            "paper bound: the paper's equation 8 with a guessed s² = β + λ; a heuristic, not a certificate"
         )
     if first.cert_assumption:
         console.print(f"certified bound assumes: {first.cert_assumption}", highlight=False, markup=False)

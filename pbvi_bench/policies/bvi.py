@@ -1,6 +1,6 @@
-"""`bvi`: the paper's Bayes-by-backprop policy (mean-field Gaussian weights, equations 7-8).
+"""`bvi`: the paper's Bayes-by-backprop policy (mean-field Gaussian weights, equations 5-6).
 
-Training minimizes, for minibatch j = 1..B of each epoch (equation 8, with the likelihood
+Training minimizes, for minibatch j = 1..B of each epoch (equation 6, with the likelihood
 emphasis λ of the paper's sensitivity table),
 
     F(D_j) = 1/M Σ_i [ θ_j (log q(w_i) − log p(w_i)) − λ log p(D_j | w_i) ],
@@ -33,7 +33,7 @@ POSTERIOR_CHUNK = 64
 
 
 def minibatch_weights(num_minibatches: int) -> np.ndarray:
-    """The complexity weights θ_j = 2^(B−j) / (2^B − 1), j = 1..B, of the paper's equation 8.
+    """The complexity weights θ_j = 2^(B−j) / (2^B − 1), j = 1..B, of the paper's equation 6.
 
     They sum to 1, so one epoch charges the complexity term once. Computed as
     2^(−j) / (1 − 2^(−B)), which cannot overflow.
@@ -110,7 +110,7 @@ class BviPolicy(Learner):
     """The paper's Bayesian VI policy (Bayes by backprop, mean-field Gaussian weights).
 
     Trace records (per epoch): `epoch`; `loss`, the mean over the epoch's minibatches of F(D_j)
-    (equation 8 with λ); `kl`, the closed-form KL(q || p) in nats after the epoch; `nll_train`,
+    (equation 6 with λ); `kl`, the closed-form KL(q || p) in nats after the epoch; `nll_train`,
     the mean per-step NLL −log p(a | x, w) in z-scored action units, averaged over the M samples
     and the epoch's minibatches (a Gibbs NLL: each step under the weights sampled for its
     minibatch); and `elbo` = −(kl + T · nll_train), the evidence lower bound at λ = 1 (T the

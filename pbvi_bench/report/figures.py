@@ -114,7 +114,7 @@ def _draw_trace(top: Axes, bottom: Axes | None, data: pd.DataFrame, label: str) 
         bound = data["paper_bound"].to_numpy(dtype=float)
         right.plot(epoch, bound, color="tab:orange", linestyle="--", label="paper bound")
         _set_scale(right, bound)
-        right.set_ylabel("paper bound (eq. 9, nats per step)", color="tab:orange")
+        right.set_ylabel("paper bound (eq. 8, nats per step)", color="tab:orange")
         title = f"{label}\nPearson r(−ELBO, paper bound) = {_r_text(trace_r(data))}"
     top.set_title(title, fontsize=9)
     if bottom is None:

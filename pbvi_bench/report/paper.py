@@ -38,7 +38,7 @@ PAPER_FILE = Path(__file__).resolve().parent / "paper.toml"
 
 @dataclass(frozen=True)
 class BoundRow:
-    """A row of Table 1: the validation NLL and the bound (equation 9) of one task.
+    """A row of Table 1: the validation NLL and the bound (equation 8) of one task.
 
     Attributes:
         table: the paper's table, `Table 1`.

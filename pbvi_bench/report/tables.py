@@ -82,7 +82,7 @@ def table1(frame: pd.DataFrame, verdict: ClaimVerdict) -> list[str]:
         "",
         "## Table 1: validation NLL and the paper's bound",
         "",
-        "Validation NLL per step (z-scored actions, the paper's units) and the paper's bound (equation 9, "
+        "Validation NLL per step (z-scored actions, the paper's units) and the paper's bound (equation 8, "
         "computed on the training split) for `bvi` on each nominal task, per config; `bound holds` counts "
         "rows with NLL ≤ bound.",
         "",
