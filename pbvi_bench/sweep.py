@@ -103,13 +103,12 @@ def pending(specs: list[RunSpec]) -> list[RunSpec]:
 
 
 def run_one(spec: RunSpec) -> list[ScoreResult]:
-    """Worker body: one run with one torch thread, rows returned instead of written."""
-    import torch  # a worker process sets its own threads (a Ray worker starts bare)
-
-    import pbvi_bench  # noqa: F401  (registers the envs in this process)
+    """Worker body: one run with one torch thread and one BLAS thread, rows returned instead of written."""
+    import pbvi_bench  # noqa: F401  (registers the envs in this process: a Ray worker starts bare)
     from pbvi_bench import harness
+    from pbvi_bench.threads import pin_threads
 
-    torch.set_num_threads(1)
+    pin_threads(1)
     return harness.run(dataclasses.replace(spec, leaderboard_dir=None))
 
 

@@ -25,12 +25,10 @@ def fail(error: Exception) -> typer.Exit:
 
 
 def _pin_threads(threads: int) -> None:
-    """One torch intra-op thread per process by default: on a busy machine more threads run slower."""
-    import torch
+    """One torch and one BLAS thread per process by default (`pbvi_bench.threads`)."""
+    from pbvi_bench.threads import pin_threads  # lazy: torch is slow to import
 
-    if threads < 1:
-        raise PbviError(f"--threads must be an integer >= 1, got {threads}")
-    torch.set_num_threads(threads)
+    pin_threads(threads)
 
 
 def _print_table(title: str, columns: list[str], rows: list[list[str]]) -> None:
