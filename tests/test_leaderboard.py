@@ -344,3 +344,14 @@ def test_a_newer_schema_is_named_and_junk_is_refused(tmp_path):
 def test_the_committed_leaderboard_is_the_current_schema():
     for path in sorted((REPO / "leaderboard").glob("*.csv")):
         assert path.read_text().splitlines()[0] == ",".join(COLUMNS), path.name
+
+
+def test_the_cli_and_the_report_print_the_same_interval_for_the_same_rows():
+    from pbvi_bench.report.stats import estimate
+
+    rng = np.random.default_rng(3)
+    rows = [{**row(s, float(rng.normal(100, 30))), "run_id": f"r{s}"} for s in (4, 0, 7, 2, 9, 1, 5, 3)]
+    frame = read_rows(rows)
+    cli = aggregate(frame, "return_mean").iloc[0]
+    report = estimate(frame.sample(frac=1.0, random_state=1), "return_mean")
+    assert (report.mean, report.low, report.high) == (cli["mean"], cli["ci_low"], cli["ci_high"])
