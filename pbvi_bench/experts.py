@@ -12,7 +12,10 @@ Training one, resumably, is `pbvi_bench.expert_training`.
 from __future__ import annotations
 
 import json
+import random
 import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -81,6 +84,22 @@ class Normalization:
         return cls(rms.mean.copy(), rms.var.copy(), float(vec_env.epsilon), float(vec_env.clip_obs))
 
 
+@contextmanager
+def preserved_global_rngs() -> Iterator[None]:
+    """Leave Python's, numpy's and torch's global generators as they were around the block.
+
+    SB3's `load` re-seeds all three with the seed saved in the model; loading a model must not
+    change what the caller (a seeded run) draws next.
+    """
+    state = random.getstate(), np.random.get_state(), torch.random.get_rng_state()
+    try:
+        yield
+    finally:
+        random.setstate(state[0])
+        np.random.set_state(state[1])
+        torch.random.set_rng_state(state[2])
+
+
 SB3_ALGORITHMS = ("A2C", "DDPG", "DQN", "PPO", "SAC", "TD3")
 """The stable-baselines3 algorithms a model zip can be loaded as."""
 
@@ -127,7 +146,8 @@ class Expert:
         model_path = folder / "model.zip"
         if not model_path.exists():
             raise PbviError(f"no expert model at {str(model_path)!r}")
-        model = algorithm_class(infer_algorithm(model_path)).load(model_path, device="cpu")
+        with preserved_global_rngs():
+            model = algorithm_class(infer_algorithm(model_path)).load(model_path, device="cpu")
         norm_path = folder / "normalization.npz"
         return cls(model, Normalization.load(norm_path) if norm_path.exists() else None)
 

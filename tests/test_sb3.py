@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pbvi_bench import harness
+from pbvi_bench import datasets, harness
 from pbvi_bench.errors import PbviError
 from pbvi_bench.harness import RunSpec
 from pbvi_bench.policies import make
@@ -75,5 +75,25 @@ def test_a_shifted_task_scores_its_own_expert_and_its_family(tmp_path):
     assert all(row.task == "pbvi/SwimmerHeavy-v0" for row in rows)
     assert rows[0].nll_gibbs is not None and rows[0].cert_bound is None  # no training split: no bound
     assert (tmp_path / "b" / "SwimmerHeavy-v0.csv").exists()
+    validation_sha = datasets.load("pbvi/SwimmerHeavy-v0", "validation").metadata["sha256"]
+    assert {row.dataset_sha256 for row in rows} == {validation_sha}  # the data these rows speak of
     with pytest.raises(PbviError, match="train on a nominal task"):
         RunSpec("pbvi/SwimmerHeavy-v0", "dnn")
+
+
+def test_loading_an_sb3_model_leaves_the_global_generators_as_they_were():
+    import random
+
+    import torch
+
+    zip_path = "pbvi_bench/data/experts/Swimmer-v0/model.zip"
+
+    def draws():
+        return random.random(), float(np.random.rand()), float(torch.rand(1))
+
+    for seed in (1, 2):
+        random.seed(seed), np.random.seed(seed), torch.manual_seed(seed)
+        expected = draws()
+        random.seed(seed), np.random.seed(seed), torch.manual_seed(seed)
+        make(f"sb3:{zip_path}")
+        assert draws() == expected

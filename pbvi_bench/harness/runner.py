@@ -61,22 +61,19 @@ def _fit_keywords(fit: Callable[..., Any], offered: dict[str, Any]) -> dict[str,
 def build_policy(
     spec: RunSpec, identity: PolicyIdentity, seed: int, train: Demonstrations | None, seed_dir: Path
 ) -> Any:
-    """The seed's policy: loaded from the checkpoint, or built (RNGs seeded before and after) and fitted.
+    """The seed's policy: loaded from the checkpoint, or built and fitted, the global RNGs seeded first.
 
     A built-in learner gets `seed` in its config; a plug-in is called as `Class(**overrides)`
     and its `fit(demonstrations, ...)` gets those of `on_epoch`, `progress`, `seed` it accepts.
     A fitted policy with `save` is saved to `seed_dir/checkpoint` with its identity.
     """
-    if spec.checkpoint:
-        policy = policies.load(spec.checkpoint)
-        _seed_everything(seed)
-        return policy
     _seed_everything(seed)
+    if spec.checkpoint:
+        return policies.load(spec.checkpoint)
     config = dict(identity.config)
     if identity.build in policies.available():
         config["seed"] = seed
     policy = policies.make(identity.build, **config)
-    _seed_everything(seed)  # again: loading an SB3 model re-seeds torch with the model's own seed
     if not identity.trained:
         return policy
     epochs = int(config.get("epochs", 1))
@@ -104,9 +101,11 @@ def build_policy(
     return policy
 
 
-def _provenance(
-    spec: RunSpec, identity: PolicyIdentity, protocol: Protocol, train: Demonstrations | None
-) -> dict:
+def _data_sha256(data: Demonstrations | None) -> str:
+    return data.metadata.get("sha256", "") if data is not None else ""
+
+
+def _provenance(spec: RunSpec, identity: PolicyIdentity, protocol: Protocol, data_sha256: str) -> dict:
     versions = package_versions()
     return {
         "task": spec.task_id,
@@ -123,7 +122,7 @@ def _provenance(
         "gymnasium_version": versions["gymnasium"],
         "mujoco_version": versions["mujoco"],
         "torch_version": versions["torch"],
-        "dataset_sha256": (train or datasets.load(spec.task_id, "validation")).metadata.get("sha256", ""),
+        "dataset_sha256": data_sha256,
     }
 
 
@@ -134,12 +133,14 @@ def score_seed(
     run_dir: Path,
     train: Demonstrations | None,
     identity: PolicyIdentity | None = None,
+    data_sha256: str | None = None,
 ) -> list[ScoreResult]:
     """Train (or load) one seed's policy and evaluate it on every env of the run.
 
     The training-split bounds (the paper's, the certificate) are computed once; each env's row is
     its metric groups: reward, then, on envs with validation episodes, NLL, paper bound and
-    certificate (`env_columns`).
+    certificate (`env_columns`). `data_sha256` is the rows' `dataset_sha256` (None: the training
+    split's).
     """
     start = time.time()
     identity = identity or identify(spec)
@@ -156,7 +157,7 @@ def score_seed(
         "run_id": run_id,
         "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "seed": seed,
-        **_provenance(spec, identity, protocol, train),
+        **_provenance(spec, identity, protocol, _data_sha256(train) if data_sha256 is None else data_sha256),
         **trace_correlations(trace),
     }
     results = []
@@ -228,8 +229,9 @@ def run(spec: RunSpec) -> list[ScoreResult]:
     if not splits:
         raise PbviError(f"{spec.task_id!r} has no demonstrations (a ladder task): score on its nominal task")
     train = datasets.load(spec.task_id, "train") if "train" in splits else None
-    if train is None:
-        datasets.load(spec.task_id, splits[0])  # checks the data is there before any rollout
+    # the rows' data: the training split, else (an evaluation-only run on a shifted task) its
+    # validation split, loaded now so missing data fails before any rollout
+    data_sha256 = _data_sha256(train if train is not None else datasets.load(spec.task_id, splits[0]))
     if spec.leaderboard_dir is not None and csv_path(spec.leaderboard_dir, spec.task_id).exists():
         read(spec.leaderboard_dir, spec.task_id)  # a malformed leaderboard fails now, not after training
     run_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
@@ -253,7 +255,7 @@ def run(spec: RunSpec) -> list[ScoreResult]:
     seed: int | None = None
     try:
         for seed in spec.seeds:
-            rows = score_seed(spec, seed, run_id, run_dir, train, identity)
+            rows = score_seed(spec, seed, run_id, run_dir, train, identity, data_sha256)
             if spec.strict and failures_of(rows):
                 raise RunFailed(f"--strict: {'; '.join(failures_of(rows))}; no rows written")
             if spec.leaderboard_dir is not None and not spec.strict:

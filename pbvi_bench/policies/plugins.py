@@ -27,7 +27,7 @@ import torch
 
 from pbvi_bench.checks import check_flag
 from pbvi_bench.errors import PbviError, unknown_name
-from pbvi_bench.experts import SB3_ALGORITHMS, Normalization, infer_algorithm
+from pbvi_bench.experts import SB3_ALGORITHMS, Normalization, infer_algorithm, preserved_global_rngs
 from pbvi_bench.policies.learner import CONFIG_FILE, read_config_file
 
 SB3_PREFIX = "sb3:"
@@ -249,7 +249,8 @@ class Sb3Policy:
         if algorithm not in SB3_ALGORITHMS:
             raise unknown_name("SB3 algorithm", algorithm, SB3_ALGORITHMS)
         try:
-            model = getattr(stable_baselines3, algorithm).load(model_path, device="cpu")
+            with preserved_global_rngs():
+                model = getattr(stable_baselines3, algorithm).load(model_path, device="cpu")
         except Exception as error:
             raise PbviError(
                 f"loading {str(model_path)!r} as {algorithm} failed: {type(error).__name__}: {error}"
