@@ -4,20 +4,42 @@ The certificate of `pbvi_bench.bounds` holds for a loss with values in [0, 1]; a
 unbounded, so `BoundedNLL` clips the predictive standard deviation, clamps the standardized
 error and rescales the result linearly onto [0, 1]. A held-out comparison must use the same loss
 with the same settings.
+
+Two settings are named in `LOSSES` (`loss_by_name` looks one up): `"default"`, the original
+`BoundedNLL()` with sigma in [0.05, 2] and z_max = 4, and `"expert-calibrated"`, whose clips
+`calibrate_loss` fixes from the experts' shipped demonstrations so that the expert's own
+predictive scores low and a trivial predictor high. Under the default the two score close
+together: per dimension their ln sigma differ by about 1.5 nats, small beside the default's
+range of ln(2 / 0.05) + 4^2 / 2 = 11.7 nats, 8 of which are the error term's.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pbvi_bench.checks import check_integer, check_number
+from pbvi_bench.checks import check_choice, check_integer, check_number
 from pbvi_bench.errors import PbviError
 from pbvi_bench.metrics import validate_predictive
 
-__all__ = ["BoundedNLL"]
+if TYPE_CHECKING:
+    from pbvi_bench.demonstrations import Demonstrations
+
+__all__ = [
+    "CALIBRATION_EXPERT_QUANTILE",
+    "CALIBRATION_SPLIT",
+    "CALIBRATION_TASKS",
+    "CALIBRATION_Z_MAX",
+    "LOSSES",
+    "BoundedNLL",
+    "calibrate_loss",
+    "expert_action_gaussian",
+    "loss_by_name",
+]
 
 
 def _half_log_two_pi_variance(variance: float | np.ndarray) -> float | np.ndarray:
@@ -99,3 +121,110 @@ class BoundedNLL:
             f"dims and rescaled linearly from [A*{lowest:.6g}, A*{highest:.6g}] nats to [0, 1] "
             f"(action units)"
         )
+
+
+CALIBRATION_TASKS = (
+    "pbvi/Swimmer-v0",
+    "pbvi/HalfCheetah-v0",
+    "pbvi/Hopper-v0",
+    "pbvi/Walker2d-v0",
+    "pbvi/Ant-v0",
+    "pbvi/Humanoid-v0",
+)
+"""The tasks whose experts fix the `"expert-calibrated"` loss: the Gymnasium family, and only it,
+so that adding other task families does not move the constants."""
+CALIBRATION_SPLIT = "train"
+"""The split of each of `CALIBRATION_TASKS` that `calibrate_loss` is given."""
+CALIBRATION_EXPERT_QUANTILE = 0.75
+"""sigma_min is this quantile of the expert's effective standard deviation (see `calibrate_loss`)."""
+CALIBRATION_Z_MAX = 1.0
+"""z_max of the calibrated loss: the squared standardized error is clamped at one sigma."""
+
+
+def expert_action_gaussian(split: Demonstrations) -> tuple[np.ndarray, np.ndarray]:
+    """The expert's predictive Gaussian per step in action units: (mean, effective std).
+
+    For a Gaussian expert (`split.squash_bounds` is None) this is (expert_mean, expert_std). For
+    a squashed expert, a = low + (tanh(u) + 1) h with h = (high - low) / 2 and
+    u ~ N(expert_mean, expert_std^2), it is the first-order (delta-method) Gaussian of a around
+    the squashed mean: mean = low + (tanh(mu) + 1) h (`split.expert_actions`) and
+    std = expert_std h (1 - tanh(mu)^2), the pre-squash std times the squash's slope at mu.
+
+    Args:
+        split: one split of demonstrations.
+
+    Returns:
+        Two (T, act_dim) float64 arrays, the mean and the standard deviation.
+    """
+    mean = split.expert_mean.astype(np.float64)
+    std = split.expert_std.astype(np.float64)
+    bounds = split.squash_bounds
+    if bounds is None:
+        return mean, std
+    low, high = bounds
+    half_range = (high - low) / 2.0
+    slope = half_range * (1.0 - np.tanh(mean) ** 2)
+    return low + (np.tanh(mean) + 1.0) * half_range, std * slope
+
+
+def calibrate_loss(splits: Sequence[Demonstrations]) -> BoundedNLL:
+    """The bounded loss whose sigma range spans the experts' and a trivial predictor's sigma.
+
+    The rule, over all the given splits together:
+
+    - sigma_min = the `CALIBRATION_EXPERT_QUANTILE` (0.75) quantile (numpy's linear
+      interpolation) of the expert's effective standard deviation over every step and action
+      dimension of every split (`expert_action_gaussian`: expert_std itself for a Gaussian
+      expert, expert_std h (1 - tanh(mu)^2) for a squashed one). Clipping at a high quantile,
+      rather than the median, leaves most experts' sigma at the clip, so an expert's loss is
+      mostly its error term and sits near the bottom of [0, 1] even for broad experts.
+    - sigma_max = the median, over every action dimension of every split, of the standard
+      deviation of the split's actions: the sigma of the trivial predictor
+      N(mean of the actions, variance of the actions) per dimension.
+    - z_max = `CALIBRATION_Z_MAX` (1.0), fixed: a small clamp keeps the error term from
+      dominating the range, so a predictor with sigma near sigma_max and errors beyond one
+      sigma sits near the top.
+
+    Only the experts' data enter (their Gaussians and the actions they sampled), never a
+    learner's. The `"expert-calibrated"` entry of `LOSSES` is this function's value on the
+    `CALIBRATION_SPLIT` split of each of `CALIBRATION_TASKS`.
+
+    Args:
+        splits: one or more splits of demonstrations.
+
+    Returns:
+        The calibrated `BoundedNLL`.
+
+    Raises:
+        PbviError: when `splits` is empty, or the rule gives sigma_min >= sigma_max.
+    """
+    splits = list(splits)
+    if not splits:
+        raise PbviError("calibrate_loss needs at least one split of demonstrations, got none")
+    expert_std = np.concatenate([expert_action_gaussian(split)[1].ravel() for split in splits])
+    action_std = np.concatenate([split.actions.astype(np.float64).std(axis=0) for split in splits])
+    return BoundedNLL(
+        sigma_min=float(np.quantile(expert_std, CALIBRATION_EXPERT_QUANTILE)),
+        sigma_max=float(np.median(action_std)),
+        z_max=CALIBRATION_Z_MAX,
+    )
+
+
+LOSSES: dict[str, BoundedNLL] = {
+    "default": BoundedNLL(),
+    # calibrate_loss on the CALIBRATION_SPLIT of each of CALIBRATION_TASKS, to 4 significant digits;
+    # recompute with: python -c "from pbvi_bench import datasets, bounded_loss as b;
+    #   print(b.calibrate_loss([datasets.load(t, b.CALIBRATION_SPLIT) for t in b.CALIBRATION_TASKS]))"
+    "expert-calibrated": BoundedNLL(sigma_min=0.1773, sigma_max=0.4357, z_max=1.0),
+}
+"""The named bounded losses. `"default"` is `BoundedNLL()`, the loss used unless another is
+named; `"expert-calibrated"` is `calibrate_loss` on the experts' data (see there)."""
+
+
+def loss_by_name(name: str) -> BoundedNLL:
+    """The bounded loss of `LOSSES` called `name`.
+
+    Raises:
+        PbviError: e.g. `loss must be one of ['default', 'expert-calibrated'], got 'calibrated'`.
+    """
+    return LOSSES[check_choice("loss", name, LOSSES)]

@@ -300,6 +300,15 @@ def _entry(task_id: str, folder: Path) -> dict[str, Any]:
     return entries[task_id]
 
 
+def recorded_sha256(task_id: str, split: str) -> str:
+    """The SHA-256 the manifest records for a task's split ('' when it records none, e.g. no certify split)."""
+    try:
+        entry = _entry(task_id, data_dir())
+    except PbviError:
+        return ""
+    return entry["files"].get(split, {}).get("sha256", "")
+
+
 def load(task_id: str, split: Literal["train", "validation", "certify"] = "train") -> Demonstrations:
     """Load one split of a task's shipped demonstrations, after checking its SHA-256.
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import ast
 import csv
+import dataclasses
 import hashlib
 import io
 import math
@@ -37,8 +38,9 @@ from filelock import FileLock
 
 from pbvi_bench import stats
 from pbvi_bench.bounds import compare_paper_bound
+from pbvi_bench.demonstrations import recorded_sha256
 from pbvi_bench.errors import PbviError, unknown_name
-from pbvi_bench.protocol import legacy_protocol
+from pbvi_bench.protocol import Protocol, legacy_protocol
 from pbvi_bench.schema import _TEXT_COLUMNS, BOOLEAN_COLUMNS
 from pbvi_bench.schema import COLUMNS as COLUMNS
 from pbvi_bench.schema import NUMERIC_COLUMNS as NUMERIC_COLUMNS
@@ -218,10 +220,51 @@ def fill_legacy(frame: pd.DataFrame) -> pd.DataFrame:
     """Rows of an older schema version get the columns their recorded cells determine.
 
     Schema 1 (no protocol): `_fill_protocol`. Schemas 1 and 2 (the paper bound compared with the
-    unscaled NLL, no certificate validity): `_fill_bound_columns`. Rows of the current version
+    unscaled NLL, no certificate validity): `_fill_bound_columns`. Schemas 1 to 3 (the certify
+    split's checksum not in the protocol): `_fill_certify_identity`. Rows of the current version
     are unchanged. Works on rows as read (`read`) and on the text cells of a file (`migrate_text`).
     """
-    return _fill_bound_columns(_fill_protocol(frame))
+    return _fill_certify_identity(_fill_bound_columns(_fill_protocol(frame)))
+
+
+_CERTIFY_IDENTITY_SINCE = 4
+"""The schema version whose protocol holds the certify split's checksum (`certify_sha256`)."""
+
+
+def _fill_certify_identity(frame: pd.DataFrame) -> pd.DataFrame:
+    """Rows of a fresh-episode certificate made before schema 4 get the certify split's checksum.
+
+    Such a row was scored on the certify split its task's manifest records (the split is
+    checksum-verified against it when loaded), so that SHA-256 becomes its `certify_sha256`
+    and enters its protocol. The protocol is rebuilt from the row's `protocol` text and its
+    run's envs (`Protocol.parse`) and rewritten only when the rebuilt one reproduces the
+    recorded `protocol_hash`; otherwise the row is left as it was.
+    """
+    if "certify_sha256" not in frame:
+        return frame
+    versions = pd.to_numeric(frame["schema_version"].replace("", np.nan), errors="coerce")
+    # the protocol is the run's: every env's row of a certified run says certify_episodes=N
+    certified = frame["protocol"].astype(str).str.contains(";certify_episodes=", regex=False)
+    old = (versions < _CERTIFY_IDENTITY_SINCE) & certified
+    if not old.any():
+        return frame
+    frame = frame.copy()
+    for column in ("protocol", "protocol_hash", "certify_sha256"):
+        frame[column] = frame[column].astype(object)
+    envs = {key: list(rows["env"]) for key, rows in frame.groupby(["run_id", "seed"], sort=False)}
+    for index, row in frame[old].iterrows():
+        sha256 = recorded_sha256(str(row["task"]), "certify")
+        try:
+            protocol = Protocol.parse(str(row["protocol"]), envs[(row["run_id"], row["seed"])])
+        except PbviError:
+            continue
+        if not sha256 or protocol.hash != str(row["protocol_hash"]):
+            continue
+        protocol = dataclasses.replace(protocol, certify_sha256=sha256)
+        frame.at[index, "protocol"] = protocol.describe()
+        frame.at[index, "protocol_hash"] = protocol.hash
+        frame.at[index, "certify_sha256"] = sha256
+    return frame
 
 
 def _fill_protocol(frame: pd.DataFrame) -> pd.DataFrame:

@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
+
+from pbvi_bench.errors import PbviError
 
 DEFAULT_EPISODES = 10
 DEFAULT_POSTERIOR_SAMPLES = 100
@@ -48,6 +51,11 @@ class Protocol:
         certify_episodes: episodes of the task's certify split the fresh-episode certificate
             uses (0: none). A field added after the others: it enters the hash only when set,
             so the rows made before it keep theirs.
+        perturbed_certificate: networks m of the perturbed-network certificate's Monte-Carlo
+            step (0: none); like `certify_episodes`, in the hash only when set.
+        certify_sha256: the SHA-256 of the certify split the fresh-episode certificate used
+            (empty without one), so rows of re-collected splits never pool; in the hash only
+            when set.
     """
 
     training: str = ""
@@ -60,6 +68,8 @@ class Protocol:
     trace_points: int = DEFAULT_TRACE_POINTS
     deterministic: bool = True
     certify_episodes: int = 0
+    perturbed_certificate: int = 0
+    certify_sha256: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "envs", tuple(self.envs))
@@ -71,8 +81,9 @@ class Protocol:
         values = asdict(self)
         values["envs"] = list(self.envs)
         values["loss"] = list(self.loss)
-        if not self.certify_episodes:
-            del values["certify_episodes"]
+        for name in OPTIONAL_FIELDS:
+            if not values[name]:
+                del values[name]
         return values
 
     @property
@@ -98,7 +109,55 @@ class Protocol:
         ]
         if self.certify_episodes:
             parts.append(f"certify_episodes={self.certify_episodes}")
+        if self.perturbed_certificate:
+            parts.append(f"perturbed_certificate={self.perturbed_certificate}")
+        if self.certify_sha256:
+            parts.append(f"certify_sha256={self.certify_sha256[:12]}")
         return ";".join(parts)
+
+    @classmethod
+    def parse(cls, description: str, envs: Sequence[str]) -> Protocol:
+        """The protocol that `describe()` wrote as `description`, its envs given (the text has their count).
+
+        `certify_sha256` cannot be recovered (the text holds 12 of its hex digits): compare the
+        result's hash with the recorded one before relying on it.
+
+        Raises:
+            PbviError: text that `describe()` cannot have written, or another number of envs.
+        """
+        match = _DESCRIPTION.fullmatch(description)
+        if match is None or "certify_sha256=" in description:
+            raise PbviError(f"not a protocol description pbvi-bench can parse: {description!r}")
+        fields = match.groupdict()
+        if int(fields["envs"]) != len(envs):
+            raise PbviError(
+                f"protocol {description!r} has {fields['envs']} envs, got {len(envs)}: {list(envs)!r}"
+            )
+        return cls(
+            training="" if fields["training"] == "config" else fields["training"],
+            quick=bool(fields["quick"]),
+            episodes=int(fields["episodes"]),
+            envs=tuple(envs),
+            posterior_samples=int(fields["posterior_samples"]),
+            delta=float(fields["delta"]),
+            loss=(float(fields["sigma_min"]), float(fields["sigma_max"]), float(fields["z_max"])),
+            trace_points=int(fields["trace_points"]),
+            deterministic=fields["actions"] == "deterministic",
+            certify_episodes=int(fields["certify_episodes"] or 0),
+            perturbed_certificate=int(fields["perturbed_certificate"] or 0),
+        )
+
+
+OPTIONAL_FIELDS = ("certify_episodes", "perturbed_certificate", "certify_sha256")
+"""Fields added after the first protocols: each enters the hash only when set."""
+_NUMBER = r"[-+0-9.eE]+"
+_DESCRIPTION = re.compile(
+    rf"train\[(?P<training>.*?)\](?P<quick>;quick)?;episodes=(?P<episodes>\d+);envs=(?P<envs>\d+)"
+    rf";posterior_samples=(?P<posterior_samples>\d+);delta=(?P<delta>{_NUMBER})"
+    rf";loss=sigma\[(?P<sigma_min>{_NUMBER}):(?P<sigma_max>{_NUMBER})\]z(?P<z_max>{_NUMBER})"
+    rf";trace_points=(?P<trace_points>\d+);actions=(?P<actions>deterministic|stochastic)"
+    rf"(?:;certify_episodes=(?P<certify_episodes>\d+))?(?:;perturbed_certificate=(?P<perturbed_certificate>\d+))?"
+)
 
 
 def legacy_protocol(overrides: str, episodes: int, envs: Sequence[str], *, learner: bool) -> Protocol:

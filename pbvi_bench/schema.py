@@ -6,9 +6,10 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """The leaderboard schema written by this version (1: before protocol identity; 2: before the
-paper bound's λ, the certificate's validity and the fresh-episode certificate)."""
+paper bound's λ, the certificate's validity and the fresh-episode certificate; 3: before the
+certify split's checksum and the perturbed-network certificate)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -83,6 +84,15 @@ class ScoreResult:
     certify_episodes: int | None = None
     certify_risk: float | None = None
     certify_bound: float | None = None
+    certify_sha256: str | None = None
+    # the perturbed-network certificate: the Gaussian-perturbed policy around a point network
+    perturbed_bound: float | None = None
+    perturbed_risk_train: float | None = None
+    perturbed_risk_val: float | None = None
+    perturbed_bound_holds: bool | None = None
+    perturbed_kl: float | None = None
+    perturbed_prior_std: float | None = None
+    perturbed_return_mean: float | None = None
     # the training trace: Pearson r of the training loss (-ELBO) with each bound over epochs
     trace_r_paper: float | None = None
     trace_r_cert: float | None = None
@@ -109,9 +119,14 @@ _ADDED_IN_2 = {"schema_version", "policy_hash", "trained", "protocol", "protocol
 _ADDED_IN_3 = {
     "paper_bound_lambda", "cert_valid", "cert_invalid_reason", "certify_episodes", "certify_risk", "certify_bound",
 }  # fmt: skip
+_ADDED_IN_4 = {
+    "certify_sha256", "perturbed_bound", "perturbed_risk_train", "perturbed_risk_val", "perturbed_bound_holds",
+    "perturbed_kl", "perturbed_prior_std", "perturbed_return_mean",
+}  # fmt: skip
 SCHEMAS: dict[int, tuple[str, ...]] = {
-    1: tuple(c for c in COLUMNS if c not in _ADDED_IN_2 | _ADDED_IN_3),
-    2: tuple(c for c in COLUMNS if c not in _ADDED_IN_3),
+    1: tuple(c for c in COLUMNS if c not in _ADDED_IN_2 | _ADDED_IN_3 | _ADDED_IN_4),
+    2: tuple(c for c in COLUMNS if c not in _ADDED_IN_3 | _ADDED_IN_4),
+    3: tuple(c for c in COLUMNS if c not in _ADDED_IN_4),
     SCHEMA_VERSION: COLUMNS,
 }
 """The columns of every schema version this reader accepts."""
@@ -119,11 +134,13 @@ SCHEMAS: dict[int, tuple[str, ...]] = {
 
 _TEXT_COLUMNS = {
     "run_id", "time", "task", "env", "env_role", "policy", "config", "overrides", "config_hash", "policy_hash",
-    "protocol", "protocol_hash", "failure", "returns", "score_reference", "nll_gibbs_per_dim",
+    "protocol", "protocol_hash", "failure", "returns", "score_reference", "certify_sha256", "nll_gibbs_per_dim",
     "nll_predictive_per_dim", "cert_invalid_reason", "cert_assumption", "pbvi_bench_version", "git_commit", "gymnasium_version",
     "mujoco_version", "torch_version", "dataset_sha256",
 }  # fmt: skip
 NUMERIC_COLUMNS: tuple[str, ...] = tuple(c for c in COLUMNS if c not in _TEXT_COLUMNS)
 """The schema's numeric columns, in file order: the metrics that can be aggregated."""
-BOOLEAN_COLUMNS: tuple[str, ...] = ("trained", "paper_bound_holds", "cert_valid", "cert_bound_holds")
+BOOLEAN_COLUMNS: tuple[str, ...] = (
+    "trained", "paper_bound_holds", "cert_valid", "cert_bound_holds", "perturbed_bound_holds",
+)  # fmt: skip
 """The columns written `true`/`false` (numeric for aggregation: the fraction of rows where true)."""

@@ -8,6 +8,8 @@ A grid file (TOML)::
     shifts = "default"       # optional
     quick = false            # optional
     certify_episodes = 1000  # optional: the fresh-episode certificate on the task's certify split
+    perturbed_certificate = 1000  # optional: the perturbed-network certificate with m networks
+    loss = "expert-calibrated"    # optional: the bounded loss (`bounded_loss.LOSSES`; default "default")
 
     [[runs]]
     policy = "bvi"
@@ -34,12 +36,15 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+from pbvi_bench.bounded_loss import loss_by_name
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.harness import DEFAULT_LEADERBOARD, RunSpec, identify, protocol_of, publish_traces
 from pbvi_bench.leaderboard import ScoreResult, append_rows, completed
 
 EXECUTORS = ("local", "ray")
-GRID_KEYS = {"tasks", "seeds", "episodes", "shifts", "quick", "certify_episodes", "runs"}
+GRID_KEYS = {
+    "tasks", "seeds", "episodes", "shifts", "quick", "certify_episodes", "perturbed_certificate", "loss", "runs",
+}  # fmt: skip
 RUN_KEYS = {"policy", "configs", "set"}
 
 
@@ -58,6 +63,10 @@ def load_grid(
         if not grid.get(name):
             raise PbviError(f"{path.name}: {name!r} must be a non-empty list")
     shifts = grid.get("shifts", "default")
+    try:
+        loss = loss_by_name(grid.get("loss", "default"))
+    except PbviError as error:
+        raise PbviError(f"{path.name}: {error}") from None
     specs = []
     for task_id in grid["tasks"]:
         for entry in grid["runs"]:
@@ -79,6 +88,8 @@ def load_grid(
                             leaderboard_dir=leaderboard_dir,
                             quick=bool(grid.get("quick", False)),
                             certify_episodes=grid.get("certify_episodes", 0),
+                            perturbed_certificate=grid.get("perturbed_certificate", 0),
+                            loss=loss,
                             progress=False,
                         )
                     )

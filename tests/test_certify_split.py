@@ -50,7 +50,9 @@ def test_a_certify_split_is_fresh_episodes_recorded_with_their_checksum(collecte
     # The expert's Gaussian is evaluated on the recorded observations.
     validation = datasets.load(TASK, "validation")
     assert data.expert_std.shape == data.actions.shape
-    assert np.all(data.expert_std > 0) and np.allclose(data.expert_std.mean(), validation.expert_std.mean(), rtol=0.5)
+    assert np.all(data.expert_std > 0) and np.allclose(
+        data.expert_std.mean(), validation.expert_std.mean(), rtol=0.5
+    )
 
 
 def test_the_same_seed_gives_the_same_bytes(swimmer_data):
@@ -64,7 +66,10 @@ def test_an_uncollected_certify_split_is_skipped_by_verify_and_named_by_load(col
     (folder / "Swimmer-v0" / "certify.npz").unlink()
     assert not any(path.endswith("certify.npz") for path, _ in datasets.verify())
     assert (TASK, "certify") not in [(i.task_id, i.split) for i in datasets.list()]
-    with pytest.raises(PbviError, match=r"certify split of 'pbvi/Swimmer-v0' \(3 episodes\) is not shipped; collect it with `pbvi-bench datasets collect --task pbvi/Swimmer-v0 --split certify --episodes 3`"):
+    with pytest.raises(
+        PbviError,
+        match=r"certify split of 'pbvi/Swimmer-v0' \(3 episodes\) is not shipped; collect it with `pbvi-bench datasets collect --task pbvi/Swimmer-v0 --split certify --episodes 3`",
+    ):
         datasets.load(TASK, "certify")
 
 
@@ -129,6 +134,21 @@ def test_the_fresh_episode_certificate_fills_the_nominal_row_only(certify_run):
     assert nominal.certify_bound == pytest.approx(bounds.test_set_bound(nominal.certify_risk, 4, 0.05))
     assert shifted.certify_episodes is None and shifted.certify_bound is None
     assert "certify_episodes=4" in nominal.protocol
+    # the split's checksum is the run's: every row carries it, and it is in the protocol
+    recorded = datasets.recorded_sha256(TASK, "certify")
+    assert nominal.certify_sha256 == shifted.certify_sha256 == recorded
+    assert nominal.protocol.endswith(f"certify_sha256={recorded[:12]}")
+
+
+def test_a_recollected_certify_split_gives_another_protocol(swimmer_data):
+    from pbvi_bench.harness import RunSpec, identify, protocol_of
+
+    spec = RunSpec(task_id=TASK, policy="dnn", shifts="none", certify_episodes=3)
+    datasets.collect_certify(TASK, episodes=3, chunk=3, max_episode_steps=40)
+    first = protocol_of(spec, identify(spec))
+    datasets.collect_certify(TASK, episodes=3, chunk=3, max_episode_steps=30)  # other steps, other bytes
+    second = protocol_of(spec, identify(spec))
+    assert first.certify_sha256 != second.certify_sha256 and first.hash != second.hash
 
 
 def test_each_certify_episode_gets_its_own_posterior_networks(swimmer_data):
@@ -159,7 +179,10 @@ def test_a_point_predictor_gets_the_test_set_bound_of_its_episodes(certify_run):
 
 
 def test_a_certify_split_of_another_size_fails_before_training(certify_run):
-    with pytest.raises(PbviError, match=r"has 4 episodes, not 1000; collect 1000 with `pbvi-bench datasets collect --task pbvi/Swimmer-v0 --split certify --episodes 1000`"):
+    with pytest.raises(
+        PbviError,
+        match=r"has 4 episodes, not 1000; collect 1000 with `pbvi-bench datasets collect --task pbvi/Swimmer-v0 --split certify --episodes 1000`",
+    ):
         certify_run("dnn", episodes=1000)
 
 

@@ -43,6 +43,9 @@ def test_every_protocol_field_changes_the_hash():
         Protocol(loss=(0.05, 2.0, 3.0), envs=base.envs),
         Protocol(trace_points=10, envs=base.envs),
         Protocol(deterministic=False, envs=base.envs),
+        Protocol(certify_episodes=1000, envs=base.envs),
+        Protocol(perturbed_certificate=1000, envs=base.envs),
+        Protocol(certify_episodes=1000, certify_sha256="ab" * 32, envs=base.envs),
     ]
     hashes = {p.hash for p in changed}
     assert base.hash not in hashes and len(hashes) == len(changed)
@@ -56,6 +59,75 @@ def test_the_readable_protocol_names_what_changed():
     ).describe()
     assert text.startswith("train[epochs=30];quick;episodes=2;envs=2;posterior_samples=20;delta=0.05")
     assert text.endswith("actions=deterministic")
+
+
+def test_a_protocol_field_added_later_keeps_the_old_hashes_when_unset():
+    base = Protocol(envs=("pbvi/Swimmer-v0",))
+    assert set(base.to_dict()) == {
+        "training", "quick", "episodes", "envs", "posterior_samples", "delta", "loss", "trace_points", "deterministic",
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "protocol",
+    [
+        Protocol(envs=("a",)),
+        Protocol(
+            training="epochs=300;lr=0.01", quick=True, episodes=2, envs=("a", "b"), posterior_samples=20
+        ),
+        Protocol(envs=("a",), delta=0.1, loss=(0.1773, 0.4357, 1.0), trace_points=10, deterministic=False),
+        Protocol(envs=("a", "b", "c"), certify_episodes=1000, perturbed_certificate=500),
+    ],
+)
+def test_a_described_protocol_parses_back_to_itself(protocol):
+    assert Protocol.parse(protocol.describe(), protocol.envs) == protocol
+
+
+def test_every_committed_row_reproduces_its_protocol_hash_from_its_text():
+    rows = read(REPO / "leaderboard")
+    rows = rows[~rows["protocol"].str.contains("certify_sha256=", regex=False)]
+    for (_, _), run in rows.groupby(["run_id", "seed"], sort=False):
+        for description, recorded in zip(run["protocol"], run["protocol_hash"], strict=True):
+            assert Protocol.parse(description, list(run["env"])).hash == recorded
+
+
+@pytest.mark.parametrize(
+    ("text", "envs", "message"),
+    [
+        ("train[config];episodes=ten", ("a",), "not a protocol description"),
+        (Protocol(envs=("a", "b")).describe(), ("a",), "has 2 envs, got 1"),
+        (
+            Protocol(envs=("a",), certify_episodes=5, certify_sha256="f" * 64).describe(),
+            ("a",),
+            "not a protocol",
+        ),
+    ],
+)
+def test_a_text_parse_cannot_rebuild_is_named(text, envs, message):
+    with pytest.raises(PbviError, match=message):
+        Protocol.parse(text, envs)
+
+
+def test_the_certify_split_checksum_enters_the_protocol_from_the_manifest():
+    from pbvi_bench import datasets
+
+    spec = RunSpec("pbvi/Swimmer-v0", "dnn", certify_episodes=1000, shifts="none")
+    protocol = protocol_of(spec, identify(spec))
+    recorded = datasets.recorded_sha256("pbvi/Swimmer-v0", "certify")
+    assert len(recorded) == 64 and protocol.certify_sha256 == recorded
+    assert protocol.describe().endswith(f"certify_episodes=1000;certify_sha256={recorded[:12]}")
+    without = RunSpec("pbvi/Swimmer-v0", "dnn", shifts="none")
+    assert protocol_of(without, identify(without)).certify_sha256 == ""
+
+
+def test_the_bounded_loss_is_part_of_the_protocol_and_named_on_the_command_line(tmp_path):
+    from pbvi_bench.bounded_loss import LOSSES
+
+    spec = RunSpec("pbvi/Swimmer-v0", "dnn", loss=LOSSES["expert-calibrated"], shifts="none")
+    protocol = protocol_of(spec, identify(spec))
+    assert protocol.loss == (0.1773, 0.4357, 1.0) and "loss=sigma[0.1773:0.4357]z1" in protocol.describe()
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", "dnn", "--loss", "wide"])
+    assert result.exit_code != 0 and "'wide'" in result.output and "expert-calibrated" in result.output
 
 
 def test_a_schema_1_row_gets_the_protocol_a_run_of_its_time_had():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import multiprocessing
 import os
 import signal
@@ -382,7 +383,9 @@ def test_migrating_schema_2_compares_the_scaled_bound_with_lambda_times_the_nll(
     before = list(csv.DictReader(path.read_text().splitlines()))
     assert leaderboard.migrate(tmp_path) == [(path, 2)]
     after = list(csv.DictReader(path.read_text().splitlines()))
-    assert list(after[0]) == list(COLUMNS) and {r["schema_version"] for r in after} == {"3"}
+    assert list(after[0]) == list(COLUMNS) and {r["schema_version"] for r in after} == {
+        str(leaderboard.SCHEMA_VERSION)
+    }
     corrected = {"schema_version", "paper_bound_holds", "paper_bound_margin", "cert_bound_holds"}
     for old, new in zip(before, after, strict=True):
         assert {c: new[c] for c in old if c not in corrected} == {
@@ -456,6 +459,45 @@ def test_a_migration_names_a_cell_that_is_not_a_number(tmp_path):
     _schema_2_file(tmp_path, [{**V2_ROWS[1], "paper_bound": "6.9e6x"}])
     with pytest.raises(PbviError, match="Swimmer-v0.csv: column 'paper_bound' holds '6.9e6x', not a number"):
         leaderboard.migrate(tmp_path)
+
+
+def _schema_3_text(rows: list[dict[str, str]]) -> str:
+    header = leaderboard.SCHEMAS[3]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerows([header, *([row.get(c, "") for c in header] for row in rows)])
+    return buffer.getvalue()
+
+
+def test_migrating_schema_3_puts_the_certify_checksum_in_every_row_of_a_certified_run(tmp_path):
+    from pbvi_bench import datasets
+    from pbvi_bench.protocol import Protocol
+
+    committed = list(csv.DictReader((REPO / "leaderboard" / "Swimmer-v0.csv").read_text().splitlines()))
+    certified = [r for r in committed if "certify_episodes=" in r["protocol"]]
+    run_id, seed = certified[0]["run_id"], certified[0]["seed"]
+    run = [r for r in committed if (r["run_id"], r["seed"]) == (run_id, seed)]
+    plain = next(r for r in committed if "certify_episodes=" not in r["protocol"])
+    old = [{**r, "schema_version": "3", "protocol": Protocol.parse(r["protocol"].rsplit(";certify_sha256=", 1)[0],
+            [x["env"] for x in run]).describe()} for r in run]  # fmt: skip
+    old = [{**r, "protocol_hash": Protocol.parse(r["protocol"], [x["env"] for x in run]).hash} for r in old]
+    tampered = {**old[0], "run_id": "other", "protocol_hash": "000000000000"}
+    path = tmp_path / "Swimmer-v0.csv"
+    path.write_text(_schema_3_text([*old, tampered, {**plain, "schema_version": "3"}]))
+    assert leaderboard.migrate(tmp_path) == [(path, 3)]
+    after = list(csv.DictReader(path.read_text().splitlines()))
+    recorded = datasets.recorded_sha256("pbvi/Swimmer-v0", "certify")
+    envs = [r["env"] for r in run]
+    for before, new in zip(old, after[: len(old)], strict=True):
+        assert new["certify_sha256"] == recorded  # every env's row, not only the nominal one
+        expected = Protocol.parse(before["protocol"], envs)
+        assert new["protocol_hash"] == Protocol(**{**expected.__dict__, "certify_sha256": recorded}).hash
+        assert new["protocol_hash"] != before["protocol_hash"] and new["protocol"].endswith(recorded[:12])
+        unchanged = set(before) - {"schema_version", "protocol", "protocol_hash"}
+        assert {c: new[c] for c in unchanged} == {c: before[c] for c in unchanged}
+    # a row whose text does not rebuild its recorded hash, and a row without a certify split: as they were
+    assert after[len(old)]["protocol_hash"] == "000000000000" and after[len(old)]["certify_sha256"] == ""
+    assert after[-1]["protocol_hash"] == plain["protocol_hash"] and after[-1]["certify_sha256"] == ""
 
 
 def test_the_committed_leaderboard_is_the_current_schema():

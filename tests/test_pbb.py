@@ -344,3 +344,23 @@ def test_a_quick_run_has_a_valid_certificate_that_is_checked(tmp_path, config):
     per_step, per_episode = metrics["certificate"]
     assert (per_step["n"], per_step["num_samples"], per_episode["n"]) == (5000, 4000, 5)
     assert "cert_monitor" in (run_dir / "seed0" / "trace.csv").read_text().splitlines()[0].split(",")
+
+
+def test_pbb_trains_on_the_loss_the_run_passes(data):
+    from pbvi_bench.bounded_loss import LOSSES
+    from pbvi_bench.harness.runner import _fit_keywords
+
+    calibrated = LOSSES["expert-calibrated"]
+    assert "loss" in _fit_keywords(PbbPolicy.fit, {"loss": calibrated, "other": 1})
+    default, other = small().fit(data, progress=False), small().fit(data, progress=False, loss=calibrated)
+    assert default._loss == BoundedNLL() and other._loss == calibrated
+    assert not torch.equal(default.model.means(), other.model.means())  # another loss, another posterior
+    unpassed = small().fit(data, progress=False, loss=None)
+    assert torch.equal(
+        unpassed.model.means(), default.model.means()
+    )  # no loss passed: the default, as before
+    # the predictive sigma starts inside the narrow calibrated range: sqrt(sigma_min sigma_max)
+    start = torch.exp(other._initial_log_std().double()) * other.standardizer.act_std
+    assert torch.allclose(
+        start, torch.full_like(start, math.sqrt(calibrated.sigma_min * calibrated.sigma_max))
+    )

@@ -523,3 +523,35 @@ def test_a_second_protocol_is_left_out_of_the_tables_and_named(tmp_path):
     text = write_report(folder).read_text(encoding="utf-8")
     assert "Left out here" in text and "Swimmer-v0 bvi C3 with `epochs=10` (1 seed)" in text
     assert "1e+06" not in text and "1000000" not in text
+
+
+def test_certificates_with_their_own_protocol_keep_every_protocol_and_compute_tightness(board_rows):
+    from pbvi_bench.report.tables import certificate_protocols_section
+
+    nominal_dnn = board_rows[(board_rows["policy"] == "dnn") & (board_rows["env"] == board_rows["task"])]
+    perturbed = nominal_dnn.assign(
+        protocol_hash="pert00000000",
+        protocol="train[config];episodes=10;envs=4;posterior_samples=100;delta=0.05;loss=sigma[0.1773:0.4357]z1",
+        perturbed_bound=0.6,
+        perturbed_risk_val=[0.2, 0.3, 0.4] * (len(nominal_dnn) // 3),
+        perturbed_kl=500.0,
+        perturbed_return_mean=100.0,
+        perturbed_bound_holds=True,
+    )
+    # the same policy under another protocol with more seeds would win `one_protocol`; this section keeps both
+    frame = pd.concat([board_rows, perturbed], ignore_index=True)
+    text = "\n".join(certificate_protocols_section(frame))
+    row = table_row(text, "Swimmer-v0", "dnn", "default", "pert00000000", "sigma[0.1773:0.4357]z1", "3")
+    header = next(line for line in text.splitlines() if line.startswith("| task |"))
+    values = dict(zip(cells(header), cells(row), strict=True))
+    tightness = estimate_of([0.6 / 0.2, 0.6 / 0.3, 0.6 / 0.4])
+    assert values["perturbed tightness"] == tightness
+    assert values["perturbed bound"].startswith("0.6") and values["perturbed holds"] == "3/3"
+    assert values["fresh-episode bound"] == "–"
+    empty = "\n".join(certificate_protocols_section(board_rows))
+    assert "No run has a fresh-episode or a perturbed-network certificate." in empty
+
+
+def estimate_of(values: list[float]) -> str:
+    low, high = bootstrap_ci(np.array(values), seed=report.BOOTSTRAP_SEED)
+    return format_estimate(Estimate(float(np.mean(values)), low, high, len(values), len(values)))

@@ -51,6 +51,19 @@ def test_bad_grids_are_refused(tmp_path):
         load_grid(tmp_path / "missing.toml")
     with pytest.raises(PbviError, match="unknown executor 'slurm'"):
         run_sweep(load_grid(write_grid(tmp_path)), executor="slurm")
+    with pytest.raises(PbviError, match="grid.toml: loss must be one of .*got 'wide'"):
+        load_grid(write_grid(tmp_path, 'loss = "wide"\n' + GRID))
+
+
+def test_a_grid_names_its_bounded_loss_and_the_perturbed_certificate(tmp_path):
+    from pbvi_bench.bounded_loss import LOSSES
+
+    specs = load_grid(
+        write_grid(tmp_path, 'loss = "expert-calibrated"\nperturbed_certificate = 500\n' + GRID)
+    )
+    assert {s.loss for s in specs} == {LOSSES["expert-calibrated"]}
+    assert {s.perturbed_certificate for s in specs} == {500}
+    assert {s.loss for s in load_grid(write_grid(tmp_path))} == {LOSSES["default"]}
 
 
 def test_local_sweep_writes_rows_and_resumes(tmp_path):
@@ -82,7 +95,16 @@ def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
 
 @pytest.mark.parametrize(
     "name",
-    ["paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml", "pbb.toml", "dmc.toml", "certify.toml"],
+    [
+        "paper.toml",
+        "paper-other-tasks.toml",
+        "reduced.toml",
+        "reduced-other-tasks.toml",
+        "pbb.toml",
+        "dmc.toml",
+        "certify.toml",
+        "perturbed.toml",
+    ],
 )
 def test_committed_grids_name_real_tasks_policies_and_config_keys(name):
     from pathlib import Path

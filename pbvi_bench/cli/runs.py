@@ -121,9 +121,25 @@ def run(
             "(collect it with `pbvi-bench datasets collect --split certify`); 0: no."
         ),
     ] = 0,
+    loss: Annotated[
+        str,
+        typer.Option(
+            help="The bounded loss the certificates speak of (and pbb trains on): default | expert-calibrated "
+            "(sigma range from the experts' data)."
+        ),
+    ] = "default",
+    perturbed_certificate: Annotated[
+        int,
+        typer.Option(
+            help="Also certify the Gaussian-perturbed policy around a point network (dnn, mcdropout, ensemble, "
+            "a plug-in with point_networks) with this many networks, against a prior refitted on half the "
+            "training episodes; 0: no."
+        ),
+    ] = 0,
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
 ) -> None:
     """Train a policy on a task's demonstrations, score it on the task and its shifts, record rows."""
+    from pbvi_bench.bounded_loss import loss_by_name
     from pbvi_bench.harness import RunSpec
     from pbvi_bench.harness import run as run_harness
 
@@ -143,6 +159,8 @@ def run(
             quick=quick,
             strict=strict,
             certify_episodes=certify_episodes,
+            perturbed_certificate=perturbed_certificate,
+            loss=loss_by_name(loss),
         )
         results = run_harness(spec)
     _print_run_summary(results, task, out, leaderboard)

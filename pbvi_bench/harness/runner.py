@@ -21,7 +21,13 @@ from pbvi_bench import bounds, datasets, policies
 from pbvi_bench.demonstrations import Demonstrations
 from pbvi_bench.errors import PbviError
 from pbvi_bench.harness.certify import certify_columns, certify_split
-from pbvi_bench.harness.scoring import certificate, env_columns, has_posterior, paper_terms
+from pbvi_bench.harness.perturbed import (
+    PRIOR_FRACTION,
+    PerturbedCertificate,
+    perturbed_certificate,
+    perturbed_columns,
+)
+from pbvi_bench.harness.scoring import certificate, env_columns, has_posterior, paper_terms, validation_split
 from pbvi_bench.harness.spec import RunSpec, identify, protocol_of
 from pbvi_bench.harness.trace import (
     finish_trace,
@@ -31,11 +37,12 @@ from pbvi_bench.harness.trace import (
     trace_correlations,
 )
 from pbvi_bench.leaderboard import ScoreResult, append_rows, csv_path, read
-from pbvi_bench.policies.base import Policy, Saveable
+from pbvi_bench.policies.base import HasPointNetworks, Policy, Saveable
 from pbvi_bench.policies.identity import (
     IDENTITY_FILE,
     PolicyIdentity,
 )
+from pbvi_bench.policies.pbb import split_episodes
 from pbvi_bench.protocol import Protocol
 from pbvi_bench.provenance import git_commit, package_versions
 
@@ -71,26 +78,9 @@ def build_policy(
     _seed_everything(seed)
     if spec.checkpoint:
         return policies.load(spec.checkpoint)
-    config = dict(identity.config)
-    if identity.build in policies.available():
-        config["seed"] = seed
-    policy = policies.make(identity.build, **config)
     if not identity.trained:
-        return policy
-    epochs = int(config.get("epochs", 1))
-    offered = {
-        "on_epoch": trace_callback(policy, train, spec, epochs),
-        "progress": spec.progress,
-        "seed": seed,
-    }
-    try:
-        policy.fit(train, **_fit_keywords(policy.fit, offered))
-    except PbviError:
-        raise
-    except Exception as error:
-        if identity.build in policies.available():
-            raise
-        raise PbviError(f"plug-in {identity.policy!r}: fit raised {type(error).__name__}: {error}") from error
+        return _make(identity, seed)
+    policy = _fit(identity, seed, train, spec, traced=True)
     if isinstance(policy, Saveable):
         checkpoint = seed_dir / "checkpoint"
         policy.save(checkpoint)
@@ -100,6 +90,53 @@ def build_policy(
             )
         (checkpoint / IDENTITY_FILE).write_text(json.dumps(identity.record(), indent=2, default=str) + "\n")
     return policy
+
+
+def _make(identity: PolicyIdentity, seed: int) -> Any:
+    """A fresh policy of the identity's build and config (a built-in learner gets `seed`)."""
+    config = dict(identity.config)
+    if identity.build in policies.available():
+        config["seed"] = seed
+    return policies.make(identity.build, **config)
+
+
+def _fit(identity: PolicyIdentity, seed: int, data: Demonstrations, spec: RunSpec, *, traced: bool) -> Any:
+    """A fresh policy fitted on `data`; with `traced`, its training trace is recorded."""
+    policy = _make(identity, seed)
+    epochs = int(identity.config.get("epochs", 1))
+    offered = {
+        "on_epoch": trace_callback(policy, data, spec, epochs) if traced else None,
+        "progress": spec.progress,
+        "seed": seed,
+        "loss": spec.loss,
+    }
+    try:
+        policy.fit(data, **_fit_keywords(policy.fit, offered))
+    except PbviError:
+        raise
+    except Exception as error:
+        if identity.build in policies.available():
+            raise
+        raise PbviError(f"plug-in {identity.policy!r}: fit raised {type(error).__name__}: {error}") from error
+    return policy
+
+
+def perturbed_of(
+    policy: Any, spec: RunSpec, identity: PolicyIdentity, seed: int, train: Demonstrations | None
+) -> PerturbedCertificate | None:
+    """The perturbed-network certificate of a trained policy with `point_networks`, when the protocol asks.
+
+    The prior is the same build, config and seed fitted on the first `PRIOR_FRACTION` of the
+    training episodes (`harness.perturbed`); the certificate is on the rest.
+    """
+    if not spec.perturbed_certificate or train is None or not identity.trained:
+        return None
+    if not isinstance(policy, HasPointNetworks):
+        return None
+    _seed_everything(seed)
+    prior_split, certified = split_episodes(train, PRIOR_FRACTION)
+    prior = _fit(identity, seed, prior_split, spec, traced=False)
+    return perturbed_certificate(policy.point_networks(), prior.point_networks(), certified, spec)
 
 
 def _data_sha256(data: Demonstrations | None) -> str:
@@ -124,6 +161,7 @@ def _provenance(spec: RunSpec, identity: PolicyIdentity, protocol: Protocol, dat
         "mujoco_version": versions["mujoco"],
         "torch_version": versions["torch"],
         "dataset_sha256": data_sha256,
+        "certify_sha256": protocol.certify_sha256 or None,
     }
 
 
@@ -156,7 +194,10 @@ def score_seed(
     # the bounds speak of the data the policy was trained on: without a training split, none
     paper = paper_terms(policy, train) if train is not None else None
     cert = certificate(policy, train, spec) if train is not None and has_posterior(policy) else None
-    fresh = certify_columns(policy, certify, spec) if certify is not None and isinstance(policy, Policy) else {}
+    fresh = (
+        certify_columns(policy, certify, spec) if certify is not None and isinstance(policy, Policy) else {}
+    )
+    perturbed = perturbed_of(policy, spec, identity, seed, train)
     common = {
         "run_id": run_id,
         "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -167,7 +208,13 @@ def score_seed(
     results = []
     envs = spec.evaluated_envs()
     for env in tqdm(envs, desc=f"evaluate seed {seed}", unit="env", disable=not spec.progress):
-        row = {**common, **env_columns(policy, env, spec, paper, cert), **(fresh if env.id == spec.task_id else {})}
+        row = {
+            **common,
+            **env_columns(policy, env, spec, paper, cert),
+            **(fresh if env.id == spec.task_id else {}),
+        }
+        if perturbed is not None:
+            row.update(perturbed_columns(perturbed, env.id, validation_split(env), spec))
         results.append(ScoreResult(**row, wall_seconds=round(time.time() - start, 2)))
     _write_metrics(seed_dir, results, cert, identity, protocol)
     return results

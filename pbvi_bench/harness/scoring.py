@@ -197,7 +197,8 @@ def _references(env: TaskSpec) -> tuple[float, float, str] | None:
     return None
 
 
-def _validation(env: TaskSpec) -> Demonstrations | None:
+def validation_split(env: TaskSpec) -> Demonstrations | None:
+    """The env's validation episodes, or None for an env without them (a ladder level)."""
     if "validation" not in datasets.splits_for(env.id):
         return None
     try:
@@ -293,7 +294,7 @@ def env_columns(
 ) -> dict[str, Any]:
     """One evaluated env's metric groups: reward; NLL, paper bound, certificate where they apply."""
     columns, _ = reward_columns(policy, env, spec.episodes)
-    validation = _validation(env) if isinstance(policy, Policy) else None
+    validation = validation_split(env) if isinstance(policy, Policy) else None
     if validation is None:
         return columns
     columns.update(nll_columns(policy, validation, spec))

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from pbvi_bench import bounds, policies
+from pbvi_bench import bounds, datasets, policies
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
 from pbvi_bench.policies.identity import (
@@ -42,10 +42,13 @@ class RunSpec:
         quick: a small real run (see `protocol.QUICK`).
         delta: confidence of the certified bound (1 - delta), split between its two steps.
         posterior_samples: posterior samples m for the certificate's Monte-Carlo risk estimate.
-        loss: the bounded NLL the certificate speaks of.
+        loss: the bounded NLL the certificates speak of (`bounded_loss.LOSSES` names two); a
+            policy whose `fit` takes `loss` is trained on it.
         trace_points: how many epochs of training get a monitored bound in the trace.
         certify_episodes: score the fresh-episode certificate on this many episodes of the task's
             certify split (`pbvi-bench datasets collect --split certify`); 0: none.
+        perturbed_certificate: m, networks of the perturbed-network certificate's Monte-Carlo
+            step, for a policy with `point_networks` (`harness.perturbed`); 0: none.
         strict: a failed episode (unusable action) fails the run and no row is written.
         progress: show progress bars.
     """
@@ -66,6 +69,7 @@ class RunSpec:
     loss: bounds.BoundedNLL = field(default_factory=bounds.BoundedNLL)
     trace_points: int = 100
     certify_episodes: int = 0
+    perturbed_certificate: int = 0
     strict: bool = False
     progress: bool = True
 
@@ -93,9 +97,10 @@ class RunSpec:
                 raise PbviError(f"{name} must be a positive integer, got {value!r}")
         if not 0 < self.delta < 1:
             raise PbviError(f"delta must be in (0, 1), got {self.delta!r}")
-        count = self.certify_episodes
-        if isinstance(count, bool) or not isinstance(count, int) or count < 0:
-            raise PbviError(f"certify_episodes must be an integer >= 0, got {count!r}")
+        for name in ("certify_episodes", "perturbed_certificate"):
+            count = getattr(self, name)
+            if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+                raise PbviError(f"{name} must be an integer >= 0, got {count!r}")
         if self.quick:
             object.__setattr__(self, "episodes", min(self.episodes, QUICK["episodes"]))
             object.__setattr__(
@@ -180,4 +185,6 @@ def protocol_of(spec: RunSpec, identity: PolicyIdentity) -> Protocol:
         loss=(spec.loss.sigma_min, spec.loss.sigma_max, spec.loss.z_max),
         trace_points=spec.trace_points,
         certify_episodes=spec.certify_episodes,
+        perturbed_certificate=spec.perturbed_certificate,
+        certify_sha256=datasets.recorded_sha256(spec.task_id, "certify") if spec.certify_episodes else "",
     )

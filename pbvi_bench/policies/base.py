@@ -6,7 +6,8 @@ Gibbs risk; one with `fit` is trained on the training split first; one with `kl_
 the paper's heuristic bound; one with `training_trace` has its objective curve recorded; one
 with `save` is checkpointed; one with `certificate_caveats` says whether its certificate is
 valid; one with `certificate_data` and `certificate_samples` is certified on the part of the
-training split its prior did not see. The harness discovers each with `isinstance(policy, Protocol)`.
+training split its prior did not see; one with `point_networks` gets the perturbed-network
+certificate when the protocol asks for it. The harness discovers each with `isinstance(policy, Protocol)`.
 """
 
 from __future__ import annotations
@@ -14,11 +15,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, Self, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, Self, runtime_checkable
 
 import numpy as np
 
 from pbvi_bench.demonstrations import Demonstrations
+
+if TYPE_CHECKING:
+    from pbvi_bench.policies.point_networks import PointNetworks
 
 EpochCallback = Callable[[int], dict[str, float] | None]
 """`on_epoch(epoch)` called after every epoch (from 1); a returned dict joins that epoch's trace."""
@@ -162,6 +166,21 @@ class HasCertificateSplit(Protocol):
         Returns:
             A subset of its episodes, whole episodes, their episode ids kept.
         """
+        ...
+
+
+@runtime_checkable
+class HasPointNetworks(Protocol):
+    """A policy whose predictor is trained networks, exposed for the perturbed-network certificate.
+
+    `pbvi_bench.harness.perturbed` certifies the Gaussian-perturbed policy around these networks
+    against a prior fitted, by the same learner, on part of the training episodes. The
+    networks and their z-scoring must be the whole predictor: everything the policy took from
+    its training data is in their parameters.
+    """
+
+    def point_networks(self) -> PointNetworks:
+        """The trained networks, their heads and their z-scoring (`PointNetworks`)."""
         ...
 
 

@@ -13,6 +13,7 @@ import torch
 
 from pbvi_bench.policies.learner import Learner, LearnerConfig
 from pbvi_bench.policies.networks import MLPWithVariance, layer_sizes
+from pbvi_bench.policies.point_networks import PointNetworks
 
 MIN_VARIANCE = 1e-8
 """Floor of a fitted variance on z-scored actions."""
@@ -54,3 +55,10 @@ class DnnPolicy(Learner):
     def _predict(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         means = self.model.network(observations).unsqueeze(0)
         return means, self.model.variance.expand(means.shape)
+
+    def point_networks(self) -> PointNetworks:
+        """The MLP with its fitted residual standard deviation (a fixed head), K = 1."""
+        standardizer = self._require_fitted()
+        return PointNetworks.from_mlp(
+            self.model.network.layers, 0.5 * self.model.variance.log(), standardizer
+        )

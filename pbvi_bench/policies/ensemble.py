@@ -20,8 +20,9 @@ from torch import nn
 from pbvi_bench.checks import check_integer
 from pbvi_bench.policies.learner import Learner, LearnerConfig
 from pbvi_bench.policies.networks import StackedMLP, layer_sizes
+from pbvi_bench.policies.point_networks import SOFTPLUS_EPSILON, PointNetworks
 
-MIN_VARIANCE = 1e-6
+MIN_VARIANCE = SOFTPLUS_EPSILON
 """Added to each predicted variance on z-scored actions."""
 
 
@@ -74,3 +75,14 @@ class EnsemblePolicy(Learner):
 
     def _predict(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self._heads(observations)
+
+    def point_networks(self) -> PointNetworks:
+        """The K members with their predicted variances (a softplus head, log-scale 0)."""
+        standardizer = self._require_fitted()
+        return PointNetworks(
+            tuple(self.model.weights),
+            tuple(self.model.biases),
+            torch.zeros(self.config.num_members, standardizer.act_dim, dtype=torch.float64),
+            standardizer,
+            head="softplus",
+        )

@@ -20,6 +20,7 @@ from pbvi_bench.checks import check_integer, check_number
 from pbvi_bench.policies.dnn import MIN_VARIANCE
 from pbvi_bench.policies.learner import PREDICTION_SEED_OFFSET, Learner, LearnerConfig
 from pbvi_bench.policies.networks import MLPWithVariance, layer_sizes
+from pbvi_bench.policies.point_networks import PointNetworks
 
 FIT_CHUNK = 4096
 """Training steps per block when the noise precision is fitted."""
@@ -123,3 +124,11 @@ class McDropoutPolicy(Learner):
     def _predict(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         means = self._pass_means(observations)
         return means, self.model.variance.expand(means.shape)
+
+    def point_networks(self) -> PointNetworks:
+        """The MLP, its fitted noise standard deviation and its dropout (a mask per network drawn), K = 1."""
+        standardizer = self._require_fitted()
+        variance = self.model.variance
+        return PointNetworks.from_mlp(
+            self.model.network.layers, 0.5 * variance.log(), standardizer, self.config.dropout
+        )

@@ -20,8 +20,8 @@ certificate split only through the posterior Q, which is what the certificate pa
        f-quad:     (√(L̂ + c) + √c)²,
        f-classic:  L̂ + √c,          c = (KL(Q ‖ P) + ln K + ln(2√n/δ)) / (2n),
 
-   L̂ the minibatch's mean bounded loss under M networks drawn from Q: `BoundedNLL` with the
-   protocol's default clamps, in action units, the loss the harness certifies.
+   L̂ the minibatch's mean bounded loss under M networks drawn from Q: the run's `BoundedNLL`
+   (the protocol's `loss`, passed to `fit`), in action units, the loss the harness certifies.
 4. The harness certifies Q on the certificate split only (`certificate_data`) with at least
    `certificate_samples` networks drawn from Q, and the policy declares no caveats.
 
@@ -348,6 +348,7 @@ class PbbPolicy(Learner):
     def __init__(self, config: PbbConfig | None = None) -> None:
         super().__init__(config)
         self.prior_trace: list[dict[str, float]] = []
+        self._loss = BoundedNLL(*DEFAULT_LOSS)
         self._prediction: tuple[torch.Tensor, torch.Tensor] | None = None
 
     # -- the certificate's terms ----------------------------------------------------------------
@@ -392,6 +393,7 @@ class PbbPolicy(Learner):
         *,
         on_epoch: EpochCallback | None = None,
         progress: bool = True,
+        loss: BoundedNLL | None = None,
     ) -> Self:
         """Fit the z-scoring and the prior on the prior split, then Q on the certificate split.
 
@@ -404,6 +406,8 @@ class PbbPolicy(Learner):
             on_epoch: called as `on_epoch(epoch)` after each posterior epoch (from 1); a returned
                 dict joins that epoch's trace record.
             progress: show tqdm bars (prior, then posterior).
+            loss: the bounded loss both are trained on, the one the harness certifies (the
+                run's protocol passes it); None: the default `BoundedNLL()`.
 
         Returns:
             self, trained.
@@ -424,7 +428,8 @@ class PbbPolicy(Learner):
         self.standardizer = standardizer
         self.model = self._build(prior_observations.shape[1], prior_actions.shape[1])
         self._forget_predictions()
-        loss = TorchBoundedNLL(BoundedNLL(*DEFAULT_LOSS), standardizer.act_std)
+        self._loss = BoundedNLL(*DEFAULT_LOSS) if loss is None else loss
+        loss = TorchBoundedNLL(self._loss, standardizer.act_std)
         holdout = None
         if holdout_part is not None:
             holdout = (
@@ -456,11 +461,13 @@ class PbbPolicy(Learner):
     def _initial_log_std(self) -> torch.Tensor:
         """(1, A): s with σ in action units = the prior split's action std clipped to [2σ_min, σ_max/2].
 
-        Inside the clamps, so the bounded loss has a gradient in s from the first step.
+        Inside the clamps, so the bounded loss has a gradient in s from the first step; for a
+        narrow range (σ_max < 4σ_min) the clip is to √(σ_min σ_max), its middle on a log scale.
         """
-        loss = BoundedNLL(*DEFAULT_LOSS)
+        loss = self._loss
+        middle = math.sqrt(loss.sigma_min * loss.sigma_max)
         action_std = self.standardizer.act_std
-        start = action_std.clamp(2.0 * loss.sigma_min, 0.5 * loss.sigma_max)
+        start = action_std.clamp(min(2.0 * loss.sigma_min, middle), max(0.5 * loss.sigma_max, middle))
         return (start / action_std).log().float().unsqueeze(0)
 
     def _check_finite(self, value: float, phase: str, epoch: int) -> None:

@@ -55,10 +55,15 @@ def _figures(frame: pd.DataFrame, folder: Path, traces: Path) -> list[str]:
     lines = ["", "## Figures"]
     for name, draw in (
         ("trace", lambda p: figures.trace_figure(frame, folder, traces, p)),
-        ("generalization", lambda p: figures.generalization_figure(frames.in_family(frame, frames.GYMNASIUM), p)),
+        (
+            "generalization",
+            lambda p: figures.generalization_figure(frames.in_family(frame, frames.GYMNASIUM), p),
+        ),
         (
             "dmc_generalization",
-            lambda p: figures.generalization_figure(frames.in_family(frame, frames.DMC), p, family=frames.DMC),
+            lambda p: figures.generalization_figure(
+                frames.in_family(frame, frames.DMC), p, family=frames.DMC
+            ),
         ),
         ("profile", lambda p: figures.profile_figure(frame, p)),
         ("certificate", lambda p: figures.certificate_figure(frame, p)),
@@ -112,6 +117,7 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
         *tables.table3(frame, emphasis),
         *tables.dmc_section(frame, (beats, emphasis), (dmc_beats, dmc_emphasis)),
         *tables.certificate_section(frame),
+        *tables.certificate_protocols_section(everything),
         *tables.leaderboard_section(frame),
         *figure_lines,
     ]

@@ -18,7 +18,10 @@ from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate, from_aggregate
 from pbvi_bench.report.text import DASH, count, format_estimate, format_number, format_paper, markdown, short
 from pbvi_bench.stats import GROUP_KEYS, aggregate
 
-__all__ = ["certificate_section", "dmc_section", "leaderboard_section", "table1", "table2", "table3"]
+__all__ = [
+    "certificate_protocols_section", "certificate_section", "dmc_section", "leaderboard_section", "table1", "table2",
+    "table3",
+]  # fmt: skip
 
 _OTHER_POLICIES = ("expert", "mcdropout", "ensemble")
 _BETA = f"{paper.LIKELIHOOD_VARIANCE:g}"
@@ -268,7 +271,11 @@ def dmc_section(
     records = []
     for claim, index in ((BEATS_DNN, 0), (EMPHASIS, 1)):
         records.append(
-            {"claim": claim, "Gymnasium MuJoCo": _family_verdict(gymnasium[index]), "DeepMind Control Suite": _family_verdict(dmc[index])}
+            {
+                "claim": claim,
+                "Gymnasium MuJoCo": _family_verdict(gymnasium[index]),
+                "DeepMind Control Suite": _family_verdict(dmc[index]),
+            }
         )
     lines = [
         "",
@@ -292,7 +299,7 @@ def dmc_section(
         rewards = [estimate(select(nominal(frame), policy="bvi", task=verdict.scope.task, config=c), "return_mean")
                    for c in paper.EMPHASIS_CONFIGS]  # fmt: skip
         lines.append(
-            f"- {short(str(verdict.scope.task))}, \"{EMPHASIS}\": {verdict.verdict} (return C1 / C2 / C3: "
+            f'- {short(str(verdict.scope.task))}, "{EMPHASIS}": {verdict.verdict} (return C1 / C2 / C3: '
             + " / ".join(format_estimate(r) for r in rewards)
             + "; normalized: "
             + " / ".join(format_number(s.mean if s else None) for s in scores)
@@ -436,6 +443,76 @@ def certificate_section(frame: pd.DataFrame) -> list[str]:
         "(they are not: steps within an episode depend on each other), as the per-step certificate assumes of "
         "the training steps. It needs no prior, so it stands whatever the predictor took from the training "
         "split; only the validation episodes must be unseen in training.",
+        "",
+        markdown(records, list(records[0])),
+    ]
+
+
+_PROTOCOL_ESTIMATES = {
+    "return": "return_mean",
+    "held-out risk": "cert_risk_val",
+    "cert bound": "cert_bound",
+    "cert tightness": "cert_tightness",
+    "fresh-episode risk": "certify_risk",
+    "fresh-episode bound": "certify_bound",
+    "perturbed return": "perturbed_return_mean",
+    "perturbed held-out risk": "perturbed_risk_val",
+    "perturbed bound": "perturbed_bound",
+    "perturbed tightness": "perturbed_tightness",
+    "perturbed KL": "perturbed_kl",
+}
+
+
+def _protocol_records(rows: pd.DataFrame) -> list[dict[str, object]]:
+    """One record per (task, policy, config, protocol) of nominal rows with a fresh-episode or perturbed bound."""
+    records = []
+    keys = ["task", "policy", "config", "protocol_hash"]
+    for (task, policy, config, protocol_hash), group in rows.groupby(keys, sort=True):
+        group = group.assign(
+            cert_tightness=pd.to_numeric(group["cert_bound"], errors="coerce")
+            / pd.to_numeric(group["cert_risk_val"], errors="coerce"),
+            perturbed_tightness=pd.to_numeric(group["perturbed_bound"], errors="coerce")
+            / pd.to_numeric(group["perturbed_risk_val"], errors="coerce"),
+        )
+        loss = str(group["protocol"].iloc[0]).split("loss=", 1)[1].split(";", 1)[0]
+        records.append(
+            {
+                "task": short(task),
+                "policy": policy,
+                "config": config,
+                "protocol": protocol_hash,
+                "loss": loss,
+                "seeds": int(group["seed"].nunique()),
+                **_estimates(group, _PROTOCOL_ESTIMATES),
+                "cert valid": _fraction(group, "cert_valid"),
+                "perturbed holds": _fraction(group, "perturbed_bound_holds"),
+            }
+        )
+    return records
+
+
+def certificate_protocols_section(everything: pd.DataFrame) -> list[str]:
+    """The certificates that need their own protocol (fresh episodes, perturbed networks), every protocol kept.
+
+    Built from all rows, not from the one protocol per (task, policy, config) the other tables
+    keep: these runs are the ones that protocol choice leaves out.
+    """
+    certified = everything["certify_bound"].notna() | everything["perturbed_bound"].notna()
+    rows = nominal(everything[certified])
+    lines = ["", "## Certificates with their own protocol: fresh episodes and perturbed networks", ""]
+    if rows.empty:
+        return [*lines, "No run has a fresh-episode or a perturbed-network certificate."]
+    records = _protocol_records(rows)
+    return [
+        *lines,
+        "Runs with `--certify-episodes N` or `--perturbed-certificate M` are protocols of their own, so each "
+        "is shown here whatever the other tables keep; nominal envs only, one line per protocol (`protocol` "
+        "is its hash, `loss` its bounded loss's σ range and z_max). The fresh-episode bound is the test-set "
+        "bound of N fresh certify episodes (i.i.d. episodes its only assumption). The perturbed bound "
+        "certifies the Gaussian-perturbed policy around a point network (Dziugaite & Roy 2017), not the "
+        "policy itself: the prior is the same learner refitted on the first half of the training "
+        "episodes, the bound is on the other half's steps (i.i.d. steps assumed), `perturbed return` "
+        "and `perturbed held-out risk` are that perturbed policy's; tightness = bound / held-out risk.",
         "",
         markdown(records, list(records[0])),
     ]
