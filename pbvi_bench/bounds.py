@@ -26,7 +26,7 @@ import scipy.special
 from numpy.typing import ArrayLike
 
 from pbvi_bench.bounded_loss import BoundedNLL
-from pbvi_bench.checks import check_integer, check_number, check_probability, finite_array
+from pbvi_bench.checks import check_choice, check_integer, check_number, check_probability, finite_array
 from pbvi_bench.errors import PbviError
 
 __all__ = [
@@ -38,6 +38,8 @@ __all__ = [
     "gaussian_kl",
     "kl_bernoulli",
     "kl_inverse",
+    "MONTE_CARLO_STEPS",
+    "empirical_bernstein_risk_bound",
     "monte_carlo_risk_bound",
     "pac_bayes_log_term",
     "paper_bound",
@@ -263,6 +265,40 @@ def monte_carlo_risk_bound(sample_risks: ArrayLike, delta: float) -> float:
     return kl_inverse(float(risks.mean()), math.log(2.0 / delta) / risks.shape[0])
 
 
+MONTE_CARLO_STEPS = ("kl", "bernstein")
+"""The certificate's Monte-Carlo steps: `monte_carlo_risk_bound` and `empirical_bernstein_risk_bound`."""
+
+
+def empirical_bernstein_risk_bound(sample_risks: ArrayLike, delta: float) -> float:
+    """Upper bound on E_Q[L^] from m posterior samples by the empirical Bernstein inequality.
+
+    Maurer & Pontil (2009), "Empirical Bernstein bounds and sample variance penalization",
+    Theorem 4: for m >= 2 i.i.d. values in [0, 1] with mean q^_m and sample variance V_m
+    (ddof 1), with probability >= 1 - delta,
+    E <= q^_m + sqrt(2 V_m ln(2 / delta) / m) + 7 ln(2 / delta) / (3 (m - 1)).
+    Much tighter than `monte_carlo_risk_bound` when the sampled risks hardly vary (a posterior
+    over a network's weights whose risk is averaged over thousands of steps).
+
+    Args:
+        sample_risks: (m,) float64 in [0, 1], m >= 2, the empirical risk of each of m i.i.d. samples of Q.
+        delta: confidence parameter, in (0, 1).
+
+    Returns:
+        The bound, in [q^_m, 1].
+
+    Raises:
+        PbviError: fewer than 2 samples, values outside [0, 1] or a bad `delta`.
+    """
+    risks = _risks(sample_risks)
+    delta = check_probability("delta", delta, open_interval=True)
+    m = risks.shape[0]
+    if m < 2:
+        raise PbviError(f"the empirical Bernstein step needs at least 2 posterior samples, got {m}")
+    log_term = math.log(2.0 / delta)
+    spread = math.sqrt(2.0 * float(risks.var(ddof=1)) * log_term / m)
+    return min(1.0, float(risks.mean()) + spread + 7.0 * log_term / (3.0 * (m - 1)))
+
+
 def test_set_bound(risk: float, n: int, delta: float) -> float:
     """Held-out bound for a fixed predictor (no posterior, e.g. a point estimate or MC-dropout).
 
@@ -296,7 +332,8 @@ class BoundResult:
     Attributes:
         bound: kl^-1(risk_upper, (kl + ln(2 sqrt(n) / (delta - delta_monte_carlo))) / n), in [0, 1].
         empirical_risk: q^_m, the mean bounded loss over the posterior samples, in [0, 1].
-        risk_upper: kl^-1(q^_m, ln(2 / delta_monte_carlo) / num_samples) >= empirical_risk.
+        risk_upper: the Monte Carlo step's upper bound on E_Q[L^] at delta_monte_carlo (kl^-1(q^_m,
+            ln(2 / delta_monte_carlo) / num_samples), or the empirical Bernstein bound) >= empirical_risk.
         kl: KL(Q || P) in nats.
         n: number of training samples (steps).
         delta: total confidence parameter, in (0, 1).
@@ -355,6 +392,7 @@ def certified_bound(
     delta: float = 0.05,
     monte_carlo_share: float = 0.5,
     loss_description: str = "",
+    monte_carlo: str = "kl",
 ) -> BoundResult:
     """PAC-Bayes certificate from posterior samples: Monte Carlo step plus Maurer/Seeger, by a union bound.
 
@@ -371,6 +409,8 @@ def certified_bound(
         delta: total confidence parameter, in (0, 1).
         monte_carlo_share: the share of delta spent on the Monte Carlo step, in (0, 1).
         loss_description: the loss, e.g. `BoundedNLL.describe()`, recorded in `assumption`.
+        monte_carlo: the Monte Carlo step: "kl" (the kl⁻¹ step above) or "bernstein"
+            (`empirical_bernstein_risk_bound` at delta', for m >= 2).
 
     Returns:
         The `BoundResult`; bound >= risk_upper >= empirical_risk.
@@ -385,14 +425,18 @@ def certified_bound(
         raise PbviError(f"loss_description must be a string, got {loss_description!r}")
     kl = _kl_value(kl)
     n = check_integer("n", n, minimum=1)
+    check_choice("monte_carlo", monte_carlo, MONTE_CARLO_STEPS)
     delta_monte_carlo = share * delta
-    risk_upper = monte_carlo_risk_bound(risks, delta_monte_carlo)
+    step = monte_carlo_risk_bound if monte_carlo == "kl" else empirical_bernstein_risk_bound
+    risk_upper = step(risks, delta_monte_carlo)
     bound = seeger_bound(risk_upper, kl, n, delta - delta_monte_carlo)
     loss = loss_description or "a loss with values in [0, 1]"
     assumption = (
         f"the {n} training steps are i.i.d. draws from the data distribution (steps within an "
         f"episode are not independent); the prior was fixed before seeing them; the "
-        f"{risks.shape[0]} posterior samples are i.i.d. draws from Q; loss = {loss}"
+        f"{risks.shape[0]} posterior samples are i.i.d. draws from Q"
+        + ("" if monte_carlo == "kl" else " (empirical Bernstein Monte-Carlo step)")
+        + f"; loss = {loss}"
     )
     return BoundResult(
         bound=bound,

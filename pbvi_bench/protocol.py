@@ -53,6 +53,8 @@ class Protocol:
             so the rows made before it keep theirs.
         perturbed_certificate: networks m of the perturbed-network certificate's Monte-Carlo
             step (0: none); like `certify_episodes`, in the hash only when set.
+        monte_carlo: the certificates' Monte-Carlo step, "kl" or "bernstein"
+            (`bounds.certified_bound`); in the hash only when not "kl".
         certify_sha256: the SHA-256 of the certify split the fresh-episode certificate used
             (empty without one), so rows of re-collected splits never pool; in the hash only
             when set.
@@ -69,6 +71,7 @@ class Protocol:
     deterministic: bool = True
     certify_episodes: int = 0
     perturbed_certificate: int = 0
+    monte_carlo: str = "kl"
     certify_sha256: str = ""
 
     def __post_init__(self) -> None:
@@ -81,8 +84,8 @@ class Protocol:
         values = asdict(self)
         values["envs"] = list(self.envs)
         values["loss"] = list(self.loss)
-        for name in OPTIONAL_FIELDS:
-            if not values[name]:
+        for name, unset in OPTIONAL_FIELDS.items():
+            if values[name] == unset:
                 del values[name]
         return values
 
@@ -111,6 +114,8 @@ class Protocol:
             parts.append(f"certify_episodes={self.certify_episodes}")
         if self.perturbed_certificate:
             parts.append(f"perturbed_certificate={self.perturbed_certificate}")
+        if self.monte_carlo != "kl":
+            parts.append(f"monte_carlo={self.monte_carlo}")
         if self.certify_sha256:
             parts.append(f"certify_sha256={self.certify_sha256[:12]}")
         return ";".join(parts)
@@ -145,11 +150,17 @@ class Protocol:
             deterministic=fields["actions"] == "deterministic",
             certify_episodes=int(fields["certify_episodes"] or 0),
             perturbed_certificate=int(fields["perturbed_certificate"] or 0),
+            monte_carlo=fields["monte_carlo"] or "kl",
         )
 
 
-OPTIONAL_FIELDS = ("certify_episodes", "perturbed_certificate", "certify_sha256")
-"""Fields added after the first protocols: each enters the hash only when set."""
+OPTIONAL_FIELDS = {
+    "certify_episodes": 0,
+    "perturbed_certificate": 0,
+    "monte_carlo": "kl",
+    "certify_sha256": "",
+}
+"""Fields added after the first protocols, with their unset values: each enters the hash only when set."""
 _NUMBER = r"[-+0-9.eE]+"
 _DESCRIPTION = re.compile(
     rf"train\[(?P<training>.*?)\](?P<quick>;quick)?;episodes=(?P<episodes>\d+);envs=(?P<envs>\d+)"
@@ -157,6 +168,7 @@ _DESCRIPTION = re.compile(
     rf";loss=sigma\[(?P<sigma_min>{_NUMBER}):(?P<sigma_max>{_NUMBER})\]z(?P<z_max>{_NUMBER})"
     rf";trace_points=(?P<trace_points>\d+);actions=(?P<actions>deterministic|stochastic)"
     rf"(?:;certify_episodes=(?P<certify_episodes>\d+))?(?:;perturbed_certificate=(?P<perturbed_certificate>\d+))?"
+    r"(?:;monte_carlo=(?P<monte_carlo>[a-z]+))?"
 )
 
 

@@ -10,6 +10,7 @@ A grid file (TOML)::
     certify_episodes = 1000  # optional: the fresh-episode certificate on the task's certify split
     perturbed_certificate = 1000  # optional: the perturbed-network certificate with m networks
     loss = "expert-calibrated"    # optional: the bounded loss (`bounded_loss.LOSSES`; default "default")
+    monte_carlo = "bernstein"     # optional: the certificates' Monte-Carlo step (default "kl")
 
     [[runs]]
     policy = "bvi"
@@ -43,7 +44,8 @@ from pbvi_bench.leaderboard import ScoreResult, append_rows, completed
 
 EXECUTORS = ("local", "ray")
 GRID_KEYS = {
-    "tasks", "seeds", "episodes", "shifts", "quick", "certify_episodes", "perturbed_certificate", "loss", "runs",
+    "tasks", "seeds", "episodes", "shifts", "quick", "certify_episodes", "perturbed_certificate", "loss",
+    "monte_carlo", "runs",
 }  # fmt: skip
 RUN_KEYS = {"policy", "configs", "set"}
 
@@ -90,6 +92,7 @@ def load_grid(
                             certify_episodes=grid.get("certify_episodes", 0),
                             perturbed_certificate=grid.get("perturbed_certificate", 0),
                             loss=loss,
+                            monte_carlo=grid.get("monte_carlo", "kl"),
                             progress=False,
                         )
                     )

@@ -12,6 +12,7 @@ import pytest
 import scipy.special
 import scipy.stats
 
+from pbvi_bench import bounds
 from pbvi_bench.bounds import (
     BoundedNLL,
     BoundResult,
@@ -666,3 +667,79 @@ def test_coverage_checks_fail_for_broken_bounds(mutant, checks):
     for check in checks:
         coverage = check(mutant)
         assert not coverage.holds(), (check.__name__, coverage)
+
+
+# -- the empirical Bernstein Monte-Carlo step (Maurer & Pontil 2009, Theorem 4) ----------------------
+
+
+def _bernstein_exact(step) -> _Coverage:
+    """m 0/1 sampled risks (Bernoulli(mu)): exact coverage of step(risks, delta) >= mu, m up to 1000.
+
+    Guaranteed: failure <= delta (one bound for both the mean and the variance estimate). Small m
+    with mu near 0 (all samples 0: no variance seen) needs the 7 ln(2/delta) / (3 (m - 1)) term;
+    m = 1000 near mu = 1/2 needs the variance term.
+    """
+    worst, level_ratio = 1.0, 0.0
+    for m in (10, 20, 100, 1000):
+        counts = np.arange(m + 1)
+        bounds = np.array(
+            [step(np.repeat([1.0, 0.0], [count, m - count]), COVERAGE_DELTA) for count in counts]
+        )
+        coverage = _covered(scipy.stats.binom.pmf(counts[None, :], m, RISK_GRID[:, None]), bounds)
+        worst = min(worst, float(coverage.min()))
+        level_ratio = max(level_ratio, float(np.max(1.0 - coverage)) / COVERAGE_DELTA)
+    return _Coverage(worst, level_ratio)
+
+
+def _bernstein_no_range_term(sample_risks: np.ndarray, delta: float) -> float:
+    """Without 7 ln(2/delta) / (3 (m - 1)): the sample variance taken for the true one."""
+    m = len(sample_risks)
+    return float(np.mean(sample_risks)) + math.sqrt(
+        2 * np.var(sample_risks, ddof=1) * math.log(2 / delta) / m
+    )
+
+
+def _bernstein_no_variance_term(sample_risks: np.ndarray, delta: float) -> float:
+    """Without the sqrt(2 V ln(2/delta) / m) term."""
+    return float(np.mean(sample_risks)) + 7 * math.log(2 / delta) / (3 * (len(sample_risks) - 1))
+
+
+def _bernstein_m_inflated(sample_risks: np.ndarray, delta: float) -> float:
+    """100 m samples claimed for m (both terms)."""
+    m, variance = 100 * len(sample_risks), float(np.var(sample_risks, ddof=1))
+    log_term = math.log(2 / delta)
+    return (
+        float(np.mean(sample_risks)) + math.sqrt(2 * variance * log_term / m) + 7 * log_term / (3 * (m - 1))
+    )
+
+
+def test_the_empirical_bernstein_step_covers_and_is_near_its_level():
+    coverage = _bernstein_exact(bounds.empirical_bernstein_risk_bound)
+    assert coverage.holds(), coverage
+    assert coverage.level_ratio > 0.02  # measured 0.038: conservative, yet not vacuously above its guarantee
+
+
+@pytest.mark.parametrize(
+    "mutant", [_bernstein_no_range_term, _bernstein_no_variance_term, _bernstein_m_inflated]
+)
+def test_the_empirical_bernstein_check_rejects_broken_steps(mutant):
+    assert not _bernstein_exact(mutant).holds(), mutant.__name__
+
+
+def test_the_empirical_bernstein_step_by_hand_and_where_it_beats_kl():
+    risks = np.array([0.2, 0.25, 0.3, 0.25])
+    log_term = math.log(2 / 0.1)
+    expected = 0.25 + math.sqrt(2 * np.var(risks, ddof=1) * log_term / 4) + 7 * log_term / 9
+    assert bounds.empirical_bernstein_risk_bound(risks, 0.1) == pytest.approx(min(1.0, expected))
+    # 4000 networks whose risks hardly vary (pbb's): far tighter than the kl step
+    tight = np.random.default_rng(0).normal(0.19, 2e-4, size=4000)
+    bernstein = bounds.empirical_bernstein_risk_bound(tight, 0.025)
+    assert bernstein - tight.mean() < 0.004 < monte_carlo_risk_bound(tight, 0.025) - tight.mean()
+    result = bounds.certified_bound(tight, 1.0, 5000, monte_carlo="bernstein")
+    assert result.risk_upper == pytest.approx(bernstein) and "empirical Bernstein" in result.assumption
+    with pytest.raises(PbviError, match="at least 2 posterior samples, got 1"):
+        bounds.empirical_bernstein_risk_bound([0.3], 0.1)
+    with pytest.raises(
+        PbviError, match="monte_carlo must be one of \\['kl', 'bernstein'\\], got 'hoeffding'"
+    ):
+        bounds.certified_bound(tight, 1.0, 5000, monte_carlo="hoeffding")

@@ -437,3 +437,26 @@ def test_run_pins_one_torch_thread_by_default(tmp_path, monkeypatch):
                             "--shifts", "none", "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path),
                             *extra])  # fmt: skip
     assert calls == [1, 2]
+
+
+def test_the_monte_carlo_step_is_the_protocols_and_bernstein_is_tighter_at_many_samples(tmp_path):
+    from pbvi_bench.harness import RunSpec, run
+
+    def spec(step: str) -> RunSpec:
+        return RunSpec(
+            task_id="pbvi/Swimmer-v0", policy="bvi", config="C1", quick=True, shifts="none", posterior_samples=20,
+            monte_carlo=step, out_dir=str(tmp_path / "runs"), leaderboard_dir=None, progress=False,
+        )  # fmt: skip
+
+    (kl_row,) = run(spec("kl"))
+    (bernstein_row,) = run(spec("bernstein"))
+    assert (
+        kl_row.protocol_hash != bernstein_row.protocol_hash
+        and "monte_carlo=bernstein" in bernstein_row.protocol
+    )
+    assert bernstein_row.cert_risk_train == kl_row.cert_risk_train  # the same networks, another step
+    assert (
+        "empirical Bernstein" in bernstein_row.cert_assumption and "Bernstein" not in kl_row.cert_assumption
+    )
+    with pytest.raises(PbviError, match="monte_carlo must be one of"):
+        spec("hoeffding")

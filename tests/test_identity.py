@@ -45,6 +45,7 @@ def test_every_protocol_field_changes_the_hash():
         Protocol(deterministic=False, envs=base.envs),
         Protocol(certify_episodes=1000, envs=base.envs),
         Protocol(perturbed_certificate=1000, envs=base.envs),
+        Protocol(monte_carlo="bernstein", envs=base.envs),
         Protocol(certify_episodes=1000, certify_sha256="ab" * 32, envs=base.envs),
     ]
     hashes = {p.hash for p in changed}
@@ -77,6 +78,8 @@ def test_a_protocol_field_added_later_keeps_the_old_hashes_when_unset():
         ),
         Protocol(envs=("a",), delta=0.1, loss=(0.1773, 0.4357, 1.0), trace_points=10, deterministic=False),
         Protocol(envs=("a", "b", "c"), certify_episodes=1000, perturbed_certificate=500),
+        Protocol(envs=("a",), monte_carlo="bernstein"),
+        Protocol(envs=("a",), perturbed_certificate=500, monte_carlo="bernstein"),
     ],
 )
 def test_a_described_protocol_parses_back_to_itself(protocol):

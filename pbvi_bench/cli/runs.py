@@ -128,6 +128,13 @@ def run(
             "(sigma range from the experts' data)."
         ),
     ] = "default",
+    monte_carlo: Annotated[
+        str,
+        typer.Option(
+            help="The certificates' Monte-Carlo step over posterior samples: kl (kl-inverse) | bernstein "
+            "(empirical Bernstein, tighter when the sampled risks hardly vary)."
+        ),
+    ] = "kl",
     perturbed_certificate: Annotated[
         int,
         typer.Option(
@@ -161,6 +168,7 @@ def run(
             certify_episodes=certify_episodes,
             perturbed_certificate=perturbed_certificate,
             loss=loss_by_name(loss),
+            monte_carlo=monte_carlo,
         )
         results = run_harness(spec)
     _print_run_summary(results, task, out, leaderboard)

@@ -193,6 +193,7 @@ def perturbed_certificate(
         delta=spec.delta,
         loss_description=spec.loss.describe()
         + "; the Gaussian-perturbed policy N(w, diag sigma^2) around the trained networks, not the policy itself",
+        monte_carlo=spec.monte_carlo,
     )
     return PerturbedCertificate(posterior, sigmas, prior_std, result)
 

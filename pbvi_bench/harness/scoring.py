@@ -142,7 +142,12 @@ def certificate(
     losses = score(policy, data, spec.loss, num_samples=num_samples, seed=CERT_SEED)
     description = spec.loss.describe()
     per_step = bounds.certified_bound(
-        losses.mean(axis=1), kl, data.num_steps, delta=spec.delta, loss_description=description
+        losses.mean(axis=1),
+        kl,
+        data.num_steps,
+        delta=spec.delta,
+        loss_description=description,
+        monte_carlo=spec.monte_carlo,
     )
     per_episode_losses = episode_means(losses, data.episode_ids)
     per_episode = bounds.certified_bound(
@@ -151,6 +156,7 @@ def certificate(
         data.num_episodes,
         delta=spec.delta,
         loss_description=description + "; unit: one episode's mean loss, episodes i.i.d.",
+        monte_carlo=spec.monte_carlo,
     )
     return per_step, per_episode
 

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from pbvi_bench import bounds, datasets, policies
+from pbvi_bench.checks import check_choice
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
 from pbvi_bench.policies.identity import (
@@ -47,6 +48,7 @@ class RunSpec:
         trace_points: how many epochs of training get a monitored bound in the trace.
         certify_episodes: score the fresh-episode certificate on this many episodes of the task's
             certify split (`pbvi-bench datasets collect --split certify`); 0: none.
+        monte_carlo: the certificates' Monte-Carlo step, "kl" or "bernstein" (`bounds.certified_bound`).
         perturbed_certificate: m, networks of the perturbed-network certificate's Monte-Carlo
             step, for a policy with `point_networks` (`harness.perturbed`); 0: none.
         strict: a failed episode (unusable action) fails the run and no row is written.
@@ -70,6 +72,7 @@ class RunSpec:
     trace_points: int = 100
     certify_episodes: int = 0
     perturbed_certificate: int = 0
+    monte_carlo: str = "kl"
     strict: bool = False
     progress: bool = True
 
@@ -101,6 +104,7 @@ class RunSpec:
             count = getattr(self, name)
             if isinstance(count, bool) or not isinstance(count, int) or count < 0:
                 raise PbviError(f"{name} must be an integer >= 0, got {count!r}")
+        check_choice("monte_carlo", self.monte_carlo, bounds.MONTE_CARLO_STEPS)
         if self.quick:
             object.__setattr__(self, "episodes", min(self.episodes, QUICK["episodes"]))
             object.__setattr__(
@@ -186,5 +190,6 @@ def protocol_of(spec: RunSpec, identity: PolicyIdentity) -> Protocol:
         trace_points=spec.trace_points,
         certify_episodes=spec.certify_episodes,
         perturbed_certificate=spec.perturbed_certificate,
+        monte_carlo=spec.monte_carlo,
         certify_sha256=datasets.recorded_sha256(spec.task_id, "certify") if spec.certify_episodes else "",
     )
