@@ -531,6 +531,7 @@ def test_certificates_with_their_own_protocol_keep_every_protocol_and_compute_ti
     nominal_dnn = board_rows[(board_rows["policy"] == "dnn") & (board_rows["env"] == board_rows["task"])]
     perturbed = nominal_dnn.assign(
         protocol_hash="pert00000000",
+        overrides="",
         protocol="train[config];episodes=10;envs=4;posterior_samples=100;delta=0.05;loss=sigma[0.1773:0.4357]z1",
         perturbed_bound=0.6,
         perturbed_risk_val=[0.2, 0.3, 0.4] * (len(nominal_dnn) // 3),
@@ -541,15 +542,18 @@ def test_certificates_with_their_own_protocol_keep_every_protocol_and_compute_ti
     # the same policy under another protocol with more seeds would win `one_protocol`; this section keeps both
     frame = pd.concat([board_rows, perturbed], ignore_index=True)
     text = "\n".join(certificate_protocols_section(frame))
-    row = table_row(text, "Swimmer-v0", "dnn", "default", "pert00000000", "sigma[0.1773:0.4357]z1", "3")
+    row = table_row(text, "Swimmer-v0", "dnn", "default", "pert00000000", "sigma[0.1773:0.4357]z1", "kl", "3")
     header = next(line for line in text.splitlines() if line.startswith("| task |"))
     values = dict(zip(cells(header), cells(row), strict=True))
     tightness = estimate_of([0.6 / 0.2, 0.6 / 0.3, 0.6 / 0.4])
     assert values["perturbed tightness"] == tightness
     assert values["perturbed bound"].startswith("0.6") and values["perturbed holds"] == "3/3"
     assert values["fresh-episode bound"] == "–"
-    empty = "\n".join(certificate_protocols_section(board_rows))
-    assert "No run has a fresh-episode or a perturbed-network certificate." in empty
+    # the fixture's valid C3 certificates are listed; its invalid C1 and C2 ones are not
+    listed = "\n".join(certificate_protocols_section(board_rows))
+    assert "| Swimmer-v0 | bvi | C3 |" in listed and "| Swimmer-v0 | bvi | C1 |" not in listed
+    none = board_rows.assign(cert_valid=False)
+    assert "No run has a valid" in "\n".join(certificate_protocols_section(none))
 
 
 def estimate_of(values: list[float]) -> str:

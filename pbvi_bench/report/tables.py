@@ -474,7 +474,8 @@ def _protocol_records(rows: pd.DataFrame) -> list[dict[str, object]]:
             perturbed_tightness=pd.to_numeric(group["perturbed_bound"], errors="coerce")
             / pd.to_numeric(group["perturbed_risk_val"], errors="coerce"),
         )
-        loss = str(group["protocol"].iloc[0]).split("loss=", 1)[1].split(";", 1)[0]
+        description = str(group["protocol"].iloc[0])
+        loss = description.split("loss=", 1)[1].split(";", 1)[0]
         records.append(
             {
                 "task": short(task),
@@ -482,6 +483,7 @@ def _protocol_records(rows: pd.DataFrame) -> list[dict[str, object]]:
                 "config": config,
                 "protocol": protocol_hash,
                 "loss": loss,
+                "Monte Carlo": "bernstein" if ";monte_carlo=bernstein" in description else "kl",
                 "seeds": int(group["seed"].nunique()),
                 **_estimates(group, _PROTOCOL_ESTIMATES),
                 "cert valid": _fraction(group, "cert_valid"),
@@ -492,22 +494,29 @@ def _protocol_records(rows: pd.DataFrame) -> list[dict[str, object]]:
 
 
 def certificate_protocols_section(everything: pd.DataFrame) -> list[str]:
-    """The certificates that need their own protocol (fresh episodes, perturbed networks), every protocol kept.
+    """Every valid certificate, fresh-episode and perturbed-network bound, one line per protocol.
 
     Built from all rows, not from the one protocol per (task, policy, config) the other tables
-    keep: these runs are the ones that protocol choice leaves out.
+    keep: the runs of a certificate's own protocol (another loss or Monte-Carlo step, fresh
+    episodes, perturbed networks) are the ones that choice leaves out.
     """
-    certified = everything["certify_bound"].notna() | everything["perturbed_bound"].notna()
-    rows = nominal(everything[certified])
-    lines = ["", "## Certificates with their own protocol: fresh episodes and perturbed networks", ""]
+    certified = (
+        everything["certify_bound"].notna()
+        | everything["perturbed_bound"].notna()
+        | everything["cert_valid"].map(lambda value: value is True)
+    )
+    own_training = everything["overrides"].fillna("").astype(str) == ""
+    rows = nominal(everything[certified & own_training])
+    lines = ["", "## Valid certificates, every protocol: pbb, fresh episodes and perturbed networks", ""]
     if rows.empty:
-        return [*lines, "No run has a fresh-episode or a perturbed-network certificate."]
+        return [*lines, "No run has a valid, a fresh-episode or a perturbed-network certificate."]
     records = _protocol_records(rows)
     return [
         *lines,
-        "Runs with `--certify-episodes N` or `--perturbed-certificate M` are protocols of their own, so each "
-        "is shown here whatever the other tables keep; nominal envs only, one line per protocol (`protocol` "
-        "is its hash, `loss` its bounded loss's σ range and z_max). The fresh-episode bound is the test-set "
+        "Every run with a valid certificate (`pbb`), a fresh-episode (`--certify-episodes N`) or a "
+        "perturbed-network certificate (`--perturbed-certificate M`), each protocol on its own line whatever "
+        "the other tables keep; nominal envs and each config's own training (no overrides) only (`protocol` is its hash, `loss` its bounded loss's σ range "
+        "and z_max, `Monte Carlo` the certificate's Monte-Carlo step). The fresh-episode bound is the test-set "
         "bound of N fresh certify episodes (i.i.d. episodes its only assumption). The perturbed bound "
         "certifies the Gaussian-perturbed policy around a point network (Dziugaite & Roy 2017), not the "
         "policy itself: the prior is the same learner refitted on the first half of the training "
