@@ -228,26 +228,9 @@ class PerturbedActor:
         parameters, masks = self._networks
         inputs = networks.standardizer.observations(observations)
         with torch.no_grad():
-            means = _rowwise(networks, inputs, parameters, masks)
-        return networks.standardizer.action_means(means).astype(np.float32)
-
-
-def _rowwise(
-    networks: PointNetworks,
-    inputs: torch.Tensor,
-    parameters: Sequence[torch.Tensor],
-    masks: Sequence[torch.Tensor] | None,
-) -> torch.Tensor:
-    """(rows, A) z-scored means: row i of `inputs` through network i of `parameters`."""
-    hidden = inputs.unsqueeze(1)  # (rows, 1, obs_dim): network i sees its own row
-    num_layers = len(networks.weights)
-    for index in range(num_layers):
-        hidden = torch.baddbmm(parameters[2 * index + 1], hidden, parameters[2 * index])
-        if index < num_layers - 1:
-            hidden = torch.relu(hidden)
-            if masks is not None:
-                hidden = hidden * masks[index]
-    return hidden[:, 0, : networks.act_dim]
+            # row i through network i: network i reads a batch of one row
+            means, _ = networks.forward_z(inputs.unsqueeze(1), parameters, masks)
+        return networks.standardizer.action_means(means[:, 0]).astype(np.float32)
 
 
 def perturbed_columns(

@@ -155,12 +155,13 @@ class PointNetworks:
         """z-scored (S, B, A) means and log standard deviations of S networks with `parameters`.
 
         Args:
-            inputs: (B, obs_dim) z-scored observations, in the parameters' dtype.
+            inputs: (B, obs_dim) z-scored observations shared by the S networks, or (S, B, obs_dim),
+                network s reading `inputs[s]`; in the parameters' dtype.
             parameters: as `parameters()`, each with leading dimension S (one network each).
             masks: per hidden layer, (S, 1, width) inverted-dropout masks, or None.
         """
         num_layers = len(self.weights)
-        hidden = inputs.expand(parameters[0].shape[0], *inputs.shape)
+        hidden = inputs if inputs.dim() == 3 else inputs.expand(parameters[0].shape[0], *inputs.shape)
         for index in range(num_layers):
             hidden = torch.baddbmm(parameters[2 * index + 1], hidden, parameters[2 * index])
             if index < num_layers - 1:
