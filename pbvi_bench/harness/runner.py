@@ -208,13 +208,15 @@ def score_seed(
     results = []
     envs = spec.evaluated_envs()
     for env in tqdm(envs, desc=f"evaluate seed {seed}", unit="env", disable=not spec.progress):
+        # loaded (and checksum-verified) once per env, for every metric group that reads it
+        validation = validation_split(env) if isinstance(policy, Policy) else None
         row = {
             **common,
-            **env_columns(policy, env, spec, paper, cert),
+            **env_columns(policy, env, spec, paper, cert, validation),
             **(fresh if env.id == spec.task_id else {}),
         }
         if perturbed is not None:
-            row.update(perturbed_columns(perturbed, env.id, validation_split(env), spec))
+            row.update(perturbed_columns(perturbed, env.id, validation, spec))
         results.append(ScoreResult(**row, wall_seconds=round(time.time() - start, 2)))
     _write_metrics(seed_dir, results, cert, identity, protocol)
     return results

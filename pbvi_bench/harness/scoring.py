@@ -14,7 +14,7 @@ from pbvi_bench.checks import check_integer
 from pbvi_bench.demonstrations import Demonstrations
 from pbvi_bench.errors import PbviError, UnknownNameError
 from pbvi_bench.harness.spec import RunSpec
-from pbvi_bench.policies.base import HasCertificateSplit, HasPaperBound, HasPosterior, Policy
+from pbvi_bench.policies.base import HasCertificateSplit, HasPaperBound, HasPosterior
 from pbvi_bench.policies.caveats import caveats_of, invalid_reason
 from pbvi_bench.rollout import RolloutResult, rollout
 from pbvi_bench.tasks import TaskSpec
@@ -297,10 +297,14 @@ def env_columns(
     spec: RunSpec,
     paper: dict[str, Any] | None,
     cert: tuple[bounds.BoundResult, bounds.BoundResult] | None,
+    validation: Demonstrations | None,
 ) -> dict[str, Any]:
-    """One evaluated env's metric groups: reward; NLL, paper bound, certificate where they apply."""
+    """One evaluated env's metric groups: reward; NLL, paper bound, certificate where they apply.
+
+    `validation` is the env's validation split (`validation_split`) for a policy with a
+    predictive, else None (reward only).
+    """
     columns, _ = reward_columns(policy, env, spec.episodes)
-    validation = validation_split(env) if isinstance(policy, Policy) else None
     if validation is None:
         return columns
     columns.update(nll_columns(policy, validation, spec))
