@@ -559,3 +559,42 @@ def test_certificates_with_their_own_protocol_keep_every_protocol_and_compute_ti
 def estimate_of(values: list[float]) -> str:
     low, high = bootstrap_ci(np.array(values), seed=report.BOOTSTRAP_SEED)
     return format_estimate(Estimate(float(np.mean(values)), low, high, len(values), len(values)))
+
+
+def _pbb_rows(board_rows: pd.DataFrame, bound: list[float], returns: list[float], holds=True) -> pd.DataFrame:
+    """The fixture's nominal Swimmer dnn rows relabelled as pbb f-quad, held-out risk 0.2, one value per seed."""
+    dnn = board_rows[
+        (board_rows["policy"] == "dnn") & (board_rows["env"] == board_rows["task"]) & (board_rows["task"] == "pbvi/Swimmer-v0")
+    ]
+    return dnn.assign(
+        policy="pbb", config="f-quad", config_hash="pbb000000000", cert_bound=bound, cert_risk_val=0.2,
+        return_mean=returns, cert_valid=True, cert_bound_holds=holds,
+    )  # fmt: skip
+
+
+def test_pbb_targets_are_checked_per_seed_against_dnn(board_rows):
+    from pbvi_bench.report.tables import pbb_targets_section
+
+    dnn = board_rows[
+        (board_rows["policy"] == "dnn") & (board_rows["env"] == board_rows["task"]) & (board_rows["task"] == "pbvi/Swimmer-v0")
+    ]
+    assert len(dnn) == 3
+    dnn_mean = float(dnn["return_mean"].mean())
+
+    def verdict(bound, returns, holds=True) -> dict[str, str]:
+        frame = pd.concat([board_rows, _pbb_rows(board_rows, bound, returns, holds)], ignore_index=True)
+        text = "\n".join(pbb_targets_section(frame))
+        header = next(line for line in text.splitlines() if line.startswith("| task |"))
+        return dict(zip(cells(header), cells(table_row(text, "Swimmer-v0", "f-quad")), strict=True))
+
+    good = [dnn_mean * 0.95] * 3
+    met = verdict([0.24, 0.25, 0.23], good)  # tightness 1.2, 1.25, 1.15
+    assert met["targets"] == "met" and met["seeds ≤ 1.25×"] == "3/3" and met["worst tightness"] == "1.25"
+    assert met["return / dnn"] == "0.95" and met["valid and holds"] == "3/3"
+    one_loose = verdict([0.24, 0.2502, 0.23], good)  # one seed at 1.251: the worst seed decides
+    assert one_loose["targets"] == "missed: tightness" and one_loose["seeds ≤ 1.25×"] == "2/3"
+    low = verdict([0.24, 0.24, 0.24], [dnn_mean * 0.89] * 3)
+    assert low["targets"] == "missed: return"
+    failed = verdict([0.24, 0.24, 0.24], good, holds=[True, False, True])
+    assert failed["targets"] == "missed: holds" and failed["valid and holds"] == "2/3"
+    assert "No pbb rows." in pbb_targets_section(board_rows)

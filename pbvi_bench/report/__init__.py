@@ -118,6 +118,7 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
         *tables.dmc_section(frame, (beats, emphasis), (dmc_beats, dmc_emphasis)),
         *tables.certificate_section(frame),
         *tables.certificate_protocols_section(everything),
+        *tables.pbb_targets_section(frame),
         *tables.leaderboard_section(frame),
         *figure_lines,
     ]

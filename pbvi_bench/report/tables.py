@@ -19,8 +19,8 @@ from pbvi_bench.report.text import DASH, count, format_estimate, format_number, 
 from pbvi_bench.stats import GROUP_KEYS, aggregate
 
 __all__ = [
-    "certificate_protocols_section", "certificate_section", "dmc_section", "leaderboard_section", "table1", "table2",
-    "table3",
+    "PBB_RETURN_TARGET", "PBB_TIGHTNESS_TARGET", "certificate_protocols_section", "certificate_section",
+    "dmc_section", "leaderboard_section", "pbb_targets_section", "table1", "table2", "table3",
 ]  # fmt: skip
 
 _OTHER_POLICIES = ("expert", "mcdropout", "ensemble")
@@ -522,6 +522,68 @@ def certificate_protocols_section(everything: pd.DataFrame) -> list[str]:
         "policy itself: the prior is the same learner refitted on the first half of the training "
         "episodes, the bound is on the other half's steps (i.i.d. steps assumed), `perturbed return` "
         "and `perturbed held-out risk` are that perturbed policy's; tightness = bound / held-out risk.",
+        "",
+        markdown(records, list(records[0])),
+    ]
+
+
+PBB_TIGHTNESS_TARGET = 1.25
+"""pbb's target: certificate ≤ this many times the held-out bounded risk, in every seed."""
+PBB_RETURN_TARGET = 0.9
+"""pbb's target: mean nominal return ≥ this share of dnn's (the dnn rows the report keeps)."""
+
+
+def _pbb_target_record(task: str, config: str, rows: pd.DataFrame, dnn: pd.DataFrame) -> dict[str, object]:
+    """One task and config of pbb against its targets (nominal rows of one protocol, one per seed)."""
+    tightness = pd.to_numeric(rows["cert_bound"], errors="coerce") / pd.to_numeric(
+        rows["cert_risk_val"], errors="coerce"
+    )
+    returns, dnn_return = estimate(rows, "return_mean"), estimate(dnn, "return_mean")
+    ratio = returns.mean / dnn_return.mean if returns and dnn_return and dnn_return.mean > 0 else math.nan
+    tight = int((tightness <= PBB_TIGHTNESS_TARGET).sum())
+    holds = [value is True for value in rows["cert_bound_holds"]]
+    valid = [value is True for value in rows["cert_valid"]]
+    missed = []
+    if tight < len(rows) or not tightness.notna().all():
+        missed.append("tightness")
+    if not (all(holds) and all(valid)):
+        missed.append("holds")
+    if not ratio >= PBB_RETURN_TARGET:
+        missed.append("return")
+    return {
+        "task": short(task),
+        "config": config,
+        "protocol": str(rows["protocol_hash"].iloc[0]),
+        "seeds": int(rows["seed"].nunique()),
+        "tightness": format_estimate(estimate(rows.assign(tightness=tightness), "tightness")),
+        "worst tightness": format_number(float(tightness.max())),
+        f"seeds ≤ {PBB_TIGHTNESS_TARGET:g}×": f"{tight}/{len(rows)}",
+        "valid and holds": f"{sum(h and v for h, v in zip(holds, valid, strict=True))}/{len(rows)}",
+        "return": format_estimate(returns),
+        "dnn return": format_estimate(dnn_return),
+        "return / dnn": format_number(ratio),
+        "targets": "met" if not missed else "missed: " + ", ".join(missed),
+    }
+
+
+def pbb_targets_section(frame: pd.DataFrame) -> list[str]:
+    """pbb's certificate and return against its targets, per task and config (the rows the report keeps)."""
+    rows = nominal(frame)
+    pbb = rows[rows["policy"] == "pbb"]
+    lines = ["", "## pbb against its targets", ""]
+    if pbb.empty:
+        return [*lines, "No pbb rows."]
+    records = [
+        _pbb_target_record(task, config, group, select(rows, task=task, policy="dnn", config="default"))
+        for (task, config), group in pbb.groupby(["task", "config"], sort=True)
+    ]
+    return [
+        *lines,
+        f"Targets: the certificate at most {PBB_TIGHTNESS_TARGET:g}× the held-out bounded risk "
+        "(`tightness` = cert_bound / cert_risk_val) in every seed, valid and holding on the held-out "
+        f"episodes in every seed, and a mean nominal return of at least {PBB_RETURN_TARGET:.0%} of dnn's "
+        "(`dnn return`: the dnn rows the tables above keep). Each line is the one protocol the report "
+        "keeps for that task and config (the certificate section lists the others).",
         "",
         markdown(records, list(records[0])),
     ]
