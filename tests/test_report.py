@@ -561,12 +561,14 @@ def estimate_of(values: list[float]) -> str:
     return format_estimate(Estimate(float(np.mean(values)), low, high, len(values), len(values)))
 
 
+def _swimmer_dnn(board_rows: pd.DataFrame) -> pd.DataFrame:
+    nominal = board_rows["env"] == board_rows["task"]
+    return board_rows[nominal & (board_rows["policy"] == "dnn") & (board_rows["task"] == "pbvi/Swimmer-v0")]
+
+
 def _pbb_rows(board_rows: pd.DataFrame, bound: list[float], returns: list[float], holds=True) -> pd.DataFrame:
     """The fixture's nominal Swimmer dnn rows relabelled as pbb f-quad, held-out risk 0.2, one value per seed."""
-    dnn = board_rows[
-        (board_rows["policy"] == "dnn") & (board_rows["env"] == board_rows["task"]) & (board_rows["task"] == "pbvi/Swimmer-v0")
-    ]
-    return dnn.assign(
+    return _swimmer_dnn(board_rows).assign(
         policy="pbb", config="f-quad", config_hash="pbb000000000", cert_bound=bound, cert_risk_val=0.2,
         return_mean=returns, cert_valid=True, cert_bound_holds=holds,
     )  # fmt: skip
@@ -575,9 +577,7 @@ def _pbb_rows(board_rows: pd.DataFrame, bound: list[float], returns: list[float]
 def test_pbb_targets_are_checked_per_seed_against_dnn(board_rows):
     from pbvi_bench.report.tables import pbb_targets_section
 
-    dnn = board_rows[
-        (board_rows["policy"] == "dnn") & (board_rows["env"] == board_rows["task"]) & (board_rows["task"] == "pbvi/Swimmer-v0")
-    ]
+    dnn = _swimmer_dnn(board_rows)
     assert len(dnn) == 3
     dnn_mean = float(dnn["return_mean"].mean())
 
