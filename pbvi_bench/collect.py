@@ -325,4 +325,3 @@ def collect_certify(
     )
     record_entry(task_id, entry, folder)
     return record
-

@@ -127,7 +127,9 @@ def make_dmc_env(base_env: str, xml: str | None, **env_kwargs: Any) -> FlatDmCon
         )
     render_mode = env_kwargs.get("render_mode")
     if render_mode is not None and render_mode not in RENDER_MODES:
-        raise PbviError(f"render_mode {render_mode!r} is not available on a DMC task; allowed: {', '.join(RENDER_MODES)}")
+        raise PbviError(
+            f"render_mode {render_mode!r} is not available on a DMC task; allowed: {', '.join(RENDER_MODES)}"
+        )
     base = DMC_BASES[base_env]
     domain = _domain(base)  # sets MUJOCO_GL first: dm_control picks its backend when imported
     from dm_control.rl import control

@@ -182,7 +182,9 @@ def _scale_body(body: mujoco.MjsBody, factor: float) -> None:
         body.inertia = body.inertia * factor
 
 
-def _stretch(point: np.ndarray, fixed: np.ndarray, axis: np.ndarray, span: tuple[float, float], factor: float) -> np.ndarray:
+def _stretch(
+    point: np.ndarray, fixed: np.ndarray, axis: np.ndarray, span: tuple[float, float], factor: float
+) -> np.ndarray:
     """Move `point` as the stretch of the segment `span` (along `axis`, about `fixed`) moves it.
 
     A point over the segment moves with its stretch (its coordinate along the axis times
@@ -291,7 +293,8 @@ def model_path(base_env: str, changes: Mapping[str, Any] | None = None) -> Path 
         return None if dmc.is_dmc(base_env) else base_xml_path(base_env)
     key = json.dumps({"base": _base_spec_xml(base_env), "changes": clean, "mujoco": mujoco.__version__})
     path = (
-        cache_dir() / f"{re.sub(r'[^a-z0-9]+', '_', base_env.split('-')[0].lower())}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.xml"
+        cache_dir()
+        / f"{re.sub(r'[^a-z0-9]+', '_', base_env.split('-')[0].lower())}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.xml"
     )
     if not path.exists():
         xml = _edited_spec(base_env, clean).to_xml()

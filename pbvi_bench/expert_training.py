@@ -260,7 +260,9 @@ def _fine_tune_start(algorithm: Any, config: ExpertConfig, vec_env: Any) -> Any:
         raise PbviError(f"init_from={config.init_from!r}: no committed expert at {str(folder)!r}")
     found = infer_algorithm(folder / "model.zip")
     if found != config.algorithm:
-        raise PbviError(f"init_from={config.init_from!r} is a {found} expert; this recipe trains {config.algorithm}")
+        raise PbviError(
+            f"init_from={config.init_from!r} is a {found} expert; this recipe trains {config.algorithm}"
+        )
     try:
         model = algorithm.load(
             folder / "model.zip", env=vec_env, device="cpu", custom_objects=dict(config.hyperparameters)

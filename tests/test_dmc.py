@@ -40,7 +40,9 @@ def bodies(task_id: str, **kwargs) -> dict[str, tuple[float, float]]:
 
 
 def suite_observation(timestep) -> np.ndarray:
-    return np.concatenate([np.asarray(timestep.observation[k], dtype=np.float64).ravel() for k in sorted(timestep.observation)])
+    return np.concatenate(
+        [np.asarray(timestep.observation[k], dtype=np.float64).ravel() for k in sorted(timestep.observation)]
+    )
 
 
 def test_the_family_has_both_domains_their_paper_shifts_and_ladders():
@@ -134,8 +136,14 @@ def test_a_longer_head_stays_attached_to_the_next_link(factor):
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     visual = model.geom("visual")
-    rear_end = data.geom_xpos[visual.id] + data.geom_xmat[visual.id].reshape(3, 3)[:, 2] * model.geom_size[visual.id][1]
-    front_end = data.geom_xpos[visual.id] - data.geom_xmat[visual.id].reshape(3, 3)[:, 2] * model.geom_size[visual.id][1]
+    rear_end = (
+        data.geom_xpos[visual.id]
+        + data.geom_xmat[visual.id].reshape(3, 3)[:, 2] * model.geom_size[visual.id][1]
+    )
+    front_end = (
+        data.geom_xpos[visual.id]
+        - data.geom_xmat[visual.id].reshape(3, 3)[:, 2] * model.geom_size[visual.id][1]
+    )
     joint_0 = data.xanchor[model.joint("joint_0").id]
     root = data.xanchor[model.joint("rootz").id]
     ends = sorted([rear_end, front_end], key=lambda p: np.linalg.norm(p - root))
@@ -163,10 +171,16 @@ def test_user_body_changes_apply_on_top_of_the_task():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"body_mass": {"tail": 1.0}}, r"body_mass: unknown body 'tail' for dm_control/cheetah-run-v0; allowed: .*bthigh"),
+        (
+            {"body_mass": {"tail": 1.0}},
+            r"body_mass: unknown body 'tail' for dm_control/cheetah-run-v0; allowed: .*bthigh",
+        ),
         ({"mass_scale": {"bthigh": -1.0}}, r"mass_scale\['bthigh'\]"),
         ({"segment_length": {"bthigh": float("nan")}}, r"segment_length\['bthigh'\]"),
-        ({"ctrl_cost_weight": 0.1}, r"unknown keyword 'ctrl_cost_weight' for a DMC task.*allowed: render_mode"),
+        (
+            {"ctrl_cost_weight": 0.1},
+            r"unknown keyword 'ctrl_cost_weight' for a DMC task.*allowed: render_mode",
+        ),
         ({"render_mode": "human"}, r"render_mode 'human' is not available on a DMC task; allowed: rgb_array"),
         ({"xml_file": "x.xml"}, r"xml_file cannot be set"),
     ],
@@ -202,7 +216,12 @@ def test_rgb_array_renders_headless(tmp_path):
     env.update(PBVI_CACHE_DIR=str(tmp_path / "cache"))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
     result = subprocess.run(
-        [sys.executable, "-c", RENDER_SCRIPT], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+        [sys.executable, "-c", RENDER_SCRIPT],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     frame = json.loads(result.stdout.splitlines()[-1])
@@ -215,8 +234,13 @@ def test_a_quick_run_on_a_dmc_task_scores_it_and_its_light_body(tmp_path):
 
     rows = run(
         RunSpec(
-            task_id="pbvi/dmc-cheetah-run-v0", policy="dnn", quick=True, shifts=("pbvi/dmc-cheetah-run-Light-v0",),
-            out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "board"), progress=False,
+            task_id="pbvi/dmc-cheetah-run-v0",
+            policy="dnn",
+            quick=True,
+            shifts=("pbvi/dmc-cheetah-run-Light-v0",),
+            out_dir=str(tmp_path / "runs"),
+            leaderboard_dir=str(tmp_path / "board"),
+            progress=False,
         )  # fmt: skip
     )
     nominal, light = rows
@@ -228,7 +252,9 @@ def test_a_quick_run_on_a_dmc_task_scores_it_and_its_light_body(tmp_path):
 
 
 def test_a_dmc_split_exports_to_minari(tmp_path, monkeypatch):
-    minari = pytest.importorskip("minari", reason="minari is not installed (pip install 'pbvi-bench[minari]')")
+    minari = pytest.importorskip(
+        "minari", reason="minari is not installed (pip install 'pbvi-bench[minari]')"
+    )
     from pbvi_bench import datasets
 
     dataset_id = datasets.export_minari("pbvi/dmc-cheetah-run-v0", "validation", tmp_path)

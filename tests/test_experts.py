@@ -139,21 +139,36 @@ def test_ppo_only_options_and_unknown_algorithms_are_refused(tmp_path):
 
 def test_fine_tuning_starts_from_the_committed_expert(tmp_path):
     config = dataclasses.replace(
-        TINY, init_from="pbvi/Swimmer-v0", policy={}, hyperparameters={"n_steps": 128, "batch_size": 64, "n_epochs": 1, "learning_rate": 1e-12}
+        TINY,
+        init_from="pbvi/Swimmer-v0",
+        policy={},
+        hyperparameters={"n_steps": 128, "batch_size": 64, "n_epochs": 1, "learning_rate": 1e-12},
     )
     train_expert("pbvi/SwimmerHeavy-v0", config, tmp_path, progress=False)
     start, tuned = Expert.load(EXPERTS_DIR / "Swimmer-v0"), Expert.load(tmp_path)
     observations = np.random.default_rng(0).normal(size=(5, 8))
     # a learning rate of 1e-12 leaves the weights where the committed expert had them
-    np.testing.assert_allclose(tuned.distribution(observations)[1], start.distribution(observations)[1], rtol=1e-6)
+    np.testing.assert_allclose(
+        tuned.distribution(observations)[1], start.distribution(observations)[1], rtol=1e-6
+    )
     assert json.loads((tmp_path / "expert.json").read_text())["config"]["init_from"] == "pbvi/Swimmer-v0"
 
 
 def test_fine_tuning_needs_a_committed_expert_of_the_same_algorithm(tmp_path):
     with pytest.raises(PbviError, match="init_from='pbvi/Hopper-v0'"):
-        train_expert("pbvi/SwimmerHeavy-v0", dataclasses.replace(TINY, init_from="pbvi/Hopper-v0"), tmp_path, progress=False)
+        train_expert(
+            "pbvi/SwimmerHeavy-v0",
+            dataclasses.replace(TINY, init_from="pbvi/Hopper-v0"),
+            tmp_path,
+            progress=False,
+        )
     with pytest.raises(PbviError, match="is a PPO expert; this recipe trains SAC"):
-        train_expert("pbvi/SwimmerHeavy-v0", dataclasses.replace(SAC_TINY, init_from="pbvi/Swimmer-v0"), tmp_path, progress=False)
+        train_expert(
+            "pbvi/SwimmerHeavy-v0",
+            dataclasses.replace(SAC_TINY, init_from="pbvi/Swimmer-v0"),
+            tmp_path,
+            progress=False,
+        )
 
 
 def test_a_task_with_its_own_recipe_uses_it():

@@ -67,7 +67,9 @@ def test_the_generalization_figure_is_drawn_per_family(tmp_path):
     from pbvi_bench.report import figures
 
     frame = rows()
-    drawn = figures.generalization_figure(frames.in_family(frame, frames.DMC), tmp_path / "dmc.png", family=frames.DMC)
+    drawn = figures.generalization_figure(
+        frames.in_family(frame, frames.DMC), tmp_path / "dmc.png", family=frames.DMC
+    )
     assert "### Generalization (DeepMind Control Suite): reward against the shift" in drawn
     assert (tmp_path / "dmc.png").exists()
     empty = figures.generalization_figure(frames.in_family(frame, frames.GYMNASIUM), tmp_path / "gym.png")

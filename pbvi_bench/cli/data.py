@@ -89,12 +89,16 @@ def datasets_collect(
             if episodes is None:
                 raise PbviError("--split certify needs --episodes N (e.g. --episodes 1000)")
             file = datasets.collect_certify(task, episodes=episodes, folder=out, progress=True)
-            typer.echo(f"certify: {file['num_episodes']} episodes, {file['num_steps']} steps, sha256 {file['sha256']}")
+            typer.echo(
+                f"certify: {file['num_episodes']} episodes, {file['num_steps']} steps, sha256 {file['sha256']}"
+            )
             return
         if split != "standard":
             raise PbviError(f"unknown --split {split!r}; allowed: standard, certify")
         if episodes is not None:
-            raise PbviError("--episodes applies to --split certify only (the standard splits have 10 episodes each)")
+            raise PbviError(
+                "--episodes applies to --split certify only (the standard splits have 10 episodes each)"
+            )
         entry = datasets.collect(task, folder=out)
     except PbviError as error:
         raise fail(error) from None

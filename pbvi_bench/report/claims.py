@@ -217,5 +217,6 @@ def dmc_nominal_tasks() -> list[str]:
 
 def dmc_modified_envs() -> list[tuple[str, str]]:
     """(nominal task, paper-analog modified env) of the DMC family: Table 2's pairs on its bodies."""
-    return [(task, env.id) for task in dmc_nominal_tasks() for env in shifts_of(task) if env.role == "paper-shift"]
-
+    return [
+        (task, env.id) for task in dmc_nominal_tasks() for env in shifts_of(task) if env.role == "paper-shift"
+    ]

@@ -183,4 +183,3 @@ def family_of(task: str) -> str:
 def in_family(frame: pd.DataFrame, family: str) -> pd.DataFrame:
     """The rows whose task belongs to `family`."""
     return frame[np.array([family_of(task) == family for task in frame["task"]], dtype=bool)]
-
