@@ -146,3 +146,33 @@ def test_committed_grids_find_their_committed_rows(name):
     root = Path(__file__).resolve().parents[1]
     specs = load_grid(root / "baselines" / name, leaderboard_dir=str(root / "leaderboard"))
     assert pending(specs) == []
+
+
+def test_sweep_logs_a_line_per_finished_run_off_a_terminal(tmp_path):
+    from typer.testing import CliRunner
+
+    from pbvi_bench.cli import app
+
+    grid = write_grid(tmp_path)
+    args = [
+        "sweep",
+        str(grid),
+        "--workers",
+        "1",
+        "--out",
+        str(tmp_path / "runs"),
+        "--leaderboard",
+        str(tmp_path / "b"),
+    ]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.output.splitlines() if line.startswith("[")]
+    assert [line.split(" seed ")[0] for line in lines] == [
+        "[1/2] pbvi/Swimmer-v0 dnn -",
+        "[2/2] pbvi/Swimmer-v0 dnn -",
+    ]
+    assert sorted(line.split(" seed ")[1].split(" ")[0] for line in lines) == ["0", "1"]
+    assert all("elapsed 0:" in line and "remaining " in line for line in lines)
+    again = CliRunner().invoke(app, args)
+    assert "2 already in the leaderboard, 0 to run" in again.output
+    assert not [line for line in again.output.splitlines() if line.startswith("[")]

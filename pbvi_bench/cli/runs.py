@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from rich.console import Console
@@ -23,6 +23,11 @@ from pbvi_bench.cli.common import (
 )
 from pbvi_bench.errors import PbviError
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
+
+    from pbvi_bench.harness.spec import RunSpec
 
 SUMMARY_COLUMNS = (
     ("env", "env"), ("seed", "seed"), ("return", "return_mean"), ("failed", "failed_episodes"),
@@ -174,6 +179,30 @@ def run(
     _print_run_summary(results, task, out, leaderboard)
 
 
+def _advance(progress: Progress, bar: TaskID, spec: RunSpec) -> None:
+    """Count one finished run; off a terminal (a `nohup` log), also write it as a line.
+
+    rich draws the live bar only on a terminal; a log would otherwise stay silent until the end.
+    """
+    progress.advance(bar)
+    if console.is_terminal:
+        return
+    task = progress.tasks[bar]
+    remaining = "?" if task.time_remaining is None else _clock(task.time_remaining)
+    seeds = ",".join(str(seed) for seed in spec.seeds)
+    console.print(
+        f"[{task.completed:.0f}/{task.total:.0f}] {spec.task_id} {spec.policy} {spec.config or '-'}"
+        f" seed {seeds} done; elapsed {_clock(task.elapsed or 0.0)}, remaining {remaining}",
+        highlight=False,
+        markup=False,
+    )
+
+
+def _clock(seconds: float) -> str:
+    minutes, seconds = divmod(round(seconds), 60)
+    return f"{minutes // 60}:{minutes % 60:02d}:{seconds:02d}"
+
+
 def sweep(
     grid: Annotated[Path, typer.Argument(help="Grid TOML, e.g. baselines/paper.toml.")],
     executor: Annotated[str, typer.Option(help="local (process pool) | ray")] = "local",
@@ -213,7 +242,7 @@ def sweep(
                 executor=executor,
                 address=address,
                 workers=workers,
-                on_result=lambda spec, rows: progress.advance(bar),
+                on_result=lambda spec, rows: _advance(progress, bar, spec),
             )
     except PbviError as error:
         raise fail(error) from None
