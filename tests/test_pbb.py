@@ -59,6 +59,7 @@ def _with_garbage_in(data: Demonstrations, episodes: list[int]) -> Demonstration
         ({"delta": 1.5}, "delta must be in (0, 1), got 1.5"),
         ({"prior_holdout": 1.0}, "prior_holdout must be in [0, 1), got 1.0"),
         ({"prior_std_grid_size": 0}, "prior_std_grid_size must be an integer >= 1, got 0"),
+        ({"prior_loss": "wide"}, "prior_loss must be one of ['default', 'expert-calibrated'], got 'wide'"),
     ],
 )
 def test_bad_config_values_are_named_with_what_is_allowed(overrides, message):
@@ -364,3 +365,33 @@ def test_pbb_trains_on_the_loss_the_run_passes(data):
     assert torch.allclose(
         start, torch.full_like(start, math.sqrt(calibrated.sigma_min * calibrated.sigma_max))
     )
+
+
+def test_the_prior_can_train_on_another_loss_and_is_still_chosen_by_the_runs(data):
+    from pbvi_bench.bounded_loss import LOSSES
+    from pbvi_bench.policies.pbb import _holdout_episodes
+
+    calibrated = LOSSES["expert-calibrated"]
+    unset = small(prior_epochs=30, lr=1e-2).fit(data, progress=False, loss=calibrated)
+    named = small(prior_epochs=30, lr=1e-2, prior_loss="expert-calibrated").fit(
+        data, progress=False, loss=calibrated
+    )
+    torch.testing.assert_close(named.model.prior_weights, unset.model.prior_weights, rtol=0, atol=0)
+    wide = small(prior_epochs=30, lr=1e-2, prior_loss="default").fit(data, progress=False, loss=calibrated)
+    assert not torch.equal(wide.model.prior_weights, unset.model.prior_weights)
+    assert wide._loss == calibrated  # Q is trained and certified on the run's loss
+    # the prior's epoch is chosen by the run's loss on the held-out prior episode
+    prior_part, _ = split_episodes(data, wide.config.prior_fraction)
+    _, holdout = _holdout_episodes(prior_part, wide.config.prior_holdout)
+    standardizer = wide.standardizer
+    with torch.no_grad():
+        means, spread = wide.model.evaluate(
+            standardizer.observations(holdout.observations),
+            wide.model.prior_weights,
+            wide.model.prior_log_std,
+        )
+        chosen = TorchBoundedNLL(calibrated, standardizer.act_std)(
+            means, spread, standardizer.actions(holdout.actions)
+        )
+    best = min(record["holdout_risk"] for record in wide.prior_trace)
+    assert float(chosen.double().mean()) == pytest.approx(best, rel=1e-6)

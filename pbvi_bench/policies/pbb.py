@@ -46,7 +46,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from pbvi_bench import bounds
-from pbvi_bench.bounded_loss import BoundedNLL
+from pbvi_bench.bounded_loss import LOSSES, BoundedNLL
 from pbvi_bench.checks import check_choice, check_integer, check_number, check_probability
 from pbvi_bench.demonstrations import STEP_FIELDS, Demonstrations
 from pbvi_bench.errors import PbviError
@@ -92,6 +92,11 @@ class PbbConfig(LearnerConfig):
     """K, the prior σ values `prior_std` was chosen among (0.003, 0.03, 0.1); the KL carries + ln K."""
     prior_epochs: int | None = None
     """epochs of the prior's training on the prior split; None: `epochs`."""
+    prior_loss: str | None = None
+    """the bounded loss (a name in `bounded_loss.LOSSES`) θ_P is trained on; None: the run's loss.
+    The prior's epoch is still chosen by the run's loss, and Q is trained and certified on it. A
+    loss with a wider z clamp gives the prior's mean a gradient from every step, where the
+    expert-calibrated loss (z_max = 1) gives none to errors beyond one σ."""
     prior_holdout: float = 0.2
     """share of the prior split's episodes (the last, at least one) held out to choose the prior's
     epoch, the one with the lowest held-out bounded loss; 0: the last epoch, all prior episodes."""
@@ -112,6 +117,8 @@ class PbbConfig(LearnerConfig):
         check_integer("prior_std_grid_size", self.prior_std_grid_size, minimum=1)
         if self.prior_epochs is not None:
             check_integer("prior_epochs", self.prior_epochs, minimum=1)
+        if self.prior_loss is not None:
+            check_choice("prior_loss", self.prior_loss, LOSSES)
         check_number("prior_holdout", self.prior_holdout, minimum=0.0, below=1.0)
         check_integer("num_samples", self.num_samples, minimum=1)
         check_integer("prediction_samples", self.prediction_samples, minimum=1)
@@ -329,9 +336,10 @@ class PbbPolicy(Learner):
     Trace records: `training_trace` has one per posterior epoch: `epoch`; `loss`, the mean over
     the epoch's minibatches of the objective; `risk_train`, their mean bounded loss under the
     sampled networks; `kl`, KL(Q ‖ P) + ln K in nats after the epoch. `prior_trace` has one per
-    prior epoch: `epoch`; `risk`, the mean minibatch bounded loss of the prior's point estimate;
-    and, with `prior_holdout` > 0, `holdout_risk`, its bounded loss on the held-out prior episodes
-    after the epoch (θ_P is the epoch where it is lowest).
+    prior epoch: `epoch`; `risk`, the mean minibatch bounded loss of the prior's point estimate
+    (on `prior_loss` where it is set); and, with `prior_holdout` > 0, `holdout_risk`, its bounded
+    loss on the run's loss on the held-out prior episodes after the epoch (θ_P is the epoch where
+    it is lowest).
 
     Example:
         >>> from pbvi_bench.datasets import Demonstrations
@@ -430,6 +438,11 @@ class PbbPolicy(Learner):
         self._forget_predictions()
         self._loss = BoundedNLL(*DEFAULT_LOSS) if loss is None else loss
         loss = TorchBoundedNLL(self._loss, standardizer.act_std)
+        prior_loss = (
+            loss
+            if config.prior_loss is None
+            else TorchBoundedNLL(LOSSES[config.prior_loss], standardizer.act_std)
+        )
         holdout = None
         if holdout_part is not None:
             holdout = (
@@ -440,6 +453,7 @@ class PbbPolicy(Learner):
             standardizer.observations(fitted_observations),
             standardizer.actions(fitted_actions),
             holdout,
+            prior_loss,
             loss,
             generator,
             rng,
@@ -482,14 +496,15 @@ class PbbPolicy(Learner):
         actions: torch.Tensor,
         holdout: tuple[torch.Tensor, torch.Tensor] | None,
         loss: TorchBoundedNLL,
+        selection_loss: TorchBoundedNLL,
         generator: torch.Generator,
         rng: np.random.Generator,
         progress: bool,
     ) -> list[dict[str, float]]:
-        """Train θ_P, a point estimate, on the z-scored prior split; set P and start Q at it.
+        """Train θ_P, a point estimate, on the z-scored prior split with `loss`; set P and start Q at it.
 
         With `holdout` (z-scored observations and actions of the held-out prior episodes), θ_P is
-        the epoch's parameters with the lowest held-out bounded loss (the first of equals).
+        the epoch's parameters with the lowest held-out `selection_loss` (the first of equals).
         """
         config, model = self.config, self.model
         model.network.initialize(rho_init=0.0, mean_init="fan_in", generator=generator)
@@ -515,7 +530,7 @@ class PbbPolicy(Learner):
             if holdout is not None:
                 with torch.no_grad():
                     means, spread = model.evaluate(holdout[0], weights, log_std)
-                    record["holdout_risk"] = float(loss(means, spread, holdout[1]).double().mean())
+                    record["holdout_risk"] = float(selection_loss(means, spread, holdout[1]).double().mean())
                 if best is None or record["holdout_risk"] < best[0]:
                     best = (record["holdout_risk"], weights.detach().clone(), log_std.detach().clone())
             trace.append(record)
