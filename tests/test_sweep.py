@@ -121,7 +121,7 @@ def test_committed_grids_name_real_tasks_policies_and_config_keys(name):
         if spec.policy == "expert":
             continue
         identity = identify(spec)
-        assert set(identity.config) <= set(policies.load_config(identity.policy)), (name, spec)
+        policies.make(identity.policy, **identity.config)  # unknown keys and bad values raise
 
 
 def test_a_run_under_another_protocol_does_not_stand_in_for_the_grids(tmp_path):
