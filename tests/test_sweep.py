@@ -172,7 +172,18 @@ def test_sweep_logs_a_line_per_finished_run_off_a_terminal(tmp_path):
         "[2/2] pbvi/Swimmer-v0 dnn -",
     ]
     assert sorted(line.split(" seed ")[1].split(" ")[0] for line in lines) == ["0", "1"]
-    assert all("elapsed 0:" in line and "remaining " in line for line in lines)
+    assert all("elapsed 0:" in line and "remaining 0:" in line for line in lines)
+    assert lines[-1].endswith("remaining 0:00:00")
+
     again = CliRunner().invoke(app, args)
     assert "2 already in the leaderboard, 0 to run" in again.output
     assert not [line for line in again.output.splitlines() if line.startswith("[")]
+
+
+def test_the_sweeps_time_left_is_the_mean_pace_so_far():
+    from pbvi_bench.cli.runs import _clock, _remaining
+
+    assert _remaining(100.0, 0, 4) is None
+    assert _remaining(100.0, 1, 4) == 300.0
+    assert _remaining(300.0, 3, 4) == 100.0 and _remaining(400.0, 4, 4) == 0.0
+    assert _clock(3 * 3600 + 62.4) == "3:01:02"

@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import ProgressColumn, Task
+from rich.text import Text
 
 from pbvi_bench.cli.common import (
     THREADS_HELP,
@@ -188,14 +190,32 @@ def _advance(progress: Progress, bar: TaskID, spec: RunSpec) -> None:
     if console.is_terminal:
         return
     task = progress.tasks[bar]
-    remaining = "?" if task.time_remaining is None else _clock(task.time_remaining)
+    remaining = _remaining(task.elapsed or 0.0, task.completed, task.total)
     seeds = ",".join(str(seed) for seed in spec.seeds)
     console.print(
         f"[{task.completed:.0f}/{task.total:.0f}] {spec.task_id} {spec.policy} {spec.config or '-'}"
-        f" seed {seeds} done; elapsed {_clock(task.elapsed or 0.0)}, remaining {remaining}",
+        f" seed {seeds} done; elapsed {_clock(task.elapsed or 0.0)}, remaining {_clock(remaining or 0.0)}",
         highlight=False,
         markup=False,
     )
+
+
+def _remaining(elapsed: float, done: float, total: float | None) -> float | None:
+    """Seconds left at the mean pace so far (elapsed per finished run); None before the first.
+
+    rich's own estimate averages over the last 30 s only, so with runs minutes apart it has none.
+    """
+    if not done or total is None:
+        return None
+    return elapsed / done * max(total - done, 0.0)
+
+
+class _RemainingColumn(ProgressColumn):
+    """The sweep bar's time left, from `_remaining` ("-:--:--" before the first finished run)."""
+
+    def render(self, task: Task) -> Text:
+        remaining = _remaining(task.elapsed or 0.0, task.completed, task.total)
+        return Text("-:--:--" if remaining is None else _clock(remaining), style="progress.remaining")
 
 
 def _clock(seconds: float) -> str:
@@ -218,7 +238,7 @@ def sweep(
     ] = Path(DEFAULT_LEADERBOARD),
 ) -> None:
     """Run a grid of (task × policy × config × seed); runs already in the leaderboard are skipped."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from pbvi_bench.sweep import load_grid, pending, run_sweep
 
@@ -233,7 +253,7 @@ def sweep(
             BarColumn(),
             MofNCompleteColumn(),
             TimeElapsedColumn(),
-            TimeRemainingColumn(),
+            _RemainingColumn(),
         )
         with Progress(*columns, console=console) as progress:
             bar = progress.add_task("sweep", total=todo)
