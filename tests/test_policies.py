@@ -356,11 +356,10 @@ def test_the_explicit_bvi_gradient_equals_autograd_bit_for_bit(options, data, mo
     for before, after in zip(
         explicit._optimizer.state.values(), autograd._optimizer.state.values(), strict=True
     ):
-        for key in ("step", "exp_avg", "exp_avg_sq"):
-            if exact:
-                assert before[key].equal(after[key]), key
-            else:
-                torch.testing.assert_close(before[key], after[key], rtol=1e-5, atol=1e-7)
+        keys = ("step", "exp_avg", "exp_avg_sq")
+        assert_same_results(
+            {key: before[key].numpy() for key in keys}, {key: after[key].numpy() for key in keys}, exact=exact
+        )
 
 
 @pytest.mark.parametrize(

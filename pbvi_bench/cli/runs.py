@@ -10,7 +10,15 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import ProgressColumn, Task
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    Task,
+    TaskID,
+    TimeElapsedColumn,
+)
 from rich.text import Text
 
 from pbvi_bench.cli.common import (
@@ -27,8 +35,6 @@ from pbvi_bench.errors import PbviError
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
 
 if TYPE_CHECKING:
-    from rich.progress import Progress, TaskID
-
     from pbvi_bench.harness.spec import RunSpec
 
 SUMMARY_COLUMNS = (
@@ -190,11 +196,10 @@ def _advance(progress: Progress, bar: TaskID, spec: RunSpec) -> None:
     if console.is_terminal:
         return
     task = progress.tasks[bar]
-    remaining = _remaining(task.elapsed or 0.0, task.completed, task.total)
     seeds = ",".join(str(seed) for seed in spec.seeds)
     console.print(
         f"[{task.completed:.0f}/{task.total:.0f}] {spec.task_id} {spec.policy} {spec.config or '-'}"
-        f" seed {seeds} done; elapsed {_clock(task.elapsed or 0.0)}, remaining {_clock(remaining or 0.0)}",
+        f" seed {seeds} done; elapsed {_clock(task.elapsed or 0.0)}, remaining {_time_left(task)}",
         highlight=False,
         markup=False,
     )
@@ -210,12 +215,17 @@ def _remaining(elapsed: float, done: float, total: float | None) -> float | None
     return elapsed / done * max(total - done, 0.0)
 
 
+def _time_left(task: Task) -> str:
+    """A sweep task's time left as h:mm:ss, from `_remaining` ("-:--:--" before the first run ends)."""
+    remaining = _remaining(task.elapsed or 0.0, task.completed, task.total)
+    return "-:--:--" if remaining is None else _clock(remaining)
+
+
 class _RemainingColumn(ProgressColumn):
-    """The sweep bar's time left, from `_remaining` ("-:--:--" before the first finished run)."""
+    """The sweep bar's time left (`_time_left`)."""
 
     def render(self, task: Task) -> Text:
-        remaining = _remaining(task.elapsed or 0.0, task.completed, task.total)
-        return Text("-:--:--" if remaining is None else _clock(remaining), style="progress.remaining")
+        return Text(_time_left(task), style="progress.remaining")
 
 
 def _clock(seconds: float) -> str:
@@ -238,8 +248,6 @@ def sweep(
     ] = Path(DEFAULT_LEADERBOARD),
 ) -> None:
     """Run a grid of (task × policy × config × seed); runs already in the leaderboard are skipped."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
-
     from pbvi_bench.sweep import load_grid, pending, run_sweep
 
     try:
