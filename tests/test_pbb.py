@@ -60,6 +60,7 @@ def _with_garbage_in(data: Demonstrations, episodes: list[int]) -> Demonstration
         ({"prior_holdout": 1.0}, "prior_holdout must be in [0, 1), got 1.0"),
         ({"prior_std_grid_size": 0}, "prior_std_grid_size must be an integer >= 1, got 0"),
         ({"prior_loss": "wide"}, "prior_loss must be one of ['default', 'expert-calibrated'], got 'wide'"),
+        ({"prior_loss_scope": "sigma"}, "prior_loss_scope must be one of ['all', 'weights'], got 'sigma'"),
     ],
 )
 def test_bad_config_values_are_named_with_what_is_allowed(overrides, message):
@@ -395,3 +396,31 @@ def test_the_prior_can_train_on_another_loss_and_is_still_chosen_by_the_runs(dat
         )
     best = min(record["holdout_risk"] for record in wide.prior_trace)
     assert float(chosen.double().mean()) == pytest.approx(best, rel=1e-6)
+
+
+def test_a_prior_loss_scoped_to_the_weights_leaves_the_predictive_sigma_to_the_runs_loss(data):
+    from pbvi_bench.bounded_loss import BoundedNLL
+
+    # the data's noise is 0.1 in action units: the default loss (sigma in [0.05, 2]) moves sigma
+    # from the start, sqrt(0.3 * 0.6), down towards it, below this run's sigma range, where the
+    # run's loss has no gradient in s
+    narrow = BoundedNLL(sigma_min=0.3, sigma_max=0.6, z_max=1.0)
+    settings = {"prior_epochs": 300, "minibatches": 4, "lr": 1e-2, "prior_holdout": 0.0}
+
+    def prior_sigma(policy: PbbPolicy) -> torch.Tensor:
+        return torch.exp(policy.model.prior_log_std.double()).squeeze(0) * policy.standardizer.act_std
+
+    everything = small(**settings, prior_loss="default").fit(data, progress=False, loss=narrow)
+    weights_only = small(**settings, prior_loss="default", prior_loss_scope="weights").fit(
+        data, progress=False, loss=narrow
+    )
+    print(prior_sigma(everything), prior_sigma(weights_only))
+    assert bool((prior_sigma(everything) < 0.5 * narrow.sigma_min).all())
+    assert bool((prior_sigma(weights_only) > 0.8 * narrow.sigma_min).all())
+    # the weights still train on the prior's loss: not those of a prior trained on the run's
+    own = small(**settings).fit(data, progress=False, loss=narrow)
+    assert not torch.equal(weights_only.model.prior_weights, own.model.prior_weights)
+    # without prior_loss the scope changes nothing, bit for bit
+    scoped = small(**settings, prior_loss_scope="weights").fit(data, progress=False, loss=narrow)
+    torch.testing.assert_close(scoped.model.means(), own.model.means(), rtol=0, atol=0)
+    torch.testing.assert_close(scoped.model.stds(), own.model.stds(), rtol=0, atol=0)

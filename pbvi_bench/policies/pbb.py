@@ -64,6 +64,7 @@ from pbvi_bench.protocol import DEFAULT_LOSS
 
 __all__ = [
     "OBJECTIVES",
+    "PRIOR_LOSS_SCOPES",
     "PbbConfig",
     "PbbModel",
     "PbbPolicy",
@@ -73,6 +74,8 @@ __all__ = [
 ]
 
 OBJECTIVES = ("f-quad", "f-classic")
+PRIOR_LOSS_SCOPES = ("all", "weights")
+"""What of the prior's point estimate `PbbConfig.prior_loss` trains: every parameter, or the weights only."""
 POSTERIOR_CHUNK = 64
 """Networks drawn and evaluated at once by `posterior_predictive` (bounds its memory)."""
 PRIOR_TRACE_FILE = "prior_trace.json"
@@ -97,6 +100,11 @@ class PbbConfig(LearnerConfig):
     The prior's epoch is still chosen by the run's loss, and Q is trained and certified on it. A
     loss with a wider z clamp gives the prior's mean a gradient from every step, where the
     expert-calibrated loss (z_max = 1) gives none to errors beyond one σ."""
+    prior_loss_scope: str = "all"
+    """what of θ_P trains on `prior_loss`: "all" (the weights and the predictive log σ s) or
+    "weights" (the weights only; s trains on the run's loss, at the weights' means). With "all" a
+    wider loss can leave s outside the run's σ clamps, where neither the prior nor Q gets a
+    gradient in s (Swimmer: held-out risk 0.48 against 0.25). No effect without `prior_loss`."""
     prior_holdout: float = 0.2
     """share of the prior split's episodes (the last, at least one) held out to choose the prior's
     epoch, the one with the lowest held-out bounded loss; 0: the last epoch, all prior episodes."""
@@ -119,6 +127,7 @@ class PbbConfig(LearnerConfig):
             check_integer("prior_epochs", self.prior_epochs, minimum=1)
         if self.prior_loss is not None:
             check_choice("prior_loss", self.prior_loss, LOSSES)
+        check_choice("prior_loss_scope", self.prior_loss_scope, PRIOR_LOSS_SCOPES)
         check_number("prior_holdout", self.prior_holdout, minimum=0.0, below=1.0)
         check_integer("num_samples", self.num_samples, minimum=1)
         check_integer("prediction_samples", self.prediction_samples, minimum=1)
@@ -455,6 +464,7 @@ class PbbPolicy(Learner):
             holdout,
             prior_loss,
             loss,
+            loss if config.prior_loss is not None and config.prior_loss_scope == "weights" else None,
             generator,
             rng,
             progress,
@@ -497,6 +507,7 @@ class PbbPolicy(Learner):
         holdout: tuple[torch.Tensor, torch.Tensor] | None,
         loss: TorchBoundedNLL,
         selection_loss: TorchBoundedNLL,
+        log_std_loss: TorchBoundedNLL | None,
         generator: torch.Generator,
         rng: np.random.Generator,
         progress: bool,
@@ -505,6 +516,8 @@ class PbbPolicy(Learner):
 
         With `holdout` (z-scored observations and actions of the held-out prior episodes), θ_P is
         the epoch's parameters with the lowest held-out `selection_loss` (the first of equals).
+        With `log_std_loss`, `loss` trains the weights only and `log_std_loss` the log σ s (each
+        with the other's parameters held fixed); the recorded `risk` is still `loss`'s.
         """
         config, model = self.config, self.model
         model.network.initialize(rho_init=0.0, mean_init="fan_in", generator=generator)
@@ -520,9 +533,14 @@ class PbbPolicy(Learner):
             risks = []
             for indices in minibatch_indices(rng, observations.shape[0], config.minibatches, 1):
                 means, spread = model.evaluate(observations[indices], weights, log_std)
-                risk = loss(means, spread, actions[indices]).mean()
+                if log_std_loss is None:
+                    risk = loss(means, spread, actions[indices]).mean()
+                    objective = risk
+                else:
+                    risk = loss(means, spread.detach(), actions[indices]).mean()
+                    objective = risk + log_std_loss(means.detach(), spread, actions[indices]).mean()
                 optimizer.zero_grad(set_to_none=True)
-                risk.backward()
+                objective.backward()
                 optimizer.step()
                 risks.append(risk.detach())
             record = {"epoch": epoch, "risk": float(torch.stack(risks).double().mean())}
