@@ -92,7 +92,8 @@ class PbbConfig(LearnerConfig):
     prior_std: float = 0.003
     """σ_P, the standard deviation of the prior N(θ_P, σ_P² I) and the posterior's initial σ."""
     prior_std_grid_size: int = 3
-    """K, the prior σ values `prior_std` was chosen among (0.003, 0.03, 0.1); the KL carries + ln K."""
+    """K, the candidate priors the config was chosen among (the σ_P values 0.003, 0.03, 0.1, times the
+    prior fractions where the fraction was chosen too); the KL carries + ln K (a union bound)."""
     prior_epochs: int | None = None
     """epochs of the prior's training on the prior split; None: `epochs`."""
     prior_loss: str | None = None
@@ -388,7 +389,9 @@ class PbbPolicy(Learner):
 
         ln K (K = `prior_std_grid_size`) makes it an upper bound on KL(Q ‖ P_mix), P_mix the
         uniform mixture of the priors of the K candidate σ_P, which are all fixed before the
-        certificate split: the certificate then holds whichever candidate was chosen.
+        certificate split: the certificate then holds whichever candidate was chosen. Where the
+        candidates differ in their prior split too, + ln K is the union bound over the K
+        certificates (δ/K each: ln(2√n/(δ/K)) = ln(2√n/δ) + ln K).
         """
         self._require_fitted()
         model = self.model
