@@ -19,6 +19,7 @@ A grid file (TOML)::
     [[runs]]
     policy = "dnn"
     set = { epochs = 1000 }  # optional overrides
+    tasks = ["pbvi/Swimmer-v0"]  # optional: only these of the grid's tasks (default: all)
 
 Each (task, policy, config, seed) is one harness run. Workers return their rows; the driver
 alone appends them to the leaderboard, so a sweep never races with itself. A run whose
@@ -47,7 +48,7 @@ GRID_KEYS = {
     "tasks", "seeds", "episodes", "shifts", "quick", "certify_episodes", "perturbed_certificate", "loss",
     "monte_carlo", "runs",
 }  # fmt: skip
-RUN_KEYS = {"policy", "configs", "set"}
+RUN_KEYS = {"policy", "configs", "set", "tasks"}
 
 
 def load_grid(
@@ -69,12 +70,21 @@ def load_grid(
         loss = loss_by_name(grid.get("loss", "default"))
     except PbviError as error:
         raise PbviError(f"{path.name}: {error}") from None
+    for entry in grid["runs"]:
+        for key in entry:
+            if key not in RUN_KEYS:
+                raise unknown_name(f"[[runs]] key in {path.name}", key, RUN_KEYS)
+        for task_id in entry.get("tasks", []):
+            if task_id not in grid["tasks"]:
+                raise PbviError(
+                    f"{path.name}: [[runs]] of {entry.get('policy')!r} names task {task_id!r}, which is not "
+                    f"in the grid's tasks {grid['tasks']!r}"
+                )
     specs = []
     for task_id in grid["tasks"]:
         for entry in grid["runs"]:
-            for key in entry:
-                if key not in RUN_KEYS:
-                    raise unknown_name(f"[[runs]] key in {path.name}", key, RUN_KEYS)
+            if task_id not in entry.get("tasks", grid["tasks"]):
+                continue
             for config in entry.get("configs", [None]):
                 for seed in grid["seeds"]:
                     specs.append(
