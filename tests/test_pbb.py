@@ -414,12 +414,19 @@ def test_a_prior_loss_scoped_to_the_weights_leaves_the_predictive_sigma_to_the_r
     weights_only = small(**settings, prior_loss="default", prior_loss_scope="weights").fit(
         data, progress=False, loss=narrow
     )
-    print(prior_sigma(everything), prior_sigma(weights_only))
     assert bool((prior_sigma(everything) < 0.5 * narrow.sigma_min).all())
     assert bool((prior_sigma(weights_only) > 0.8 * narrow.sigma_min).all())
     # the weights still train on the prior's loss: not those of a prior trained on the run's
     own = small(**settings).fit(data, progress=False, loss=narrow)
     assert not torch.equal(weights_only.model.prior_weights, own.model.prior_weights)
+    # the weights' gradient is the prior loss's alone: after one Adam step from the same start
+    # (two narrow run losses with the same middle sigma, where sigma starts), the weights agree
+    one_step = {"prior_epochs": 1, "minibatches": 1, "prior_holdout": 0.0, "lr": 1e-2}
+    steps = [
+        small(**one_step, prior_loss="default", prior_loss_scope="weights").fit(data, progress=False, loss=run)
+        for run in (narrow, BoundedNLL(sigma_min=0.25, sigma_max=0.72, z_max=2.0))
+    ]
+    torch.testing.assert_close(steps[0].model.prior_weights, steps[1].model.prior_weights, rtol=0, atol=0)
     # without prior_loss the scope changes nothing, bit for bit
     scoped = small(**settings, prior_loss_scope="weights").fit(data, progress=False, loss=narrow)
     torch.testing.assert_close(scoped.model.means(), own.model.means(), rtol=0, atol=0)
