@@ -423,7 +423,9 @@ def test_a_prior_loss_scoped_to_the_weights_leaves_the_predictive_sigma_to_the_r
     # (two narrow run losses with the same middle sigma, where sigma starts), the weights agree
     one_step = {"prior_epochs": 1, "minibatches": 1, "prior_holdout": 0.0, "lr": 1e-2}
     steps = [
-        small(**one_step, prior_loss="default", prior_loss_scope="weights").fit(data, progress=False, loss=run)
+        small(**one_step, prior_loss="default", prior_loss_scope="weights").fit(
+            data, progress=False, loss=run
+        )
         for run in (narrow, BoundedNLL(sigma_min=0.25, sigma_max=0.72, z_max=2.0))
     ]
     torch.testing.assert_close(steps[0].model.prior_weights, steps[1].model.prior_weights, rtol=0, atol=0)

@@ -43,7 +43,9 @@ def test_grid_expands_to_one_spec_per_task_policy_config_seed(tmp_path):
 
 
 def test_a_runs_entry_can_name_the_tasks_it_runs_on(tmp_path):
-    text = GRID.replace('tasks = ["pbvi/Swimmer-v0"]', 'tasks = ["pbvi/Swimmer-v0", "pbvi/Hopper-v0"]').replace(
+    text = GRID.replace(
+        'tasks = ["pbvi/Swimmer-v0"]', 'tasks = ["pbvi/Swimmer-v0", "pbvi/Hopper-v0"]'
+    ).replace(
         "[[runs]]", '[[runs]]\npolicy = "bvi"\nconfigs = ["C1"]\ntasks = ["pbvi/Hopper-v0"]\n\n[[runs]]', 1
     )
     specs = load_grid(write_grid(tmp_path, text))
@@ -52,7 +54,7 @@ def test_a_runs_entry_can_name_the_tasks_it_runs_on(tmp_path):
         ("pbvi/Hopper-v0", "bvi", (0,)), ("pbvi/Hopper-v0", "bvi", (1,)),
         ("pbvi/Hopper-v0", "dnn", (0,)), ("pbvi/Hopper-v0", "dnn", (1,)),
     ]  # fmt: skip
-    outside = GRID.replace('set = { epochs = 2 }', 'set = { epochs = 2 }\ntasks = ["pbvi/Ant-v0"]')
+    outside = GRID.replace("set = { epochs = 2 }", 'set = { epochs = 2 }\ntasks = ["pbvi/Ant-v0"]')
     with pytest.raises(PbviError) as error:
         load_grid(write_grid(tmp_path, outside))
     assert str(error.value) == (
