@@ -74,7 +74,12 @@ def load_grid(
         for key in entry:
             if key not in RUN_KEYS:
                 raise unknown_name(f"[[runs]] key in {path.name}", key, RUN_KEYS)
-        for task_id in entry.get("tasks", []):
+        tasks = entry.get("tasks", grid["tasks"])
+        if not tasks or not isinstance(tasks, list):
+            raise PbviError(
+                f"{path.name}: [[runs]] of {entry.get('policy')!r}: 'tasks' must be a non-empty list, got {tasks!r}"
+            )
+        for task_id in tasks:
             if task_id not in grid["tasks"]:
                 raise PbviError(
                     f"{path.name}: [[runs]] of {entry.get('policy')!r} names task {task_id!r}, which is not "

@@ -61,6 +61,13 @@ def test_a_runs_entry_can_name_the_tasks_it_runs_on(tmp_path):
         "grid.toml: [[runs]] of 'dnn' names task 'pbvi/Ant-v0', which is not in the grid's tasks "
         "['pbvi/Swimmer-v0']"
     )
+    for bad in ('"pbvi/Swimmer-v0"', "[]"):
+        with pytest.raises(PbviError, match=r"\[\[runs\]\] of 'dnn': 'tasks' must be a non-empty list, got"):
+            load_grid(
+                write_grid(
+                    tmp_path, GRID.replace("set = { epochs = 2 }", f"set = {{ epochs = 2 }}\ntasks = {bad}")
+                )
+            )
 
 
 def test_bad_grids_are_refused(tmp_path):
