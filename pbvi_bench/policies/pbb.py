@@ -47,7 +47,7 @@ from tqdm.auto import tqdm
 
 from pbvi_bench import bounds
 from pbvi_bench.bounded_loss import LOSSES, BoundedNLL
-from pbvi_bench.checks import check_choice, check_integer, check_number, check_probability
+from pbvi_bench.checks import check_choice, check_flag, check_integer, check_number, check_probability
 from pbvi_bench.demonstrations import STEP_FIELDS, Demonstrations
 from pbvi_bench.errors import PbviError
 from pbvi_bench.policies.base import EpochCallback
@@ -109,6 +109,10 @@ class PbbConfig(LearnerConfig):
     prior_holdout: float = 0.2
     """share of the prior split's episodes (the last, at least one) held out to choose the prior's
     epoch, the one with the lowest held-out bounded loss; 0: the last epoch, all prior episodes."""
+    prior_refit: bool = False
+    """after the held-out episodes chose the epoch e, train θ_P again from the same initial
+    parameters on all the prior split's episodes for e epochs (the held-out ones included), the
+    point estimate the prior is centred at. Needs `prior_holdout` > 0."""
     num_samples: int = 1
     """M, networks drawn from Q per training step (Pérez-Ortiz et al.: 1)."""
     prediction_samples: int = 10
@@ -130,6 +134,11 @@ class PbbConfig(LearnerConfig):
             check_choice("prior_loss", self.prior_loss, LOSSES)
         check_choice("prior_loss_scope", self.prior_loss_scope, PRIOR_LOSS_SCOPES)
         check_number("prior_holdout", self.prior_holdout, minimum=0.0, below=1.0)
+        if check_flag("prior_refit", self.prior_refit) and self.prior_holdout == 0.0:
+            raise PbviError(
+                "prior_refit = true needs prior_holdout > 0 (the held-out episodes choose the refit's "
+                "epochs), got prior_holdout = 0"
+            )
         check_integer("num_samples", self.num_samples, minimum=1)
         check_integer("prediction_samples", self.prediction_samples, minimum=1)
         check_integer("certificate_samples", self.certificate_samples, minimum=1)
@@ -462,9 +471,9 @@ class PbbPolicy(Learner):
                 standardizer.actions(holdout_part.actions),
             )
         self.prior_trace = self._fit_prior(
-            standardizer.observations(fitted_observations),
-            standardizer.actions(fitted_actions),
+            (standardizer.observations(fitted_observations), standardizer.actions(fitted_actions)),
             holdout,
+            (standardizer.observations(prior_observations), standardizer.actions(prior_actions)),
             prior_loss,
             loss,
             loss if config.prior_loss is not None and config.prior_loss_scope == "weights" else None,
@@ -505,9 +514,9 @@ class PbbPolicy(Learner):
 
     def _fit_prior(
         self,
-        observations: torch.Tensor,
-        actions: torch.Tensor,
+        fitted: tuple[torch.Tensor, torch.Tensor],
         holdout: tuple[torch.Tensor, torch.Tensor] | None,
+        prior: tuple[torch.Tensor, torch.Tensor],
         loss: TorchBoundedNLL,
         selection_loss: TorchBoundedNLL,
         log_std_loss: TorchBoundedNLL | None,
@@ -517,21 +526,62 @@ class PbbPolicy(Learner):
     ) -> list[dict[str, float]]:
         """Train θ_P, a point estimate, on the z-scored prior split with `loss`; set P and start Q at it.
 
-        With `holdout` (z-scored observations and actions of the held-out prior episodes), θ_P is
-        the epoch's parameters with the lowest held-out `selection_loss` (the first of equals).
-        With `log_std_loss`, `loss` trains the weights only and `log_std_loss` the log σ s (each
-        with the other's parameters held fixed); the recorded `risk` is still `loss`'s.
+        Each of `fitted`, `holdout` and `prior` is (z-scored observations, z-scored actions): the
+        prior episodes trained on, the held-out ones, all of them. With `holdout`, θ_P is the
+        epoch's parameters with the lowest held-out `selection_loss` (the first of equals); with
+        `prior_refit`, θ_P is then trained again from the same start on `prior` for that many
+        epochs (trace records with `refit_risk` in place of `risk`). With `log_std_loss`, `loss`
+        trains the weights only and `log_std_loss` the log σ s (each with the other's parameters
+        held fixed); the recorded risk is still `loss`'s.
         """
         config, model = self.config, self.model
         model.network.initialize(rho_init=0.0, mean_init="fan_in", generator=generator)
-        weights = nn.Parameter(model.network.mean.detach().clone())
-        log_std = nn.Parameter(self._initial_log_std())
+        start = (model.network.mean.detach().clone(), self._initial_log_std())
+        train = partial(self._train_point, loss=loss, log_std_loss=log_std_loss, rng=rng, progress=progress)
+        trace, chosen = train(start, *fitted, config.num_prior_epochs, "risk", holdout, selection_loss)
+        if config.prior_refit and holdout is not None:
+            epochs = int(min(trace, key=lambda record: record["holdout_risk"])["epoch"])
+            refit_trace, chosen = train(start, *prior, epochs, "refit_risk")
+            trace += refit_trace
+        chosen_weights, chosen_log_std = chosen
+        with torch.no_grad():
+            model.prior_weights.copy_(chosen_weights)
+            model.prior_log_std.copy_(chosen_log_std)
+            model.network.mean.copy_(chosen_weights)
+            model.log_std_mean.copy_(chosen_log_std)
+            rho = _inverse_softplus(config.prior_std)
+            model.network.rho.fill_(rho)
+            model.log_std_rho.fill_(rho)
+        return trace
+
+    def _train_point(
+        self,
+        start: tuple[torch.Tensor, torch.Tensor],
+        observations: torch.Tensor,
+        actions: torch.Tensor,
+        epochs: int,
+        risk_key: str,
+        holdout: tuple[torch.Tensor, torch.Tensor] | None = None,
+        selection_loss: TorchBoundedNLL | None = None,
+        *,
+        loss: TorchBoundedNLL,
+        log_std_loss: TorchBoundedNLL | None,
+        rng: np.random.Generator,
+        progress: bool,
+    ) -> tuple[list[dict[str, float]], tuple[torch.Tensor, torch.Tensor]]:
+        """Adam on the point estimate (w, s) from `start` for `epochs` epochs: (trace, chosen (w, s)).
+
+        The chosen parameters are the last epoch's, or with `holdout` those with the lowest held-out
+        `selection_loss`.
+        """
+        config, model = self.config, self.model
+        weights = nn.Parameter(start[0].clone())
+        log_std = nn.Parameter(start[1].clone())
         optimizer = torch.optim.Adam([weights, log_std], lr=config.lr)
         trace = []
         best: tuple[float, torch.Tensor, torch.Tensor] | None = None
-        bar = tqdm(
-            range(1, config.num_prior_epochs + 1), desc="fit pbb prior", unit="epoch", disable=not progress
-        )
+        description = "fit pbb prior" if risk_key == "risk" else "refit pbb prior"
+        bar = tqdm(range(1, epochs + 1), desc=description, unit="epoch", disable=not progress)
         for epoch in bar:
             risks = []
             for indices in minibatch_indices(rng, observations.shape[0], config.minibatches, 1):
@@ -546,8 +596,8 @@ class PbbPolicy(Learner):
                 objective.backward()
                 optimizer.step()
                 risks.append(risk.detach())
-            record = {"epoch": epoch, "risk": float(torch.stack(risks).double().mean())}
-            self._check_finite(record["risk"], "prior", epoch)
+            record = {"epoch": epoch, risk_key: float(torch.stack(risks).double().mean())}
+            self._check_finite(record[risk_key], "prior", epoch)
             if holdout is not None:
                 with torch.no_grad():
                     means, spread = model.evaluate(holdout[0], weights, log_std)
@@ -555,21 +605,11 @@ class PbbPolicy(Learner):
                 if best is None or record["holdout_risk"] < best[0]:
                     best = (record["holdout_risk"], weights.detach().clone(), log_std.detach().clone())
             trace.append(record)
-            bar.set_postfix(risk=f"{record['risk']:.5g}", refresh=False)
+            bar.set_postfix(risk=f"{record[risk_key]:.5g}", refresh=False)
         bar.close()
         if best is not None:
-            _, chosen_weights, chosen_log_std = best
-        else:
-            chosen_weights, chosen_log_std = weights.detach(), log_std.detach()
-        with torch.no_grad():
-            model.prior_weights.copy_(chosen_weights)
-            model.prior_log_std.copy_(chosen_log_std)
-            model.network.mean.copy_(chosen_weights)
-            model.log_std_mean.copy_(chosen_log_std)
-            rho = _inverse_softplus(config.prior_std)
-            model.network.rho.fill_(rho)
-            model.log_std_rho.fill_(rho)
-        return trace
+            return trace, (best[1], best[2])
+        return trace, (weights.detach(), log_std.detach())
 
     def _fit_posterior(
         self,
