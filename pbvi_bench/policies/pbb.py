@@ -358,7 +358,8 @@ class PbbPolicy(Learner):
     prior epoch: `epoch`; `risk`, the mean minibatch bounded loss of the prior's point estimate
     (on `prior_loss` where it is set); and, with `prior_holdout` > 0, `holdout_risk`, its bounded
     loss on the run's loss on the held-out prior episodes after the epoch (θ_P is the epoch where
-    it is lowest).
+    it is lowest); with `prior_refit`, then one per refit epoch: `epoch` and `refit_risk`, the
+    mean minibatch bounded loss on all prior episodes.
 
     Example:
         >>> from pbvi_bench.datasets import Demonstrations
@@ -529,8 +530,9 @@ class PbbPolicy(Learner):
         Each of `fitted`, `holdout` and `prior` is (z-scored observations, z-scored actions): the
         prior episodes trained on, the held-out ones, all of them. With `holdout`, θ_P is the
         epoch's parameters with the lowest held-out `selection_loss` (the first of equals); with
-        `prior_refit`, θ_P is then trained again from the same start on `prior` for that many
-        epochs (trace records with `refit_risk` in place of `risk`). With `log_std_loss`, `loss`
+        `prior_refit`, θ_P is then trained again from the same start and minibatch seed on
+        `prior` for that many epochs, as `prior_holdout = 0` would train it (trace records with
+        `refit_risk` in place of `risk`). With `log_std_loss`, `loss`
         trains the weights only and `log_std_loss` the log σ s (each with the other's parameters
         held fixed); the recorded risk is still `loss`'s.
         """
@@ -541,7 +543,10 @@ class PbbPolicy(Learner):
         trace, chosen = train(start, *fitted, config.num_prior_epochs, "risk", holdout, selection_loss)
         if config.prior_refit and holdout is not None:
             epochs = int(min(trace, key=lambda record: record["holdout_risk"])["epoch"])
-            refit_trace, chosen = train(start, *prior, epochs, "refit_risk")
+            # a fresh minibatch stream: the refit is the prior_holdout = 0, prior_epochs = e one
+            refit_trace, chosen = train(
+                start, *prior, epochs, "refit_risk", rng=np.random.default_rng(config.seed)
+            )
             trace += refit_trace
         chosen_weights, chosen_log_std = chosen
         with torch.no_grad():
