@@ -61,6 +61,12 @@ def _with_garbage_in(data: Demonstrations, episodes: list[int]) -> Demonstration
         ({"prior_std_grid_size": 0}, "prior_std_grid_size must be an integer >= 1, got 0"),
         ({"prior_loss": "wide"}, "prior_loss must be one of ['default', 'expert-calibrated'], got 'wide'"),
         ({"prior_loss_scope": "sigma"}, "prior_loss_scope must be one of ['all', 'weights'], got 'sigma'"),
+        ({"prior_refit": "yes"}, "prior_refit must be true or false, got 'yes'"),
+        (
+            {"prior_refit": True, "prior_holdout": 0.0},
+            "prior_refit = true needs prior_holdout > 0 (the held-out episodes choose the refit's "
+            "epochs), got prior_holdout = 0",
+        ),
     ],
 )
 def test_bad_config_values_are_named_with_what_is_allowed(overrides, message):
@@ -177,6 +183,30 @@ def test_the_prior_stops_at_its_best_held_out_epoch(data):
     assert "holdout_risk" not in without.prior_trace[0]
     with pytest.raises(PbviError, match=r"prior_holdout=0.2 of the prior's 1 episodes leaves none"):
         small().fit(Demonstrations.synthetic(num_episodes=2, steps=60), progress=False)
+
+
+def test_the_refitted_prior_trains_on_every_prior_episode_for_the_chosen_epochs(data):
+    # as above, the held-out episode 1 is shuffled, so an early epoch is best
+    actions = data.actions.copy()
+    held = data.episode_ids == 1
+    actions[held] = np.random.default_rng(1).permutation(actions[held])
+    data = dataclasses.replace(data, actions=actions)
+    settings = {"prior_epochs": 30, "lr": 1e-2}
+    refit = small(prior_refit=True, **settings).fit(data, progress=False)
+    chosen = small(**settings).fit(data, progress=False)
+    selection = [record for record in refit.prior_trace if "risk" in record]
+    assert selection == chosen.prior_trace
+    best = int(np.argmin([record["holdout_risk"] for record in selection])) + 1
+    refitting = [record for record in refit.prior_trace if "refit_risk" in record]
+    assert best < 15 and [record["epoch"] for record in refitting] == list(range(1, best + 1))
+    # the refit is the fit on both prior episodes, none held out, for exactly `best` epochs
+    both = small(prior_holdout=0.0, prior_epochs=best, lr=1e-2).fit(data, progress=False)
+    torch.testing.assert_close(refit.model.prior_weights, both.model.prior_weights, rtol=0, atol=0)
+    torch.testing.assert_close(refit.model.prior_log_std, both.model.prior_log_std, rtol=0, atol=0)
+    assert [record["refit_risk"] for record in refitting] == [record["risk"] for record in both.prior_trace]
+    assert not torch.equal(refit.model.prior_weights, chosen.model.prior_weights)
+    # Q starts at the refitted prior, and the certificate split is still the last two episodes
+    assert refit.certificate_data(data).metadata["subset"]["episodes"] == [2, 3]
 
 
 # -- the loss and the objectives -----------------------------------------------------------------
