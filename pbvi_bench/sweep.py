@@ -20,6 +20,7 @@ A grid file (TOML)::
     policy = "dnn"
     set = { epochs = 1000 }  # optional overrides
     tasks = ["pbvi/Swimmer-v0"]  # optional: only these of the grid's tasks (default: all)
+    seeds = [0, 1, 2, 3, 4]      # optional: these seeds in place of the grid's
 
 Each (task, policy, config, seed) is one harness run. Workers return their rows; the driver
 alone appends them to the leaderboard, so a sweep never races with itself. A run whose
@@ -48,7 +49,7 @@ GRID_KEYS = {
     "tasks", "seeds", "episodes", "shifts", "quick", "certify_episodes", "perturbed_certificate", "loss",
     "monte_carlo", "runs",
 }  # fmt: skip
-RUN_KEYS = {"policy", "configs", "set", "tasks"}
+RUN_KEYS = {"policy", "configs", "set", "tasks", "seeds"}
 
 
 def load_grid(
@@ -70,10 +71,13 @@ def load_grid(
         loss = loss_by_name(grid.get("loss", "default"))
     except PbviError as error:
         raise PbviError(f"{path.name}: {error}") from None
+    _check_seeds(grid["seeds"], f"{path.name}: 'seeds'")
     for entry in grid["runs"]:
         for key in entry:
             if key not in RUN_KEYS:
                 raise unknown_name(f"[[runs]] key in {path.name}", key, RUN_KEYS)
+        if "seeds" in entry:
+            _check_seeds(entry["seeds"], f"{path.name}: [[runs]] of {entry.get('policy')!r}: 'seeds'")
         tasks = entry.get("tasks", grid["tasks"])
         if not tasks or not isinstance(tasks, list):
             raise PbviError(
@@ -91,7 +95,7 @@ def load_grid(
             if task_id not in entry.get("tasks", grid["tasks"]):
                 continue
             for config in entry.get("configs", [None]):
-                for seed in grid["seeds"]:
+                for seed in entry.get("seeds", grid["seeds"]):
                     specs.append(
                         RunSpec(
                             task_id=task_id,
@@ -112,6 +116,18 @@ def load_grid(
                         )
                     )
     return specs
+
+
+def _check_seeds(seeds: object, where: str) -> None:
+    """Refuse seeds that are not a non-empty list of distinct integers ≥ 0."""
+    valid = (
+        isinstance(seeds, list)
+        and seeds
+        and all(isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0 for seed in seeds)
+        and len(set(seeds)) == len(seeds)
+    )
+    if not valid:
+        raise PbviError(f"{where} must be a non-empty list of distinct integers >= 0, got {seeds!r}")
 
 
 def run_key(spec: RunSpec) -> tuple[str, str, str, int]:

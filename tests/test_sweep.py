@@ -70,6 +70,30 @@ def test_a_runs_entry_can_name_the_tasks_it_runs_on(tmp_path):
             )
 
 
+def test_a_runs_entry_can_name_its_own_seeds(tmp_path):
+    text = GRID.replace("set = { epochs = 2 }", "set = { epochs = 2 }\nseeds = [3, 4, 5]").replace(
+        "[[runs]]", '[[runs]]\npolicy = "bvi"\nconfigs = ["C1"]\n\n[[runs]]', 1
+    )
+    specs = load_grid(write_grid(tmp_path, text))
+    assert [(s.policy, s.seeds) for s in specs] == [
+        ("bvi", (0,)), ("bvi", (1,)), ("dnn", (3,)), ("dnn", (4,)), ("dnn", (5,)),
+    ]  # fmt: skip
+    for bad in ("[]", "[1, 1]", "[-1]", '["0"]', "[true]", "2"):
+        with pytest.raises(PbviError) as error:
+            load_grid(
+                write_grid(
+                    tmp_path, GRID.replace("set = { epochs = 2 }", f"set = {{ epochs = 2 }}\nseeds = {bad}")
+                )
+            )
+        assert str(error.value).startswith(
+            "grid.toml: [[runs]] of 'dnn': 'seeds' must be a non-empty list of distinct integers >= 0, got"
+        )
+    with pytest.raises(
+        PbviError, match=r"grid.toml: 'seeds' must be a non-empty list of distinct integers >= 0, got \['a'\]"
+    ):
+        load_grid(write_grid(tmp_path, GRID.replace("seeds = [0, 1]", 'seeds = ["a"]')))
+
+
 def test_bad_grids_are_refused(tmp_path):
     with pytest.raises(PbviError, match="unknown grid key in grid.toml 'task'"):
         load_grid(write_grid(tmp_path, GRID.replace("tasks =", "task =")))
