@@ -10,7 +10,8 @@ certificate split only through the posterior Q, which is what the certificate pa
    N(f_w(x), diag(e^{2s})) on z-scored actions. θ_P is the point estimate that minimizes the
    mean bounded loss on the prior split (Adam, `prior_epochs` epochs), stopped early: the
    epoch with the lowest bounded loss on the prior split's last `prior_holdout` of episodes,
-   which it does not train on. Where `prior_std` was chosen among K values
+   which it does not train on (with `prior_refit`, θ_P is then trained again on all the prior
+   split's episodes for that many epochs). Where `prior_std` was chosen among K values
    (`prior_std_grid_size`), the certified prior is their uniform mixture, and
    KL(Q ‖ mixture) ≤ KL(Q ‖ P) + ln K is the KL that the objective and the certificate use.
 3. The posterior Q = N(μ, diag(softplus(ρ)²)) over the same θ (the predictive σ is in Q and pays
