@@ -533,9 +533,9 @@ class PbbPolicy(Learner):
         epoch's parameters with the lowest held-out `selection_loss` (the first of equals); with
         `prior_refit`, θ_P is then trained again from the same start and minibatch seed on
         `prior` for that many epochs, as `prior_holdout = 0` would train it (trace records with
-        `refit_risk` in place of `risk`). With `log_std_loss`, `loss`
-        trains the weights only and `log_std_loss` the log σ s (each with the other's parameters
-        held fixed); the recorded risk is still `loss`'s.
+        `refit_risk` in place of `risk`). With `log_std_loss`, `loss` trains the weights only and
+        `log_std_loss` the log σ s (each with the other's parameters held fixed); the recorded risk
+        is still `loss`'s.
         """
         config, model = self.config, self.model
         model.network.initialize(rho_init=0.0, mean_init="fan_in", generator=generator)
