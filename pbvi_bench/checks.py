@@ -23,6 +23,7 @@ __all__ = [
     "check_integer",
     "check_number",
     "check_probability",
+    "check_seeds",
     "finite_array",
 ]
 
@@ -153,6 +154,25 @@ def check_flag(name: str, value: object) -> bool:
     if not isinstance(value, bool):
         raise PbviError(f"{name} must be true or false, got {_shown(value)}")
     return value
+
+
+def check_seeds(name: str, seeds: object) -> tuple[int, ...]:
+    """`seeds` as a tuple of ints, unless it is not a non-empty list (or tuple) of distinct integers ≥ 0.
+
+    Raises:
+        PbviError: e.g. `seeds must be a non-empty list of distinct integers >= 0, got [0, 1, 0]
+            (repeated: [0])`.
+    """
+    problem = f"{name} must be a non-empty list of distinct integers >= 0, got {_short_repr(seeds)}"
+    if not isinstance(seeds, list | tuple) or not seeds:
+        raise PbviError(problem)
+    for seed in seeds:
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise PbviError(f"{problem} ({_short_repr(seed)} is not an integer >= 0)")
+    repeated = sorted({int(seed) for seed in seeds if seeds.count(seed) > 1})
+    if repeated:
+        raise PbviError(f"{problem} (repeated: {repeated})")
+    return tuple(int(seed) for seed in seeds)
 
 
 def check_choice(name: str, value: T, allowed: Iterable[object]) -> T:

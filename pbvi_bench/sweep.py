@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from pbvi_bench.bounded_loss import loss_by_name
+from pbvi_bench.checks import check_seeds
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.harness import DEFAULT_LEADERBOARD, RunSpec, identify, protocol_of, publish_traces
 from pbvi_bench.leaderboard import ScoreResult, append_rows, completed
@@ -71,13 +72,13 @@ def load_grid(
         loss = loss_by_name(grid.get("loss", "default"))
     except PbviError as error:
         raise PbviError(f"{path.name}: {error}") from None
-    _check_seeds(grid["seeds"], f"{path.name}: 'seeds'")
+    check_seeds(f"{path.name}: 'seeds'", grid["seeds"])
     for entry in grid["runs"]:
         for key in entry:
             if key not in RUN_KEYS:
                 raise unknown_name(f"[[runs]] key in {path.name}", key, RUN_KEYS)
         if "seeds" in entry:
-            _check_seeds(entry["seeds"], f"{path.name}: [[runs]] of {entry.get('policy')!r}: 'seeds'")
+            check_seeds(f"{path.name}: [[runs]] of {entry.get('policy')!r}: 'seeds'", entry["seeds"])
         tasks = entry.get("tasks", grid["tasks"])
         if not tasks or not isinstance(tasks, list):
             raise PbviError(
@@ -116,18 +117,6 @@ def load_grid(
                         )
                     )
     return specs
-
-
-def _check_seeds(seeds: object, where: str) -> None:
-    """Refuse seeds that are not a non-empty list of distinct integers ≥ 0."""
-    valid = (
-        isinstance(seeds, list)
-        and seeds
-        and all(isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0 for seed in seeds)
-        and len(set(seeds)) == len(seeds)
-    )
-    if not valid:
-        raise PbviError(f"{where} must be a non-empty list of distinct integers >= 0, got {seeds!r}")
 
 
 def run_key(spec: RunSpec) -> tuple[str, str, str, int]:

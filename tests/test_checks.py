@@ -12,6 +12,7 @@ from pbvi_bench.checks import (
     check_integer,
     check_number,
     check_probability,
+    check_seeds,
     finite_array,
 )
 from pbvi_bench.errors import PbviError
@@ -25,6 +26,7 @@ def test_good_values_come_back_converted():
     assert check_flag("flag", False) is False
     assert check_choice("over", "tasks", ("shifts", "tasks")) == "tasks"
     assert finite_array("x", [1, 2], ndim=1).dtype == np.float64
+    assert check_seeds("seeds", [np.int64(2), 0]) == (2, 0) and type(check_seeds("seeds", (1,))[0]) is int
 
 
 @pytest.mark.parametrize(
@@ -53,6 +55,23 @@ def test_good_values_come_back_converted():
         (
             lambda: check_choice("over", "envs", ["shifts", "tasks"]),
             "over must be one of ['shifts', 'tasks'], got 'envs'",
+        ),
+        (
+            lambda: check_seeds("seeds", []),
+            "seeds must be a non-empty list of distinct integers >= 0, got []",
+        ),
+        (lambda: check_seeds("seeds", 3), "seeds must be a non-empty list of distinct integers >= 0, got 3"),
+        (
+            lambda: check_seeds("seeds", [0, -1]),
+            "seeds must be a non-empty list of distinct integers >= 0, got [0, -1] (-1 is not an integer >= 0)",
+        ),
+        (
+            lambda: check_seeds("seeds", [True]),
+            "seeds must be a non-empty list of distinct integers >= 0, got [True] (True is not an integer >= 0)",
+        ),
+        (
+            lambda: check_seeds("seeds", [1, 0, 1, 0]),
+            "seeds must be a non-empty list of distinct integers >= 0, got [1, 0, 1, 0] (repeated: [0, 1])",
         ),
         (lambda: finite_array("x", [1.0, 2.0], ndim=0), "x must be a single number, got shape (2,)"),
         (

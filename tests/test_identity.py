@@ -320,7 +320,12 @@ def test_a_plugin_is_built_with_its_set_values_and_seeded_per_seed(tmp_path, mon
 
     spec = RunSpec("pbvi/Swimmer-v0", f"{__name__}:RecordingPolicy", overrides={"offset": 0.5}, seeds=(0, 1),
                    episodes=1, shifts="none", leaderboard_dir=None, out_dir=str(tmp_path), progress=False)  # fmt: skip
-    with pytest.raises(PbviError, match=re.escape("seeds must be distinct, got [0, 1, 0]")):
+    with pytest.raises(
+        PbviError,
+        match=re.escape(
+            "seeds must be a non-empty list of distinct integers >= 0, got [0, 1, 0] (repeated: [0])"
+        ),
+    ):
         dataclasses.replace(spec, seeds=(0, 1, 0))
 
     rows = harness.run(dataclasses.replace(spec, seeds=(0, 1)))

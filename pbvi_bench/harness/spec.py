@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from pbvi_bench import bounds, datasets, policies
-from pbvi_bench.checks import check_choice
+from pbvi_bench.checks import check_choice, check_seeds
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
 from pbvi_bench.policies.identity import (
@@ -85,15 +84,12 @@ class RunSpec:
                 f"train on a nominal task, got {self.task_id!r}; its nominal task is {task.nominal!r} "
                 "(a shifted task with demonstrations scores a checkpoint, an sb3: model or its expert)"
             )
-        object.__setattr__(self, "seeds", tuple(self.seeds))
-        if not self.seeds:
-            raise PbviError("seeds must not be empty")
-        for seed in self.seeds:
-            if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-                raise PbviError(f"seeds must be integers >= 0, got {seed!r}")
-        repeated = sorted({s for s in self.seeds if self.seeds.count(s) > 1})
-        if repeated:
-            raise PbviError(f"seeds must be distinct, got {list(self.seeds)!r} (repeated: {repeated})")
+        seeds = (
+            list(self.seeds)
+            if isinstance(self.seeds, Iterable) and not isinstance(self.seeds, str)
+            else self.seeds
+        )
+        object.__setattr__(self, "seeds", check_seeds("seeds", seeds))
         for name in ("episodes", "posterior_samples", "trace_points"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
