@@ -36,6 +36,7 @@ __all__ = [
     "iqm",
     "natural_key",
     "pearson_r",
+    "ratio_ci",
     "seed_values",
     "untrained_deterministic",
 ]
@@ -81,20 +82,29 @@ def _bootstrap_multisets(n: int) -> tuple[np.ndarray, np.ndarray]:
     return rows, ways
 
 
+def _percentile_interval(
+    atoms: np.ndarray, ways: np.ndarray, total: int, level: float
+) -> tuple[float, float]:
+    """The percentile interval of a discrete distribution: `atoms` with `ways` of `total` equally likely draws.
+
+    lower: the smallest atom m with P(X <= m) >= alpha; upper: the largest atom m with
+    P(X >= m) >= alpha; alpha = (1 - level) / 2.
+    """
+    order = np.argsort(atoms, kind="stable")
+    atoms, ways = atoms[order], ways[order]
+    tail = (1.0 - level) / 2.0 * total  # tail mass alpha as a count of the draws
+    at_most = np.cumsum(ways)  # draws whose atom is <= atoms[i]
+    at_least = total - at_most + ways  # draws whose atom is >= atoms[i]
+    lower = atoms[int(np.argmax(at_most >= tail))]
+    upper = atoms[atoms.shape[0] - 1 - int(np.argmax(at_least[::-1] >= tail))]
+    return float(lower), float(upper)
+
+
 def _exact_bootstrap_ci(values: np.ndarray, level: float) -> tuple[float, float]:
     """The percentile interval of the exact bootstrap distribution of the mean of sorted `values`."""
     n = values.shape[0]
     rows, ways = _bootstrap_multisets(n)
-    means = values[rows].mean(axis=1)
-    order = np.argsort(means, kind="stable")
-    means, ways = means[order], ways[order]
-    # tail mass alpha as a count of the n^n equally likely ordered draws
-    tail = (1.0 - level) / 2.0 * n**n
-    at_most = np.cumsum(ways)  # draws whose mean is <= means[i]
-    at_least = n**n - at_most + ways  # draws whose mean is >= means[i]
-    lower = means[int(np.argmax(at_most >= tail))]
-    upper = means[means.shape[0] - 1 - int(np.argmax(at_least[::-1] >= tail))]
-    return float(lower), float(upper)
+    return _percentile_interval(values[rows].mean(axis=1), ways, n**n, level)
 
 
 def bootstrap_ci(
@@ -147,6 +157,69 @@ def bootstrap_ci(
     result = scipy.stats.bootstrap(
         (values,),
         np.mean,
+        n_resamples=reps,
+        method="percentile",
+        confidence_level=level,
+        rng=np.random.default_rng(seed),
+        vectorized=True,
+    )
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
+def ratio_ci(
+    numerator: ArrayLike,
+    denominator: ArrayLike,
+    *,
+    level: float = 0.95,
+    reps: int = _MIN_BOOTSTRAP_REPS,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of mean(numerator) / mean(denominator), two independent samples.
+
+    E.g. one policy's return per seed over another's: each sample is resampled on its own (the
+    seeds of the two are not paired). Each sample is sorted first, as in `bootstrap_ci`. With
+    both samples of at most 6 values the bootstrap distribution is enumerated exactly (every
+    pair of multisets, with the product of their probabilities) and the interval follows
+    `bootstrap_ci`'s rule; otherwise `scipy.stats.bootstrap` (`method="percentile"`, `reps`
+    resamples from `np.random.default_rng(seed)`).
+
+    Args:
+        numerator: (N,) float64, e.g. a policy's return per seed.
+        denominator: (M,) float64, positive values, e.g. the reference policy's return per seed.
+        level: confidence level, in (0, 1).
+        reps: number of resamples of the Monte-Carlo branch, an integer >= 10_000.
+        seed: seed of its generator, an integer >= 0.
+
+    Returns:
+        (lower, upper); (nan, nan) when both samples hold a single value.
+
+    Raises:
+        PbviError: on empty, non-1-D or non-finite samples, a denominator value <= 0 (a resampled
+            mean could be 0 or change sign), or a bad `level`, `reps` or `seed`.
+    """
+    numerator = np.sort(finite_array("numerator", numerator, ndim=1) + 0.0)
+    denominator = np.sort(finite_array("denominator", denominator, ndim=1) + 0.0)
+    if denominator.min() <= 0.0:
+        raise PbviError(
+            f"denominator values must be > 0 for a ratio of means, got {float(denominator.min())!r}"
+        )
+    level = check_probability("level", level, open_interval=True)
+    reps = check_integer("reps", reps, minimum=_MIN_BOOTSTRAP_REPS)
+    seed = check_integer("seed", seed, minimum=0)
+    if numerator.shape[0] < 2 and denominator.shape[0] < 2:
+        return math.nan, math.nan
+    n, m = numerator.shape[0], denominator.shape[0]
+    if n <= _EXACT_BOOTSTRAP_MAX_N and m <= _EXACT_BOOTSTRAP_MAX_N:
+        rows_n, ways_n = _bootstrap_multisets(n)
+        rows_m, ways_m = _bootstrap_multisets(m)
+        ratios = numerator[rows_n].mean(axis=1)[:, None] / denominator[rows_m].mean(axis=1)[None, :]
+        ways = ways_n[:, None] * ways_m[None, :]
+        return _percentile_interval(ratios.ravel(), ways.ravel(), n**n * m**m, level)
+    import scipy.stats
+
+    result = scipy.stats.bootstrap(
+        (numerator, denominator),
+        lambda a, b, axis=-1: a.mean(axis=axis) / b.mean(axis=axis),
         n_resamples=reps,
         method="percentile",
         confidence_level=level,

@@ -23,7 +23,7 @@ from pbvi_bench.metrics import (
     predictive_nll,
     predictive_nll_per_dim,
 )
-from pbvi_bench.stats import bootstrap_ci, iqm, pearson_r
+from pbvi_bench.stats import bootstrap_ci, iqm, pearson_r, ratio_ci
 
 HALF_LOG_TWO_PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -319,6 +319,64 @@ def test_bootstrap_ci_bad_input():
         bootstrap_ci(np.arange(8.0), seed=-1)
     with pytest.raises(PbviError, match=r"level must be in \(0, 1\), got 1.0"):
         bootstrap_ci([1.0, 2.0], level=1.0)
+
+
+def _brute_force_ratio_ci(a: np.ndarray, b: np.ndarray, level: float) -> tuple[float, float]:
+    """The documented ratio interval from all n^n * m^m equally likely pairs of ordered draws."""
+    n, m = a.shape[0], b.shape[0]
+    means_a = a[np.array(list(itertools.product(range(n), repeat=n)))].mean(axis=1)
+    means_b = b[np.array(list(itertools.product(range(m), repeat=m)))].mean(axis=1)
+    ratios = np.sort((means_a[:, None] / means_b[None, :]).ravel())
+    k = math.ceil((1.0 - level) / 2.0 * ratios.shape[0])
+    return float(ratios[k - 1]), float(ratios[ratios.shape[0] - k])
+
+
+def test_ratio_ci_hand_values():
+    # a = [1, 3]: means 1, 2, 3 (1/4, 1/2, 1/4); b = [1, 2]: means 1, 3/2, 2 (1/4, 1/2, 1/4)
+    # ratios (count of 16): 1/2 (1), 2/3 (2), 1 (3), 4/3 (4), 3/2 (1), 2 (4), 3 (1)
+    # level 0.5: alpha * 16 = 4; counts from below 1, 3, 6 -> 1; from above 1, 5 -> 2
+    assert ratio_ci([1.0, 3.0], [1.0, 2.0], level=0.5) == pytest.approx((1.0, 2.0), rel=1e-15)
+    assert ratio_ci([3.0, 1.0], [2.0, 1.0], level=0.5) == pytest.approx((1.0, 2.0), rel=1e-15)
+    # a constant denominator scales the one-sample interval
+    assert ratio_ci([0.0, 1.0, 10.0], [2.0, 2.0], level=0.8) == pytest.approx((1.0 / 6.0, 3.5), rel=1e-15)
+
+
+@pytest.mark.parametrize(("n", "m"), [(2, 2), (2, 3), (3, 2), (3, 3), (4, 2)])
+@pytest.mark.parametrize("level", [0.5, 0.8, 0.95])
+def test_ratio_ci_exact_branch_matches_brute_force_enumeration(n, m, level):
+    for seed in range(3):
+        rng = np.random.default_rng([n, m, seed])
+        a, b = rng.normal(loc=2.0, scale=1.0, size=n), rng.uniform(0.5, 3.0, size=m)
+        assert ratio_ci(a, b, level=level) == pytest.approx(_brute_force_ratio_ci(a, b, level), rel=1e-12)
+
+
+def test_ratio_ci_swapped_samples_give_the_reciprocal_interval():
+    rng = np.random.default_rng(12)
+    a, b = rng.uniform(1.0, 4.0, size=5), rng.uniform(1.0, 4.0, size=4)
+    lower, upper = ratio_ci(a, b)
+    assert ratio_ci(b, a) == pytest.approx((1.0 / upper, 1.0 / lower), rel=1e-12)
+
+
+def test_ratio_ci_monte_carlo_branch_matches_a_large_two_sample_bootstrap():
+    rng = np.random.default_rng(13)
+    a, b = rng.normal(loc=3.0, size=9), rng.uniform(1.0, 2.0, size=8)
+    means_a = a[rng.integers(0, 9, size=(400_000, 9))].mean(axis=1)
+    means_b = b[rng.integers(0, 8, size=(400_000, 8))].mean(axis=1)  # resampled on their own
+    expected = np.quantile(means_a / means_b, [0.025, 0.975])
+    spread = expected[1] - expected[0]
+    assert ratio_ci(a, b, reps=400_000, seed=1) == pytest.approx(tuple(expected), abs=0.02 * spread)
+    assert ratio_ci(a, b, seed=1) == ratio_ci(a[::-1], b[::-1], seed=1)
+
+
+def test_ratio_ci_single_values_and_bad_input():
+    assert all(math.isnan(end) for end in ratio_ci([2.0], [4.0]))
+    assert ratio_ci([2.0], [1.0, 2.0], level=0.5) == pytest.approx((1.0, 2.0), rel=1e-15)
+    with pytest.raises(PbviError, match=r"^denominator values must be > 0 for a ratio of means, got -1.0$"):
+        ratio_ci([1.0, 2.0], [3.0, -1.0])
+    with pytest.raises(PbviError, match="numerator must be 1-D"):
+        ratio_ci([], [1.0])
+    with pytest.raises(PbviError, match="denominator must be finite"):
+        ratio_ci([1.0], [1.0, math.nan])
 
 
 def test_iqm_hand_value():

@@ -183,6 +183,19 @@ def table_row(text: str, *cells: str) -> str:
     return matches[0]
 
 
+def test_ratio_estimate_pools_each_seed_once_and_refuses_a_non_positive_reference():
+    from pbvi_bench.report.stats import ratio_estimate
+    from pbvi_bench.stats import ratio_ci
+
+    rows = pd.DataFrame({"seed": [0, 0, 1], "return_mean": [1.0, 3.0, 4.0]})  # seed 0's value: 2
+    reference = pd.DataFrame({"seed": [0, 1, 2], "return_mean": [2.0, 4.0, 6.0]})
+    share = ratio_estimate(rows, reference, "return_mean")
+    assert share.mean == pytest.approx(3.0 / 4.0) and (share.count, share.seeds) == (2, 2)
+    assert (share.low, share.high) == ratio_ci([2.0, 4.0], [2.0, 4.0, 6.0], seed=0)
+    assert ratio_estimate(rows, reference.assign(return_mean=[2.0, 0.0, 6.0]), "return_mean") is None
+    assert ratio_estimate(rows.assign(return_mean=math.nan), reference, "return_mean") is None
+
+
 def cells(line: str) -> list[str]:
     return [cell.strip() for cell in line.strip().strip("|").split("|")]
 
@@ -576,6 +589,8 @@ def _pbb_rows(board_rows: pd.DataFrame, bound: list[float], returns: list[float]
 
 def test_pbb_targets_are_checked_per_seed_against_dnn(board_rows):
     from pbvi_bench.report.tables import pbb_targets_section
+    from pbvi_bench.report.text import format_number
+    from pbvi_bench.stats import ratio_ci
 
     dnn = _swimmer_dnn(board_rows)
     assert len(dnn) == 3
@@ -590,7 +605,10 @@ def test_pbb_targets_are_checked_per_seed_against_dnn(board_rows):
     good = [dnn_mean * 0.95] * 3
     met = verdict([0.24, 0.25, 0.23], good)  # tightness 1.2, 1.25, 1.15
     assert met["targets"] == "met" and met["seeds ≤ 1.25×"] == "3/3" and met["worst tightness"] == "1.25"
-    assert met["return / dnn"] == "0.95" and met["valid and holds"] == "3/3"
+    low_share, high_share = ratio_ci(good, dnn.sort_values("seed")["return_mean"].to_numpy(), seed=0)
+    assert low_share < 0.95 < high_share  # dnn's seeds differ: the ratio has an interval
+    expected = f"0.95 [{format_number(low_share)}, {format_number(high_share)}]"
+    assert met["return / dnn"] == expected and met["valid and holds"] == "3/3"
     one_loose = verdict([0.24, 0.2502, 0.23], good)  # one seed at 1.251: the worst seed decides
     assert one_loose["targets"] == "missed: tightness" and one_loose["seeds ≤ 1.25×"] == "2/3"
     low = verdict([0.24, 0.24, 0.24], [dnn_mean * 0.89] * 3)

@@ -1,8 +1,9 @@
-"""The report's one statistic: a column's mean across seeds with a 95% bootstrap interval.
+"""The report's statistics: a column's mean across seeds with a 95% bootstrap interval, and a ratio of two.
 
 Each seed counts once (`pbvi_bench.stats.seed_values`: the mean of that seed's rows) and the
 interval is `pbvi_bench.stats.bootstrap_ci` of those values with the fixed seed `BOOTSTRAP_SEED`,
-as in `pbvi_bench.stats.aggregate`.
+as in `pbvi_bench.stats.aggregate`; a ratio of two groups' means has `pbvi_bench.stats.ratio_ci`'s
+interval (the two groups' seeds resampled independently).
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from pbvi_bench.stats import bootstrap_ci, seed_values
+from pbvi_bench.stats import bootstrap_ci, ratio_ci, seed_values
 
-__all__ = ["BOOTSTRAP_SEED", "Estimate", "estimate", "from_aggregate"]
+__all__ = ["BOOTSTRAP_SEED", "Estimate", "estimate", "from_aggregate", "ratio_estimate"]
 
 BOOTSTRAP_SEED = 0
 """Seed of every bootstrap interval in the report (the same as `pbvi_bench.stats.aggregate`'s)."""
@@ -61,6 +62,28 @@ def estimate(rows: pd.DataFrame, column: str) -> Estimate | None:
     values, seeds = seed_values(present, column)
     low, high = bootstrap_ci(values, seed=BOOTSTRAP_SEED)
     return Estimate(float(values.mean()), low, high, int(values.size), seeds)
+
+
+def ratio_estimate(rows: pd.DataFrame, reference: pd.DataFrame, column: str) -> Estimate | None:
+    """mean(`column` of `rows`) / mean(`column` of `reference`), one value per seed in each, with its interval.
+
+    Returns:
+        The estimate (its count and seeds are `rows`'), or None when either has no value or the
+        reference has a value <= 0 (a ratio of means is then no measure of the share).
+    """
+    present, present_reference = (
+        group[pd.to_numeric(group[column], errors="coerce").notna()] for group in (rows, reference)
+    )
+    if present.empty or present_reference.empty:
+        return None
+    (values, seeds), (reference_values, _) = (
+        seed_values(present, column),
+        seed_values(present_reference, column),
+    )
+    if reference_values.min() <= 0.0:
+        return None
+    low, high = ratio_ci(values, reference_values, seed=BOOTSTRAP_SEED)
+    return Estimate(float(values.mean() / reference_values.mean()), low, high, int(values.size), seeds)
 
 
 def from_aggregate(mean: float, low: float, high: float, count: float, seeds: float) -> Estimate | None:

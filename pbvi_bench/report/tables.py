@@ -14,7 +14,7 @@ import pandas as pd
 from pbvi_bench.report import paper, sentences
 from pbvi_bench.report.claims import BEATS_DNN, EMPHASIS, FAILS_BELOW, LEARNS_ABOVE, ClaimVerdict
 from pbvi_bench.report.frames import action_dims, configs, nominal, original_or, select
-from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate, from_aggregate
+from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate, from_aggregate, ratio_estimate
 from pbvi_bench.report.text import DASH, count, format_estimate, format_number, format_paper, markdown, short
 from pbvi_bench.stats import GROUP_KEYS, aggregate
 
@@ -539,7 +539,8 @@ def _pbb_target_record(task: str, config: str, rows: pd.DataFrame, dnn: pd.DataF
         rows["cert_risk_val"], errors="coerce"
     )
     returns, dnn_return = estimate(rows, "return_mean"), estimate(dnn, "return_mean")
-    ratio = returns.mean / dnn_return.mean if returns and dnn_return and dnn_return.mean > 0 else math.nan
+    share = ratio_estimate(rows, dnn, "return_mean")
+    ratio = share.mean if share else math.nan
     tight = int((tightness <= PBB_TIGHTNESS_TARGET).sum())
     holds = [value is True for value in rows["cert_bound_holds"]]
     valid = [value is True for value in rows["cert_valid"]]
@@ -561,7 +562,7 @@ def _pbb_target_record(task: str, config: str, rows: pd.DataFrame, dnn: pd.DataF
         "valid and holds": f"{sum(h and v for h, v in zip(holds, valid, strict=True))}/{len(rows)}",
         "return": format_estimate(returns),
         "dnn return": format_estimate(dnn_return),
-        "return / dnn": format_number(ratio),
+        "return / dnn": format_estimate(share),
         "targets": "met" if not missed else "missed: " + ", ".join(missed),
     }
 
@@ -583,7 +584,9 @@ def pbb_targets_section(frame: pd.DataFrame) -> list[str]:
         "(`tightness` = cert_bound / cert_risk_val) in every seed, valid and holding on the held-out "
         f"episodes in every seed, and a mean nominal return of at least {PBB_RETURN_TARGET:.0%} of dnn's "
         "(`dnn return`: the dnn rows the tables above keep). Each line is the one protocol the report "
-        "keeps for that task and config (the certificate section lists the others).",
+        "keeps for that task and config (the certificate section lists the others). `return / dnn` is "
+        "the ratio of the mean returns; its interval is the 95% percentile bootstrap with pbb's and "
+        "dnn's seeds resampled independently (the target is judged on the ratio itself).",
         "",
         markdown(records, list(records[0])),
     ]
