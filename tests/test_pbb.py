@@ -62,6 +62,7 @@ def _with_garbage_in(data: Demonstrations, episodes: list[int]) -> Demonstration
         ({"prior_loss": "wide"}, "prior_loss must be one of ['default', 'expert-calibrated'], got 'wide'"),
         ({"prior_loss_scope": "sigma"}, "prior_loss_scope must be one of ['all', 'weights'], got 'sigma'"),
         ({"prior_refit": "yes"}, "prior_refit must be true or false, got 'yes'"),
+        ({"posterior_lr": 0.0}, "posterior_lr must be > 0, got 0.0"),
         (
             {"prior_refit": True, "prior_holdout": 0.0},
             "prior_refit = true needs prior_holdout > 0 (the held-out episodes choose the refit's "
@@ -207,6 +208,26 @@ def test_the_refitted_prior_trains_on_every_prior_episode_for_the_chosen_epochs(
     assert not torch.equal(refit.model.prior_weights, chosen.model.prior_weights)
     # Q starts at the refitted prior, and the certificate split is still the last two episodes
     assert refit.certificate_data(data).metadata["subset"]["episodes"] == [2, 3]
+
+
+def test_the_posterior_lr_trains_q_only(data):
+    settings = {"prior_epochs": 6, "epochs": 5, "prior_holdout": 0.0}
+    default, explicit = (
+        small(**settings).fit(data, progress=False),
+        small(posterior_lr=1e-3, **settings).fit(data, progress=False),
+    )
+    slow = small(posterior_lr=1e-5, **settings).fit(data, progress=False)
+    assert default.config.posterior_learning_rate == 1e-3 == explicit.config.posterior_learning_rate
+    for name, values in default.model.state_dict().items():  # None is `lr`: the same fit, bit for bit
+        torch.testing.assert_close(explicit.model.state_dict()[name], values, rtol=0, atol=0, msg=name)
+    # the prior is the same; Q, started at it, moves less
+    torch.testing.assert_close(slow.model.prior_weights, default.model.prior_weights, rtol=0, atol=0)
+    torch.testing.assert_close(slow.model.prior_log_std, default.model.prior_log_std, rtol=0, atol=0)
+    moved = [
+        float((policy.model.means() - policy.model.prior_means()).abs().max()) for policy in (default, slow)
+    ]
+    assert 0.0 < moved[1] < moved[0] / 5.0
+    assert slow.prior_trace == default.prior_trace
 
 
 # -- the loss and the objectives -----------------------------------------------------------------

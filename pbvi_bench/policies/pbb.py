@@ -114,6 +114,11 @@ class PbbConfig(LearnerConfig):
     """after the held-out episodes chose the epoch e, train θ_P again from the same initial
     parameters on all the prior split's episodes for e epochs (the held-out ones included), the
     point estimate the prior is centred at. Needs `prior_holdout` > 0."""
+    posterior_lr: float | None = None
+    """Adam's learning rate for Q on the certificate split; None: `lr`. It shapes Q only, so the
+    bound (uniform over Q for a fixed prior) needs no union bound over it. Q starts at P, and
+    where the objective's risk gains little from moving, the minibatch noise alone moves μ and
+    ρ: the KL it costs grows with the step size."""
     num_samples: int = 1
     """M, networks drawn from Q per training step (Pérez-Ortiz et al.: 1)."""
     prediction_samples: int = 10
@@ -140,6 +145,8 @@ class PbbConfig(LearnerConfig):
                 "prior_refit = true needs prior_holdout > 0 (the held-out episodes choose the refit's "
                 "epochs), got prior_holdout = 0"
             )
+        if self.posterior_lr is not None:
+            check_number("posterior_lr", self.posterior_lr, above=0.0)
         check_integer("num_samples", self.num_samples, minimum=1)
         check_integer("prediction_samples", self.prediction_samples, minimum=1)
         check_integer("certificate_samples", self.certificate_samples, minimum=1)
@@ -149,6 +156,11 @@ class PbbConfig(LearnerConfig):
     def num_prior_epochs(self) -> int:
         """The prior's epochs: `prior_epochs`, else `epochs`."""
         return self.epochs if self.prior_epochs is None else self.prior_epochs
+
+    @property
+    def posterior_learning_rate(self) -> float:
+        """Q's learning rate: `posterior_lr`, else `lr`."""
+        return self.lr if self.posterior_lr is None else self.posterior_lr
 
     @property
     def mixture_kl(self) -> float:
@@ -510,8 +522,13 @@ class PbbPolicy(Learner):
 
     def _check_finite(self, value: float, phase: str, epoch: int) -> None:
         if not math.isfinite(value):
+            name, lr = (
+                ("posterior_lr", self.config.posterior_learning_rate)
+                if phase == "posterior"
+                else ("lr", self.config.lr)
+            )
             raise PbviError(
-                f"pbb {phase} training diverged at epoch {epoch}: loss is {value}; try a lower lr (now {self.config.lr})"
+                f"pbb {phase} training diverged at epoch {epoch}: loss is {value}; try a lower {name} (now {lr})"
             )
 
     def _fit_prior(
@@ -630,7 +647,7 @@ class PbbPolicy(Learner):
         """Train Q on the z-scored certificate split with the configured PAC-Bayes objective."""
         config, model = self.config, self.model
         num_steps = observations.shape[0]
-        optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+        optimizer = torch.optim.Adam(model.parameters(), lr=config.posterior_learning_rate)
         trace = []
         model.train()
         bar = tqdm(range(1, config.epochs + 1), desc="fit pbb posterior", unit="epoch", disable=not progress)
