@@ -377,7 +377,10 @@ def test_ctrl_c_after_seed_0_keeps_its_rows_and_leaves_no_stray_files(tmp_path):
     command = [sys.executable, "-m", "pbvi_bench", "run", "--task", "pbvi/Swimmer-v0", "--policy",
                f"{PLUGINS}:SlowZeroPolicy", "--seeds", "0,1", "--episodes", "1", "--shifts", "none",
                "--leaderboard", str(board), "--out", str(out)]  # fmt: skip
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # the run stands for one in a terminal: a test run started in the background (`cmd &` in a
+    # script) passes its children an ignored SIGINT, and Python then installs no Ctrl-C handler
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     csv = board / "Swimmer-v0.csv"
     deadline = time.monotonic() + 300  # only bounds a hang: the test waits for seed 0's rows, not a time
     while not csv.exists() and process.poll() is None and time.monotonic() < deadline:
