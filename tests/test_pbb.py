@@ -224,7 +224,8 @@ def test_the_posterior_lr_trains_q_only(data):
     torch.testing.assert_close(slow.model.prior_weights, default.model.prior_weights, rtol=0, atol=0)
     torch.testing.assert_close(slow.model.prior_log_std, default.model.prior_log_std, rtol=0, atol=0)
     moved = [
-        float((policy.model.means() - policy.model.prior_means()).abs().max()) for policy in (default, slow)
+        float((policy.model.means() - policy.model.prior_means()).detach().abs().max())
+        for policy in (default, slow)
     ]
     assert 0.0 < moved[1] < moved[0] / 5.0
     assert slow.prior_trace == default.prior_trace
