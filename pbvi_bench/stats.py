@@ -107,6 +107,24 @@ def _exact_bootstrap_ci(values: np.ndarray, level: float) -> tuple[float, float]
     return _percentile_interval(values[rows].mean(axis=1), ways, n**n, level)
 
 
+def _monte_carlo_percentile_ci(
+    samples: tuple[np.ndarray, ...], statistic: Any, level: float, reps: int, seed: int
+) -> tuple[float, float]:
+    """`scipy.stats.bootstrap`'s percentile interval: `reps` resamples from `default_rng(seed)`, each sample on its own."""
+    import scipy.stats  # slow to import (~0.8 s), and the CLI imports this module at start-up
+
+    result = scipy.stats.bootstrap(
+        samples,
+        statistic,
+        n_resamples=reps,
+        method="percentile",
+        confidence_level=level,
+        rng=np.random.default_rng(seed),
+        vectorized=True,
+    )
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+
+
 def bootstrap_ci(
     values: ArrayLike, *, level: float = 0.95, reps: int = _MIN_BOOTSTRAP_REPS, seed: int = 0
 ) -> tuple[float, float]:
@@ -152,18 +170,7 @@ def bootstrap_ci(
         return float(values[0]), float(values[0])
     if values.shape[0] <= _EXACT_BOOTSTRAP_MAX_N:
         return _exact_bootstrap_ci(values, level)
-    import scipy.stats  # slow to import (~0.8 s), and the CLI imports this module at start-up
-
-    result = scipy.stats.bootstrap(
-        (values,),
-        np.mean,
-        n_resamples=reps,
-        method="percentile",
-        confidence_level=level,
-        rng=np.random.default_rng(seed),
-        vectorized=True,
-    )
-    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+    return _monte_carlo_percentile_ci((values,), np.mean, level, reps, seed)
 
 
 def ratio_ci(
@@ -215,18 +222,13 @@ def ratio_ci(
         ratios = numerator[rows_n].mean(axis=1)[:, None] / denominator[rows_m].mean(axis=1)[None, :]
         ways = ways_n[:, None] * ways_m[None, :]
         return _percentile_interval(ratios.ravel(), ways.ravel(), n**n * m**m, level)
-    import scipy.stats
-
-    result = scipy.stats.bootstrap(
+    return _monte_carlo_percentile_ci(
         (numerator, denominator),
         lambda a, b, axis=-1: a.mean(axis=axis) / b.mean(axis=axis),
-        n_resamples=reps,
-        method="percentile",
-        confidence_level=level,
-        rng=np.random.default_rng(seed),
-        vectorized=True,
+        level,
+        reps,
+        seed,
     )
-    return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def iqm(values: ArrayLike) -> float:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import pandas as pd
 
 from pbvi_bench.stats import bootstrap_ci, ratio_ci, seed_values
@@ -46,6 +47,12 @@ class Estimate:
         return self.low <= other.high and other.low <= self.high
 
 
+def _present_seed_values(rows: pd.DataFrame, column: str) -> tuple[np.ndarray, int] | None:
+    """`seed_values` of the rows with a value in `column`; None when none has one."""
+    present = rows[pd.to_numeric(rows[column], errors="coerce").notna()]
+    return None if present.empty else seed_values(present, column)
+
+
 def estimate(rows: pd.DataFrame, column: str) -> Estimate | None:
     """The mean and bootstrap interval of `column` over `rows`, one value per seed.
 
@@ -56,10 +63,10 @@ def estimate(rows: pd.DataFrame, column: str) -> Estimate | None:
     Returns:
         The estimate, or None when no row has a value.
     """
-    present = rows[pd.to_numeric(rows[column], errors="coerce").notna()]
-    if present.empty:
+    present = _present_seed_values(rows, column)
+    if present is None:
         return None
-    values, seeds = seed_values(present, column)
+    values, seeds = present
     low, high = bootstrap_ci(values, seed=BOOTSTRAP_SEED)
     return Estimate(float(values.mean()), low, high, int(values.size), seeds)
 
@@ -71,15 +78,10 @@ def ratio_estimate(rows: pd.DataFrame, reference: pd.DataFrame, column: str) -> 
         The estimate (its count and seeds are `rows`'), or None when either has no value or the
         reference has a value <= 0 (a ratio of means is then no measure of the share).
     """
-    present, present_reference = (
-        group[pd.to_numeric(group[column], errors="coerce").notna()] for group in (rows, reference)
-    )
-    if present.empty or present_reference.empty:
+    present, present_reference = _present_seed_values(rows, column), _present_seed_values(reference, column)
+    if present is None or present_reference is None:
         return None
-    (values, seeds), (reference_values, _) = (
-        seed_values(present, column),
-        seed_values(present_reference, column),
-    )
+    (values, seeds), (reference_values, _) = present, present_reference
     if reference_values.min() <= 0.0:
         return None
     low, high = ratio_ci(values, reference_values, seed=BOOTSTRAP_SEED)
