@@ -157,14 +157,16 @@ def check_flag(name: str, value: object) -> bool:
 
 
 def check_seeds(name: str, seeds: object) -> tuple[int, ...]:
-    """`seeds` as a tuple of ints, unless it is not a non-empty list (or tuple) of distinct integers ≥ 0.
+    """`seeds` as a tuple of ints, unless it is not a non-empty list (any iterable but a string) of distinct integers ≥ 0.
 
     Raises:
         PbviError: e.g. `seeds must be a non-empty list of distinct integers >= 0, got [0, 1, 0]
             (repeated: [0])`.
     """
+    if not isinstance(seeds, str | bytes) and isinstance(seeds, Iterable):
+        seeds = list(seeds)
     problem = f"{name} must be a non-empty list of distinct integers >= 0, got {_short_repr(seeds)}"
-    if not isinstance(seeds, list | tuple) or not seeds:
+    if not isinstance(seeds, list) or not seeds:
         raise PbviError(problem)
     for seed in seeds:
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -84,12 +83,7 @@ class RunSpec:
                 f"train on a nominal task, got {self.task_id!r}; its nominal task is {task.nominal!r} "
                 "(a shifted task with demonstrations scores a checkpoint, an sb3: model or its expert)"
             )
-        seeds = (
-            list(self.seeds)
-            if isinstance(self.seeds, Iterable) and not isinstance(self.seeds, str)
-            else self.seeds
-        )
-        object.__setattr__(self, "seeds", check_seeds("seeds", seeds))
+        object.__setattr__(self, "seeds", check_seeds("seeds", self.seeds))
         for name in ("episodes", "posterior_samples", "trace_points"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
