@@ -615,4 +615,29 @@ def test_pbb_targets_are_checked_per_seed_against_dnn(board_rows):
     assert low["targets"] == "missed: return"
     failed = verdict([0.24, 0.24, 0.24], good, holds=[True, False, True])
     assert failed["targets"] == "missed: holds" and failed["valid and holds"] == "2/3"
+    assert met["return / dnn, all seeds"] == "–"  # no seed beyond the judged ones
     assert "No pbb rows." in pbb_targets_section(board_rows)
+
+
+def test_pbb_targets_are_judged_on_the_lowest_five_seeds_of_pbb_and_of_dnn(board_rows):
+    """Seeds added later (here a sixth, where dnn's is poor) are shown beside the verdict, never in it."""
+    from pbvi_bench.report.tables import PBB_TARGET_SEEDS, pbb_targets_section
+    from pbvi_bench.report.text import format_number
+
+    assert PBB_TARGET_SEEDS == 5
+    dnn = _swimmer_dnn(board_rows)
+    later = dnn.assign(seed=dnn["seed"] + 3, run_id=dnn["run_id"] + "-later")
+    later.loc[later["seed"] == later["seed"].max(), "return_mean"] = 1.0
+    with_later = pd.concat([board_rows, later], ignore_index=True)
+    dnn_returns = _swimmer_dnn(with_later).sort_values("seed")["return_mean"].to_numpy()
+    assert len(dnn_returns) == 6
+    returns = [0.89 * float(dnn_returns[:5].mean())] * 6  # 0.89 of dnn's on seeds 0-4, ~1.07 on all six
+    frame = pd.concat([with_later, _pbb_rows(with_later, [0.24] * 6, returns)], ignore_index=True)
+    text = "\n".join(pbb_targets_section(frame))
+    header = next(line for line in text.splitlines() if line.startswith("| task |"))
+    values = dict(zip(cells(header), cells(table_row(text, "Swimmer-v0", "f-quad")), strict=True))
+    assert values["targets"] == "missed: return" and values["seeds"] == "5"
+    assert values["return / dnn"].startswith("0.89 [") and values["valid and holds"] == "5/5"
+    every = format_number(returns[0] / float(dnn_returns.mean()))
+    assert every.startswith("1.0") and values["return / dnn, all seeds"].startswith(every + " [")
+    assert values["return / dnn, all seeds"].endswith("(6 and 6 seeds)")

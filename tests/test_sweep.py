@@ -190,7 +190,17 @@ def test_a_run_under_another_protocol_does_not_stand_in_for_the_grids(tmp_path):
     assert pending([quick]) == []  # the same protocol does
 
 
-@pytest.mark.parametrize("name", ["paper.toml", "reduced.toml", "reduced-other-tasks.toml"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "paper.toml",
+        "paper-other-tasks.toml",
+        "reduced.toml",
+        "reduced-other-tasks.toml",
+        "pbb.toml",
+        "certify.toml",
+    ],
+)
 def test_committed_grids_find_their_committed_rows(name):
     """A change of the protocol value or of a hash would orphan the reference rows: migrate them then."""
     from pathlib import Path

@@ -531,10 +531,33 @@ PBB_TIGHTNESS_TARGET = 1.25
 """pbb's target: certificate ≤ this many times the held-out bounded risk, in every seed."""
 PBB_RETURN_TARGET = 0.9
 """pbb's target: mean nominal return ≥ this share of dnn's (the dnn rows the report keeps)."""
+PBB_TARGET_SEEDS = 5
+"""pbb's targets are judged on the lowest this many seeds of pbb's rows and of dnn's."""
 
 
-def _pbb_target_record(task: str, config: str, rows: pd.DataFrame, dnn: pd.DataFrame) -> dict[str, object]:
+def _target_seeds(rows: pd.DataFrame) -> pd.DataFrame:
+    """The rows of the `PBB_TARGET_SEEDS` lowest seeds among `rows`.
+
+    Seeds run later, e.g. to see how noisy a near miss was, are shown beside the verdict and never
+    change it: extending only the runs that missed would be optional stopping.
+    """
+    seeds = pd.to_numeric(rows["seed"])
+    return rows[seeds.isin(sorted(seeds.unique())[:PBB_TARGET_SEEDS])]
+
+
+def _all_seeds_share(rows: pd.DataFrame, dnn: pd.DataFrame) -> str:
+    """`return / dnn` over every seed with its seed counts, where either side has seeds beyond the judged ones."""
+    if len(_target_seeds(rows)) == len(rows) and len(_target_seeds(dnn)) == len(dnn):
+        return DASH
+    share = ratio_estimate(rows, dnn, "return_mean")
+    if share is None:
+        return DASH
+    return f"{format_estimate(share)} ({rows['seed'].nunique()} and {dnn['seed'].nunique()} seeds)"
+
+
+def _pbb_target_record(task: str, config: str, pbb: pd.DataFrame, dnn_all: pd.DataFrame) -> dict[str, object]:
     """One task and config of pbb against its targets (nominal rows of one protocol, one per seed)."""
+    rows, dnn = _target_seeds(pbb), _target_seeds(dnn_all)
     tightness = pd.to_numeric(rows["cert_bound"], errors="coerce") / pd.to_numeric(
         rows["cert_risk_val"], errors="coerce"
     )
@@ -564,6 +587,7 @@ def _pbb_target_record(task: str, config: str, rows: pd.DataFrame, dnn: pd.DataF
         "dnn return": format_estimate(dnn_return),
         "return / dnn": format_estimate(share),
         "targets": "met" if not missed else "missed: " + ", ".join(missed),
+        "return / dnn, all seeds": _all_seeds_share(pbb, dnn_all),
     }
 
 
@@ -586,7 +610,10 @@ def pbb_targets_section(frame: pd.DataFrame) -> list[str]:
         "(`dnn return`: the dnn rows the tables above keep). Each line is the one protocol the report "
         "keeps for that task and config (the certificate section lists the others). `return / dnn` is "
         "the ratio of the mean returns; its interval is the 95% percentile bootstrap with pbb's and "
-        "dnn's seeds resampled independently (the target is judged on the ratio itself).",
+        "dnn's seeds resampled independently (the target is judged on the ratio itself). The targets "
+        f"are judged on the {PBB_TARGET_SEEDS} lowest seeds of pbb and of dnn (`seeds` counts pbb's); "
+        "where either has more, `return / dnn, all seeds` gives the ratio over all of them, beside the "
+        "verdict and not in it: seeds added to a near miss must not decide it.",
         "",
         markdown(records, list(records[0])),
     ]
