@@ -145,19 +145,21 @@ def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
     assert stable(read(tmp_path / "ray")).equals(stable(read(tmp_path / "local")))
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "paper.toml",
-        "paper-other-tasks.toml",
-        "reduced.toml",
-        "reduced-other-tasks.toml",
-        "pbb.toml",
-        "dmc.toml",
-        "certify.toml",
-        "perturbed.toml",
-    ],
-)
+FINISHED_GRIDS = [
+    "paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml", "pbb.toml", "certify.toml",
+]  # fmt: skip
+"""The committed grids whose every run has its row in the committed leaderboard."""
+COMMITTED_GRIDS = [*FINISHED_GRIDS, "dmc.toml", "perturbed.toml"]  # the last two are in progress
+
+
+def test_every_committed_grid_is_checked():
+    from pathlib import Path
+
+    baselines = Path(__file__).resolve().parents[1] / "baselines"
+    assert sorted(COMMITTED_GRIDS) == sorted(path.name for path in baselines.glob("*.toml"))
+
+
+@pytest.mark.parametrize("name", COMMITTED_GRIDS)
 def test_committed_grids_name_real_tasks_policies_and_config_keys(name):
     from pathlib import Path
 
@@ -190,17 +192,7 @@ def test_a_run_under_another_protocol_does_not_stand_in_for_the_grids(tmp_path):
     assert pending([quick]) == []  # the same protocol does
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        "paper.toml",
-        "paper-other-tasks.toml",
-        "reduced.toml",
-        "reduced-other-tasks.toml",
-        "pbb.toml",
-        "certify.toml",
-    ],
-)
+@pytest.mark.parametrize("name", FINISHED_GRIDS)
 def test_committed_grids_find_their_committed_rows(name):
     """A change of the protocol value or of a hash would orphan the reference rows: migrate them then."""
     from pathlib import Path
