@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+from pathlib import Path
 
 import pytest
 
@@ -145,6 +146,7 @@ def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
     assert stable(read(tmp_path / "ray")).equals(stable(read(tmp_path / "local")))
 
 
+BASELINES = Path(__file__).resolve().parents[1] / "baselines"
 FINISHED_GRIDS = [
     "paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml", "pbb.toml", "certify.toml",
 ]  # fmt: skip
@@ -153,22 +155,16 @@ COMMITTED_GRIDS = [*FINISHED_GRIDS, "dmc.toml", "perturbed.toml"]  # the last tw
 
 
 def test_every_committed_grid_is_checked():
-    from pathlib import Path
-
-    baselines = Path(__file__).resolve().parents[1] / "baselines"
-    assert sorted(COMMITTED_GRIDS) == sorted(path.name for path in baselines.glob("*.toml"))
+    assert sorted(COMMITTED_GRIDS) == sorted(path.name for path in BASELINES.glob("*.toml"))
 
 
 @pytest.mark.parametrize("name", COMMITTED_GRIDS)
 def test_committed_grids_name_real_tasks_policies_and_config_keys(name):
-    from pathlib import Path
-
     from pbvi_bench import policies
     from pbvi_bench.harness import identify
     from pbvi_bench.tasks import get_task
 
-    grid = Path(__file__).resolve().parents[1] / "baselines" / name
-    specs = load_grid(grid)
+    specs = load_grid(BASELINES / name)
     assert specs
     for spec in specs:
         get_task(spec.task_id)
@@ -195,10 +191,7 @@ def test_a_run_under_another_protocol_does_not_stand_in_for_the_grids(tmp_path):
 @pytest.mark.parametrize("name", FINISHED_GRIDS)
 def test_committed_grids_find_their_committed_rows(name):
     """A change of the protocol value or of a hash would orphan the reference rows: migrate them then."""
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    specs = load_grid(root / "baselines" / name, leaderboard_dir=str(root / "leaderboard"))
+    specs = load_grid(BASELINES / name, leaderboard_dir=str(BASELINES.parent / "leaderboard"))
     assert pending(specs) == []
 
 

@@ -546,9 +546,7 @@ def _target_seeds(rows: pd.DataFrame) -> pd.DataFrame:
 
 
 def _all_seeds_share(rows: pd.DataFrame, dnn: pd.DataFrame) -> str:
-    """`return / dnn` over every seed with its seed counts, where either side has seeds beyond the judged ones."""
-    if len(_target_seeds(rows)) == len(rows) and len(_target_seeds(dnn)) == len(dnn):
-        return DASH
+    """`return / dnn` over every seed of `rows` and `dnn`, with both seed counts; `–` without a ratio."""
     share = ratio_estimate(rows, dnn, "return_mean")
     if share is None:
         return DASH
@@ -587,7 +585,9 @@ def _pbb_target_record(task: str, config: str, pbb: pd.DataFrame, dnn_all: pd.Da
         "dnn return": format_estimate(dnn_return),
         "return / dnn": format_estimate(share),
         "targets": "met" if not missed else "missed: " + ", ".join(missed),
-        "return / dnn, all seeds": _all_seeds_share(pbb, dnn_all),
+        "return / dnn, all seeds": (
+            _all_seeds_share(pbb, dnn_all) if len(rows) < len(pbb) or len(dnn) < len(dnn_all) else DASH
+        ),
     }
 
 
