@@ -147,6 +147,21 @@ class Demonstrations:
         ids, inverse = np.unique(self.episode_ids, return_inverse=True)
         return np.bincount(inverse, weights=self.rewards.astype(np.float64), minlength=ids.size)
 
+    def first_episodes(self, count: int) -> Demonstrations:
+        """The steps of the first `count` episodes by episode id, with `metadata["demos"] = count`.
+
+        Raises:
+            PbviError: `count` is not an integer in 1 .. num_episodes.
+        """
+        episodes = np.unique(self.episode_ids)
+        if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= episodes.size:
+            raise PbviError(
+                f"demos must be an integer in 1..{episodes.size} (the split's episodes), got {count!r}"
+            )
+        mask = np.isin(self.episode_ids, episodes[:count])
+        arrays = {name: getattr(self, name)[mask] for name in STEP_FIELDS}
+        return Demonstrations(**arrays, metadata={**self.metadata, "demos": count})
+
     def __repr__(self) -> str:
         task = self.metadata.get("task_id", "?")
         split = self.metadata.get("split", "?")

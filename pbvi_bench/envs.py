@@ -10,6 +10,9 @@ Bodies are edited with `mujoco.MjSpec`, in this order:
 3. `body_mass`: the body's geoms rescaled so that the body's mass is exactly the given value.
 
 Inertias are computed by MuJoCo from the geometry and the new masses (`inertiafromgeom`).
+`make_env(..., inertia="kept")` gives the original code's physics instead: the model is compiled
+with the segment lengths alone, then the bodies' masses are set to the edited ones at run time
+(`model.body_mass`), so each body keeps the inertia it had before its mass changed.
 Gymnasium's HalfCheetah model sets `settotalmass="14"`, which would rescale any edit away; it is
 replaced by the equivalent density scale before editing, so unedited masses keep their values.
 
@@ -57,8 +60,9 @@ import mujoco
 import numpy as np
 
 from pbvi_bench import dmc
-from pbvi_bench.checks import check_number
+from pbvi_bench.checks import check_choice, check_number
 from pbvi_bench.errors import PbviError
+from pbvi_bench.protocol import INERTIA
 from pbvi_bench.tasks import TaskSpec, get_task
 
 CHANGE_KINDS = ("segment_length", "mass_scale", "body_mass")
@@ -379,6 +383,7 @@ def make_env(
     body_mass: Mapping[str, float] | None = None,
     segment_length: Mapping[str, float] | None = None,
     mass_scale: Mapping[str, float] | None = None,
+    inertia: str = "recomputed",
     **env_kwargs: Any,
 ) -> gym.Env:
     """Entry point of every pbvi id: the task's stock env on the task's edited model.
@@ -391,17 +396,27 @@ def make_env(
         body_mass: body name -> mass in kg, on top of the task's changes.
         segment_length: body name -> capsule segment length, on top of the task's changes.
         mass_scale: body name -> mass factor, on top of the task's changes.
+        inertia: "recomputed" (MuJoCo computes every inertia from the edited bodies) or "kept"
+            (the original code's physics: masses written into the compiled model at run time, so
+            a body whose mass changed keeps the inertia of its unedited mass; Gymnasium-family
+            tasks only). Segment lengths are compiled either way.
         **env_kwargs: other keyword arguments of the v5 env (e.g. `ctrl_cost_weight`, `render_mode`);
             for a DMC task only `render_mode` and `render_kwargs`. An offscreen `render_mode` on a headless Linux machine may set `MUJOCO_GL` for the
             process (see the module docstring and `default_mujoco_gl`).
 
     Raises:
-        PbviError: bad body changes (see `validate_changes`), or `xml_file` given.
+        PbviError: bad body changes (see `validate_changes`), `xml_file` given, or an unknown
+            `inertia` (or "kept" on a DMC task).
     """
     spec = get_task(task_id)
     if "xml_file" in env_kwargs:
         raise PbviError("xml_file cannot be set on a pbvi task; use body_mass, mass_scale or segment_length")
+    check_choice("inertia", inertia, INERTIA)
     changes = merge_changes(spec, body_mass=body_mass, segment_length=segment_length, mass_scale=mass_scale)
+    if dmc.is_dmc(spec.base_env) and inertia == "kept":
+        raise PbviError(f"inertia='kept' applies to Gymnasium-family tasks, not {task_id!r} (DMC)")
+    if inertia == "kept" and (changes["body_mass"] or changes["mass_scale"]):
+        return _with_masses_at_run_time(spec.base_env, changes, env_kwargs)
     if dmc.is_dmc(spec.base_env):
         path = model_path(spec.base_env, changes)
         return dmc.make_dmc_env(spec.base_env, None if path is None else path.read_text(), **env_kwargs)
@@ -411,6 +426,20 @@ def make_env(
         # Read by Gymnasium's renderer when it creates its OpenGL context, at the first render().
         os.environ["MUJOCO_GL"] = backend
     return env_cls(xml_file=str(model_path(spec.base_env, changes)), **env_kwargs)
+
+
+def _with_masses_at_run_time(
+    base_env: str, changes: Mapping[str, Mapping[str, float]], env_kwargs: Mapping[str, Any]
+) -> gym.Env:
+    """The env compiled with the segment lengths only, its body masses then set to the edited model's."""
+    geometry = {**changes, "body_mass": {}, "mass_scale": {}}
+    edited = mujoco.MjModel.from_xml_path(str(model_path(base_env, changes)))
+    env_cls = gym.envs.registration.load_env_creator(gym.spec(base_env).entry_point)
+    env = env_cls(xml_file=str(model_path(base_env, geometry)), **env_kwargs)
+    model = env.unwrapped.model
+    for body in {*changes["body_mass"], *changes["mass_scale"]}:
+        model.body(body).mass[:] = edited.body(body).mass
+    return env
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,14 @@ from typing import Any
 
 from pbvi_bench.errors import PbviError
 
-DEFAULT_EPISODES = 10
+DEFAULT_EPISODES = 100
+"""Reward rollouts per evaluated env of the reference protocol (rows made before it used 10)."""
+EVAL_SEED = 10_000
+"""Reset seed of the first scoring episode: episode i of every policy on an env resets with
+EVAL_SEED + i, so rows of one protocol pair episode by episode (common random numbers)."""
+INERTIA = ("recomputed", "kept")
+"""The shifted bodies' physics: inertias recomputed from the edited bodies (the default), or kept
+from the body before its masses changed (the original code's run-time `body_mass` edit)."""
 DEFAULT_POSTERIOR_SAMPLES = 100
 DEFAULT_DELTA = 0.05
 DEFAULT_LOSS = (0.05, 2.0, 4.0)
@@ -58,6 +65,15 @@ class Protocol:
         certify_sha256: the SHA-256 of the certify split the fresh-episode certificate used
             (empty without one), so rows of re-collected splits never pool; in the hash only
             when set.
+        eval_seed: episode i of every evaluated env resets with `eval_seed + i`, whatever the
+            policy: two rows of one protocol on one env saw the same starts, episode by episode
+            (paired). Every row so far used `EVAL_SEED`, so it enters the hash only when another;
+            `describe()` always states it.
+        demos: the policy was trained on the first `demos` episodes of the training split
+            (0: all of them); in the hash only when set.
+        inertia: the shifted envs' physics (`INERTIA`): "recomputed" (the default), or "kept",
+            the original code's (masses set at run time, inertias of the body before its mass
+            changes); in the hash only when "kept".
     """
 
     training: str = ""
@@ -73,11 +89,20 @@ class Protocol:
     perturbed_certificate: int = 0
     monte_carlo: str = "kl"
     certify_sha256: str = ""
+    eval_seed: int = EVAL_SEED
+    demos: int = 0
+    inertia: str = "recomputed"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "envs", tuple(self.envs))
         object.__setattr__(self, "loss", tuple(float(v) for v in self.loss))
         object.__setattr__(self, "delta", float(self.delta))
+        if self.inertia not in INERTIA:
+            raise PbviError(f"inertia must be one of {', '.join(INERTIA)}, got {self.inertia!r}")
+        for name in ("demos", "eval_seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise PbviError(f"{name} must be an integer >= 0, got {value!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields (tuples become lists)."""
@@ -109,6 +134,7 @@ class Protocol:
             f"loss=sigma[{sigma_min:g}:{sigma_max:g}]z{z_max:g}",
             f"trace_points={self.trace_points}",
             "actions=deterministic" if self.deterministic else "actions=stochastic",
+            f"resets=paired:{self.eval_seed}+i",
         ]
         if self.certify_episodes:
             parts.append(f"certify_episodes={self.certify_episodes}")
@@ -116,6 +142,10 @@ class Protocol:
             parts.append(f"perturbed_certificate={self.perturbed_certificate}")
         if self.monte_carlo != "kl":
             parts.append(f"monte_carlo={self.monte_carlo}")
+        if self.demos:
+            parts.append(f"demos={self.demos}")
+        if self.inertia != "recomputed":
+            parts.append(f"inertia={self.inertia}")
         if self.certify_sha256:
             parts.append(f"certify_sha256={self.certify_sha256[:12]}")
         return ";".join(parts)
@@ -151,6 +181,9 @@ class Protocol:
             certify_episodes=int(fields["certify_episodes"] or 0),
             perturbed_certificate=int(fields["perturbed_certificate"] or 0),
             monte_carlo=fields["monte_carlo"] or "kl",
+            demos=int(fields["demos"] or 0),
+            inertia=fields["inertia"] or "recomputed",
+            eval_seed=int(fields["eval_seed"] or EVAL_SEED),
         )
 
 
@@ -159,6 +192,9 @@ OPTIONAL_FIELDS = {
     "perturbed_certificate": 0,
     "monte_carlo": "kl",
     "certify_sha256": "",
+    "eval_seed": EVAL_SEED,
+    "demos": 0,
+    "inertia": "recomputed",
 }
 """Fields added after the first protocols, with their unset values: each enters the hash only when set."""
 _NUMBER = r"[-+0-9.eE]+"
@@ -167,8 +203,9 @@ _DESCRIPTION = re.compile(
     rf";posterior_samples=(?P<posterior_samples>\d+);delta=(?P<delta>{_NUMBER})"
     rf";loss=sigma\[(?P<sigma_min>{_NUMBER}):(?P<sigma_max>{_NUMBER})\]z(?P<z_max>{_NUMBER})"
     rf";trace_points=(?P<trace_points>\d+);actions=(?P<actions>deterministic|stochastic)"
+    r"(?:;resets=paired:(?P<eval_seed>\d+)\+i)?"
     rf"(?:;certify_episodes=(?P<certify_episodes>\d+))?(?:;perturbed_certificate=(?P<perturbed_certificate>\d+))?"
-    r"(?:;monte_carlo=(?P<monte_carlo>[a-z]+))?"
+    r"(?:;monte_carlo=(?P<monte_carlo>[a-z]+))?(?:;demos=(?P<demos>\d+))?(?:;inertia=(?P<inertia>[a-z]+))?"
 )
 
 

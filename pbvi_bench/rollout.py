@@ -34,9 +34,9 @@ import gymnasium as gym
 import numpy as np
 
 from pbvi_bench.errors import PbviError
+from pbvi_bench.protocol import EVAL_SEED
 
-EVAL_SEED = 10_000
-"""Reset seed of the first scoring episode (episode i uses EVAL_SEED + i): `rollout`'s default."""
+__all__ = ["EVAL_SEED", "Replay", "RolloutResult", "Trajectories", "rollout"]
 
 
 @dataclass(frozen=True)
@@ -132,6 +132,7 @@ def rollout(
     record: bool = False,
     strict: bool = False,
     max_episode_steps: int | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> RolloutResult:
     """Run `episodes` seeded episodes of `env_id` with `act`.
 
@@ -148,6 +149,7 @@ def rollout(
         strict: raise on the first unusable action instead of failing its episode: an exception
             of `act` propagates unchanged, a misshaped or NaN/infinite action raises `PbviError`.
         max_episode_steps: truncate episodes after this many steps instead of the env's limit.
+        env_kwargs: keyword arguments of every env's `gymnasium.make` (e.g. `inertia="kept"`).
 
     Returns:
         The episodes' returns, lengths and failures (and steps, with `record=True`).
@@ -159,6 +161,7 @@ def rollout(
         raise PbviError(f"episodes must be at least 1, got {episodes}")
     seeds = [seed + i for i in range(episodes)]
     limit = {} if max_episode_steps is None else {"max_episode_steps": max_episode_steps}
+    limit.update(env_kwargs or {})
     envs = gym.make_vec(env_id, num_envs=1 if sequential else episodes, vectorization_mode="sync", **limit)
     batches = [[s] for s in seeds] if sequential else [seeds]  # envs stepped together
     try:

@@ -4,7 +4,8 @@ A grid file (TOML)::
 
     tasks = ["pbvi/Swimmer-v0"]
     seeds = [0, 1, 2, 3, 4]
-    episodes = 10            # optional, as `pbvi-bench run`
+    episodes = 100           # optional, as `pbvi-bench run` (the reference protocol's 100)
+    inertia = "kept"         # optional: the shifted bodies' physics (default "recomputed")
     shifts = "default"       # optional
     quick = false            # optional
     certify_episodes = 1000  # optional: the fresh-episode certificate on the task's certify split
@@ -21,6 +22,7 @@ A grid file (TOML)::
     set = { epochs = 1000 }  # optional overrides
     tasks = ["pbvi/Swimmer-v0"]  # optional: only these of the grid's tasks (default: all)
     seeds = [0, 1, 2, 3, 4]      # optional: these seeds in place of the grid's
+    demos = 1                    # optional: train on the first k training episodes (default all)
 
 Each (task, policy, config, seed) is one harness run. Workers return their rows; the driver
 alone appends them to the leaderboard, so a sweep never races with itself. A run whose
@@ -44,13 +46,14 @@ from pbvi_bench.checks import check_seeds
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.harness import DEFAULT_LEADERBOARD, RunSpec, identify, protocol_of, publish_traces
 from pbvi_bench.leaderboard import ScoreResult, append_rows, completed
+from pbvi_bench.protocol import DEFAULT_EPISODES
 
 EXECUTORS = ("local", "ray")
 GRID_KEYS = {
     "tasks", "seeds", "episodes", "shifts", "quick", "certify_episodes", "perturbed_certificate", "loss",
-    "monte_carlo", "runs",
+    "monte_carlo", "inertia", "runs",
 }  # fmt: skip
-RUN_KEYS = {"policy", "configs", "set", "tasks", "seeds"}
+RUN_KEYS = {"policy", "configs", "set", "tasks", "seeds", "demos"}
 
 
 def load_grid(
@@ -104,7 +107,7 @@ def load_grid(
                             config=config,
                             overrides=dict(entry.get("set", {})),
                             seeds=(int(seed),),
-                            episodes=int(grid.get("episodes", 10)),
+                            episodes=int(grid.get("episodes", DEFAULT_EPISODES)),
                             shifts=shifts if isinstance(shifts, str) else tuple(shifts),
                             out_dir=out_dir,
                             leaderboard_dir=leaderboard_dir,
@@ -113,6 +116,8 @@ def load_grid(
                             perturbed_certificate=grid.get("perturbed_certificate", 0),
                             loss=loss,
                             monte_carlo=grid.get("monte_carlo", "kl"),
+                            demos=entry.get("demos", 0),
+                            inertia=grid.get("inertia", "recomputed"),
                             progress=False,
                         )
                     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import shlex
@@ -59,7 +60,18 @@ def test_the_readable_protocol_names_what_changed():
         training="epochs=30", quick=True, episodes=2, envs=("a", "b"), posterior_samples=20
     ).describe()
     assert text.startswith("train[epochs=30];quick;episodes=2;envs=2;posterior_samples=20;delta=0.05")
-    assert text.endswith("actions=deterministic")
+    assert text.endswith("actions=deterministic;resets=paired:10000+i")
+
+
+def test_the_protocol_says_which_resets_every_policy_shares_and_what_training_data_and_physics():
+    base = Protocol(envs=("a",))
+    changed = Protocol(envs=("a",), demos=1, inertia="kept", eval_seed=20_000)
+    assert "resets=paired:20000+i" in changed.describe() and ";demos=1;inertia=kept" in changed.describe()
+    hashes = {base.hash, *(dataclasses.replace(base, **{k: v}).hash for k, v in
+              {"demos": 1, "inertia": "kept", "eval_seed": 20_000}.items())}  # fmt: skip
+    assert len(hashes) == 4  # each field tells protocols apart
+    with pytest.raises(PbviError, match="inertia must be one of recomputed, kept, got 'frozen'"):
+        Protocol(envs=("a",), inertia="frozen")
 
 
 def test_a_protocol_field_added_later_keeps_the_old_hashes_when_unset():
@@ -80,6 +92,8 @@ def test_a_protocol_field_added_later_keeps_the_old_hashes_when_unset():
         Protocol(envs=("a", "b", "c"), certify_episodes=1000, perturbed_certificate=500),
         Protocol(envs=("a",), monte_carlo="bernstein"),
         Protocol(envs=("a",), perturbed_certificate=500, monte_carlo="bernstein"),
+        Protocol(envs=("a", "b"), demos=2, inertia="kept"),
+        Protocol(envs=("a",), eval_seed=123, monte_carlo="bernstein", demos=5),
     ],
 )
 def test_a_described_protocol_parses_back_to_itself(protocol):
@@ -135,11 +149,13 @@ def test_the_bounded_loss_is_part_of_the_protocol_and_named_on_the_command_line(
 
 def test_a_schema_1_row_gets_the_protocol_a_run_of_its_time_had():
     envs = ("pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0")
-    spec = RunSpec("pbvi/Swimmer-v0", "bvi", config="C1", overrides={"epochs": 300}, shifts=envs[1:])
+    spec = RunSpec(
+        "pbvi/Swimmer-v0", "bvi", config="C1", overrides={"epochs": 300}, shifts=envs[1:], episodes=10
+    )
     assert legacy_protocol("epochs=300", 10, envs, learner=True) == protocol_of(spec, identify(spec))
     quick = RunSpec("pbvi/Swimmer-v0", "bvi", quick=True, shifts=envs[1:])
     assert legacy_protocol("quick", 2, envs, learner=True) == protocol_of(quick, identify(quick))
-    expert = RunSpec("pbvi/Swimmer-v0", "expert", shifts="none")
+    expert = RunSpec("pbvi/Swimmer-v0", "expert", shifts="none", episodes=10)
     assert legacy_protocol("", 10, envs[:1], learner=False) == protocol_of(expert, identify(expert))
 
 

@@ -151,7 +151,13 @@ FINISHED_GRIDS = [
     "paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml", "pbb.toml", "certify.toml",
 ]  # fmt: skip
 """The committed grids whose every run has its row in the committed leaderboard."""
-COMMITTED_GRIDS = [*FINISHED_GRIDS, "dmc.toml", "perturbed.toml"]  # the last two are in progress
+COMMITTED_GRIDS = [
+    *FINISHED_GRIDS,
+    "dmc.toml",
+    "perturbed.toml",
+    "power-swimmer.toml",
+    "power-halfcheetah.toml",
+]  # in progress
 
 
 def test_every_committed_grid_is_checked():

@@ -33,6 +33,7 @@ from pbvi_bench.cli.common import (
 )
 from pbvi_bench.errors import PbviError
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
+from pbvi_bench.protocol import DEFAULT_EPISODES
 
 if TYPE_CHECKING:
     from pbvi_bench.harness.spec import RunSpec
@@ -114,7 +115,12 @@ def run(
         list[str] | None, typer.Option("--set", help="Config override key=value (repeatable).")
     ] = None,
     seeds: Annotated[str, typer.Option(help="Comma-separated training seeds.")] = "0",
-    episodes: Annotated[int, typer.Option(help="Reward rollouts per evaluated env.")] = 10,
+    episodes: Annotated[
+        int,
+        typer.Option(
+            help="Reward rollouts per evaluated env (the reference protocol's 100; every policy gets the same resets)."
+        ),
+    ] = DEFAULT_EPISODES,
     shifts: Annotated[str, typer.Option(help="default | none | comma-separated task ids.")] = "default",
     checkpoint: Annotated[
         Path | None, typer.Option(help="Evaluate a saved policy folder instead of training.")
@@ -156,6 +162,16 @@ def run(
             "training episodes; 0: no."
         ),
     ] = 0,
+    demos: Annotated[
+        int, typer.Option(help="Train on the first K episodes of the training split; 0: all of them.")
+    ] = 0,
+    inertia: Annotated[
+        str,
+        typer.Option(
+            help="Physics of the shifted bodies: recomputed (inertias from the edited bodies) | kept (the "
+            "original code's: masses set at run time, inertias of the unedited body)."
+        ),
+    ] = "recomputed",
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
 ) -> None:
     """Train a policy on a task's demonstrations, score it on the task and its shifts, record rows."""
@@ -182,6 +198,8 @@ def run(
             perturbed_certificate=perturbed_certificate,
             loss=loss_by_name(loss),
             monte_carlo=monte_carlo,
+            demos=demos,
+            inertia=inertia,
         )
         results = run_harness(spec)
     _print_run_summary(results, task, out, leaderboard)

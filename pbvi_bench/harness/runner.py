@@ -282,6 +282,10 @@ def run(spec: RunSpec) -> list[ScoreResult]:
     if not splits:
         raise PbviError(f"{spec.task_id!r} has no demonstrations (a ladder task): score on its nominal task")
     train = datasets.load(spec.task_id, "train") if "train" in splits else None
+    if spec.demos:
+        if train is None:
+            raise PbviError(f"demos={spec.demos}: {spec.task_id!r} has no training split")
+        train = train.first_episodes(spec.demos)  # every bound speaks of these episodes only
     # a missing or other-sized certify split fails before any training
     certify = certify_split(spec.task_id, spec.certify_episodes) if spec.certify_episodes else None
     # the rows' data: the training split, else (an evaluation-only run on a shifted task) its

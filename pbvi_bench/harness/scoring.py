@@ -213,9 +213,16 @@ def validation_split(env: TaskSpec) -> Demonstrations | None:
         return None
 
 
-def reward_columns(policy: Any, env: TaskSpec, episodes: int) -> tuple[dict[str, Any], RolloutResult]:
-    """Rollout columns of one evaluated env: returns, failures, normalized score."""
-    outcome = rollout(policy.act, env.id, episodes=episodes)
+def reward_columns(
+    policy: Any, env: TaskSpec, episodes: int, *, inertia: str = "recomputed"
+) -> tuple[dict[str, Any], RolloutResult]:
+    """Rollout columns of one evaluated env: returns, failures, normalized score.
+
+    Episode i resets with `EVAL_SEED + i` for every policy, so two policies' rows pair episode by
+    episode; `inertia` is the shifted bodies' physics (`envs.make_env`).
+    """
+    kwargs = {"inertia": inertia} if inertia != "recomputed" else None
+    outcome = rollout(policy.act, env.id, episodes=episodes, env_kwargs=kwargs)
     references = _references(env)
     mean = float(outcome.returns.mean())
     columns = {
@@ -304,7 +311,7 @@ def env_columns(
     `validation` is the env's validation split (`validation_split`) for a policy with a
     predictive, else None (reward only).
     """
-    columns, _ = reward_columns(policy, env, spec.episodes)
+    columns, _ = reward_columns(policy, env, spec.episodes, inertia=spec.inertia)
     if validation is None:
         return columns
     columns.update(nll_columns(policy, validation, spec))

@@ -16,7 +16,7 @@ from pbvi_bench.policies.identity import (
     learner_identity,
     plugin_identity,
 )
-from pbvi_bench.protocol import QUICK, Protocol
+from pbvi_bench.protocol import DEFAULT_EPISODES, INERTIA, QUICK, Protocol
 from pbvi_bench.tasks import TaskSpec, get_task, shifts_of
 
 
@@ -33,7 +33,7 @@ class RunSpec:
         overrides: config keys set on top (`--set key=value`); for a plug-in, its constructor's
             keyword arguments.
         seeds: training seeds, distinct; each gives its own rows.
-        episodes: reward rollouts per evaluated env.
+        episodes: reward rollouts per evaluated env (the reference protocol: `DEFAULT_EPISODES`).
         shifts: `default` (the task's paper shifts and ladder), `none`, or a list of ids.
         checkpoint: a saved policy folder to evaluate instead of training.
         out_dir: run artefacts go to `out_dir/<run_id>/`.
@@ -49,6 +49,10 @@ class RunSpec:
         monte_carlo: the certificates' Monte-Carlo step, "kl" or "bernstein" (`bounds.certified_bound`).
         perturbed_certificate: m, networks of the perturbed-network certificate's Monte-Carlo
             step, for a policy with `point_networks` (`harness.perturbed`); 0: none.
+        demos: train on the first `demos` episodes of the training split (0: all); the
+            bounds then speak of those episodes only.
+        inertia: the shifted envs' physics, "recomputed" or "kept" (`protocol.INERTIA`,
+            `envs.make_env`).
         strict: a failed episode (unusable action) fails the run and no row is written.
         progress: show progress bars.
     """
@@ -58,7 +62,7 @@ class RunSpec:
     config: str | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
     seeds: tuple[int, ...] = (0,)
-    episodes: int = 10
+    episodes: int = DEFAULT_EPISODES
     shifts: str | tuple[str, ...] = "default"
     checkpoint: str | None = None
     out_dir: str = "runs"
@@ -71,6 +75,8 @@ class RunSpec:
     certify_episodes: int = 0
     perturbed_certificate: int = 0
     monte_carlo: str = "kl"
+    demos: int = 0
+    inertia: str = "recomputed"
     strict: bool = False
     progress: bool = True
 
@@ -90,11 +96,14 @@ class RunSpec:
                 raise PbviError(f"{name} must be a positive integer, got {value!r}")
         if not 0 < self.delta < 1:
             raise PbviError(f"delta must be in (0, 1), got {self.delta!r}")
-        for name in ("certify_episodes", "perturbed_certificate"):
+        for name in ("certify_episodes", "perturbed_certificate", "demos"):
             count = getattr(self, name)
             if isinstance(count, bool) or not isinstance(count, int) or count < 0:
                 raise PbviError(f"{name} must be an integer >= 0, got {count!r}")
         check_choice("monte_carlo", self.monte_carlo, bounds.MONTE_CARLO_STEPS)
+        check_choice("inertia", self.inertia, INERTIA)
+        if self.demos and self.evaluates_only:
+            raise PbviError(f"demos={self.demos} selects training episodes; this run trains nothing")
         if self.quick:
             object.__setattr__(self, "episodes", min(self.episodes, QUICK["episodes"]))
             object.__setattr__(
@@ -182,4 +191,6 @@ def protocol_of(spec: RunSpec, identity: PolicyIdentity) -> Protocol:
         perturbed_certificate=spec.perturbed_certificate,
         monte_carlo=spec.monte_carlo,
         certify_sha256=datasets.recorded_sha256(spec.task_id, "certify") if spec.certify_episodes else "",
+        demos=spec.demos,
+        inertia=spec.inertia,
     )
