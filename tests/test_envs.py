@@ -142,6 +142,29 @@ def test_inertia_follows_the_new_mass():
     np.testing.assert_allclose(light.body("bthigh").inertia, stock.body("bthigh").inertia * ratio, rtol=1e-5)
 
 
+def test_kept_inertia_sets_the_new_mass_and_leaves_the_unedited_inertia():
+    kept = gym.make("pbvi/HalfCheetahLight-v0", inertia="kept").unwrapped.model
+    recomputed = gym.make("pbvi/HalfCheetahLight-v0").unwrapped.model
+    stock = gym.make("HalfCheetah-v5").unwrapped.model
+    for name in ("bthigh", "bshin"):
+        assert kept.body(name).mass[0] == recomputed.body(name).mass[0] != stock.body(name).mass[0]
+        np.testing.assert_array_equal(kept.body(name).inertia, stock.body(name).inertia)
+        assert not np.allclose(recomputed.body(name).inertia, stock.body(name).inertia)
+    np.testing.assert_array_equal(kept.body_mass[[1, 4, 5, 6, 7]], stock.body_mass[[1, 4, 5, 6, 7]])
+    # a length edit is compiled either way: the swimmer's torso is long, its mid segment keeps its inertia
+    heavy = gym.make("pbvi/SwimmerHeavy-v0", inertia="kept").unwrapped.model
+    long_torso = gym.make("pbvi/SwimmerLongTorso-v0").unwrapped.model
+    np.testing.assert_array_equal(heavy.body_inertia, long_torso.body_inertia)
+    assert heavy.body("mid").mass[0] == pytest.approx(28.0)
+
+
+def test_inertia_is_one_of_two_and_kept_only_for_gymnasium_bodies():
+    with pytest.raises(PbviError, match="inertia must be one of \\['recomputed', 'kept'\\], got 'frozen'"):
+        gym.make("pbvi/HalfCheetahLight-v0", inertia="frozen")
+    with pytest.raises(PbviError, match="Gymnasium-family tasks, not 'pbvi/dmc-cheetah-run-Light-v0'"):
+        gym.make("pbvi/dmc-cheetah-run-Light-v0", inertia="kept")
+
+
 def test_mass_scale_ladder_scales_the_back_leg():
     scaled, stock = bodies("pbvi/HalfCheetahBackLeg0.25-v0"), bodies("HalfCheetah-v5")
     for name in ("bthigh", "bshin"):

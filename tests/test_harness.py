@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from pbvi_bench import bounds, harness
+from pbvi_bench import bounds, datasets, harness
 from pbvi_bench.cli import app
 from pbvi_bench.datasets import Demonstrations
 from pbvi_bench.errors import PbviError
@@ -306,6 +306,40 @@ def test_the_same_seed_gives_an_identical_score(tmp_path):
     volatile = {"run_id", "time", "wall_seconds"}
     strip = [{k: v for k, v in dataclasses.asdict(r).items() if k not in volatile} for r in (*first, *second)]
     assert strip[0] == strip[1]
+
+
+def test_demos_trains_on_exactly_the_first_k_training_episodes(tmp_path):
+    record = tmp_path / "fitted.json"
+    spec = RunSpec("pbvi/Swimmer-v0", f"{PLUGINS}:EpisodeRecorder", overrides={"record": str(record)},
+                   shifts="none", episodes=1, demos=2, out_dir=str(tmp_path), leaderboard_dir=None,
+                   progress=False)  # fmt: skip
+    [row] = harness.run(spec)
+    train = datasets.load("pbvi/Swimmer-v0", "train")
+    first_two = np.isin(train.episode_ids, np.unique(train.episode_ids)[:2])
+    assert json.loads(record.read_text()) == {"episodes": [0, 1], "steps": int(first_two.sum())}
+    assert (
+        ";demos=2" in row.protocol
+        and row.protocol_hash
+        != harness.protocol_of(dataclasses.replace(spec, demos=0), harness.identify(spec)).hash
+    )
+    with pytest.raises(
+        PbviError, match=r"demos must be an integer in 1\.\.10 \(the split's episodes\), got 11"
+    ):
+        harness.run(dataclasses.replace(spec, demos=11))
+    with pytest.raises(PbviError, match="trains nothing"):
+        RunSpec("pbvi/Swimmer-v0", "expert", demos=1)
+
+
+def test_kept_inertia_is_the_evaluated_physics_and_enters_the_protocol(tmp_path):
+    kwargs = dict(shifts=("pbvi/HalfCheetahLight-v0",), episodes=2, out_dir=str(tmp_path),
+                  leaderboard_dir=None, progress=False)  # fmt: skip
+    recomputed = harness.run(RunSpec("pbvi/HalfCheetah-v0", "expert", **kwargs))
+    kept = harness.run(RunSpec("pbvi/HalfCheetah-v0", "expert", inertia="kept", **kwargs))
+    assert recomputed[0].returns == kept[0].returns  # the nominal body has no mass change
+    assert recomputed[1].returns != kept[1].returns
+    assert kept[1].protocol.endswith(";inertia=kept") and kept[1].protocol_hash != recomputed[1].protocol_hash
+    with pytest.raises(PbviError, match="inertia must be one of"):
+        RunSpec("pbvi/HalfCheetah-v0", "expert", inertia="nominal")
 
 
 def test_runspec_validates_its_numbers():

@@ -62,7 +62,7 @@ def test_the_sb3_snippets_train_save_and_score_a_shifted_task_model(tmp_path, mo
     run_snippet("sb3-score", tmp_path)
     rows = read(tmp_path / "runs" / "leaderboard", "pbvi/SwimmerHeavy-v0")
     assert rows["policy"].tolist() == ["sb3:model.zip"] * 2
-    assert rows["protocol"].str.endswith("actions=deterministic").tolist() == [True, False]
+    assert rows["protocol"].str.contains("actions=deterministic;", regex=False).tolist() == [True, False]
     assert rows["nll_gibbs"].notna().all()  # a PPO model has a Gaussian: scored on NLL too
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pbvi_bench.report import claims, figures, frames, paper, sentences, tables
+from pbvi_bench.report import claims, figures, frames, paper, sentences, summary, tables
 from pbvi_bench.report.figures import FIGURE_FILES, plot_trace
 from pbvi_bench.report.paper import NLL_CONSTANT_PER_DIM
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate
@@ -79,11 +79,12 @@ def _figures(frame: pd.DataFrame, folder: Path, traces: Path) -> list[str]:
 def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None = None) -> Path:
     """Write `REPORT.md` and its PNG figures into a leaderboard folder.
 
-    Sections: the claims checked; the paper's Tables 1-3 beside ours; the claims of Tables 2 and 3
+    Sections: the first screen (each claim, the paper's number, ours with its interval, the
+    verdict and why); a compact table per task; the deviations from the paper; the paper's Tables 1-3 beside ours; the claims of Tables 2 and 3
     on the DeepMind Control Suite family; the certified bound beside the
     paper's heuristic bound; a leaderboard per task; figures (ELBO against the bound over training,
     reward against the shift (per family), performance profiles over the shifts, certified bound against held-out
-    risk). A figure without data is replaced by a one-line note and its old PNG, if any, is removed.
+    risk); the provenance (what was read, protocols left out, commits). A figure without data is replaced by a one-line note and its old PNG, if any, is removed.
 
     Args:
         leaderboard_dir: the leaderboard folder (`<Task>-v<N>.csv` files); the report goes there.
@@ -110,8 +111,9 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
     dmc_emphasis = [claims.emphasis_learns(frame, task) for task in claims.dmc_nominal_tasks()]
     figure_lines = _figures(frame, folder, traces)
     lines = [
-        *sentences.header(everything, left_out),
-        *sentences.claims_section(bound, beats, emphasis),
+        *sentences.first_screen(bound, beats, emphasis, dmc_beats),
+        *summary.task_tables(frame),
+        *summary.deviations_section(everything),
         *tables.table1(frame, bound),
         *tables.table2(frame, beats),
         *tables.table3(frame, emphasis),
@@ -121,6 +123,7 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
         *tables.pbb_targets_section(frame),
         *tables.leaderboard_section(frame),
         *figure_lines,
+        *sentences.provenance(everything, left_out),
     ]
     path = folder / REPORT_FILE
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -5,9 +5,13 @@ Each function returns `ClaimVerdict`s; `sentences` turns them into the report's 
 - Table 1, "the bound always holds": held when every `bvi` row on a nominal env with the paper's
   bound has λ times its validation NLL at or below the bound (`paper_bound_holds`; the bound
   carries λ).
-- Table 2, "ours beats DNN on the modified task": per (bvi config, dnn config), held when bvi's
-  interval of the return lies above dnn's, did not hold when below, not resolved when the two
-  intervals overlap; mixed when the configs disagree.
+- Table 2, "ours beats DNN on the modified task": on each modified env, the paired difference of
+  returns (bvi − dnn, `pbvi_bench.paired.paired_difference`: seed s with seed s, episode i with
+  episode i, which share their resets) with its two-level bootstrap interval, judged against the
+  paper's difference by `effect_verdict`: reproduced, contradicted (in direction or in effect
+  size, said which) or inconclusive. The headline is bvi `HEADLINE_CONFIG`; the other configs are
+  judged the same way beside it (`parts`), never mixed into it. Each policy's retained fraction
+  (modified / nominal return) comes with it, the expert's as the reference.
 - Table 3, "C1 fails to learn, C2 and C3 learn": per task, held when the mean normalized score
   of C1 is below `FAILS_BELOW` and those of C2 and C3 above `LEARNS_ABOVE`.
 
@@ -17,14 +21,18 @@ claims on the DeepMind Control Suite family (`dmc_modified_envs`, `dmc_nominal_t
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import pandas as pd
 
+from pbvi_bench.paired import PairedEstimate, paired_difference, retained_fraction
 from pbvi_bench.report import paper
-from pbvi_bench.report.frames import DMC, configs, family_of, nominal, original_or, select
-from pbvi_bench.report.stats import Estimate, estimate
+from pbvi_bench.report.frames import DMC, configs, family_of, nominal, select
+from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate, estimate
+from pbvi_bench.stats import untrained_deterministic
 from pbvi_bench.tasks import all_tasks, shifts_of
 
 __all__ = [
@@ -32,6 +40,7 @@ __all__ = [
     "BOUND_HOLDS",
     "EMPHASIS",
     "FAILS_BELOW",
+    "HEADLINE_CONFIG",
     "LEARNS_ABOVE",
     "ClaimVerdict",
     "Evidence",
@@ -43,10 +52,12 @@ __all__ = [
     "dmc_modified_envs",
     "dmc_nominal_tasks",
     "emphasis_learns",
+    "effect_verdict",
     "emphasis_learns_everywhere",
+    "returns_matrix",
 ]
 
-Verdict = Literal["held", "did not hold", "not resolved", "mixed", "not tested"]
+Verdict = Literal["held", "did not hold", "reproduced", "contradicted", "inconclusive", "not tested"]
 BOUND_HOLDS = "The bound always holds"
 BEATS_DNN = "Ours beats DNN on the modified task"
 EMPHASIS = "C1 fails to learn, C2 and C3 learn"
@@ -54,6 +65,11 @@ LEARNS_ABOVE = 50.0
 """Normalized score above which a config counts as having learned (Table 3's claim)."""
 FAILS_BELOW = 20.0
 """Normalized score below which a config counts as having failed to learn."""
+HEADLINE_CONFIG = "C3"
+"""The bvi config of Table 2's headline: λ = 10¹², the original code's default (`-elec 12`) and
+the emphasis its supplementary figures name; C1 and C2 are judged beside it."""
+COMPARED_WITH = ("dnn", "default")
+"""The (policy, config) Table 2 compares ours with."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +119,13 @@ class ClaimVerdict:
         scope: where it was checked.
         verdict: what the rows say.
         evidence: the measurements it rests on.
-        parts: the finer verdicts it sums up (per task and config, or per pair of configs).
+        parts: the finer verdicts it sums up (per task and config), or that stand beside it
+            (Table 2: the other bvi configs).
+        reason: one line saying why (Table 2's verdicts).
+        difference: Table 2: the paired difference of returns, ours − dnn, on the modified env.
+        paper_effect: Table 2: the paper's difference (None where the paper has none).
+        retained: Table 2: (policy, config, modified / nominal return) of each policy compared
+            and of the expert.
     """
 
     claim: str
@@ -112,6 +134,10 @@ class ClaimVerdict:
     verdict: Verdict
     evidence: tuple[Evidence, ...] = ()
     parts: tuple[ClaimVerdict, ...] = ()
+    reason: str = ""
+    difference: PairedEstimate | None = None
+    paper_effect: float | None = None
+    retained: tuple[tuple[str, str, PairedEstimate | None], ...] = ()
 
 
 def bound_always_holds(frame: pd.DataFrame) -> ClaimVerdict:
@@ -132,50 +158,151 @@ def bound_always_holds(frame: pd.DataFrame) -> ClaimVerdict:
     return ClaimVerdict(BOUND_HOLDS, 1, scope, verdict, parts=tuple(parts))
 
 
-def _rewards(frame: pd.DataFrame, task: str, env: str, policy: str, names: list[str]) -> list[Evidence]:
-    """The return on `env` of each config of `policy` that has one."""
-    found = []
-    for config in names:
-        value = estimate(select(frame, task=task, env=env, policy=policy, config=config), "return_mean")
-        if value is not None:
-            found.append(Evidence(policy, config, "return_mean", value))
-    return found
+def _signed(value: float) -> str:
+    return f"{value:+.3g}" if abs(value) < 1000 else f"{value:+.0f}"
 
 
-def _compare(task: str, env: str, ours: Evidence, theirs: Evidence) -> ClaimVerdict:
-    """One bvi config's return against one dnn config's (both from `_rewards`, so both estimated)."""
-    bvi, dnn = ours.estimate, theirs.estimate
-    # A win or a loss needs separated intervals; overlapping ones decide nothing.
-    if bvi is None or dnn is None or bvi.overlaps(dnn):
-        verdict: Verdict = "not resolved"
-    else:
-        verdict = "held" if bvi.mean > dnn.mean else "did not hold"
-    return ClaimVerdict(BEATS_DNN, 2, Scope(task, env, (ours.config,)), verdict, (ours, theirs))
+def effect_verdict(low: float, high: float, paper_effect: float | None) -> tuple[Verdict, str]:
+    """Judge an interval [low, high] of our difference against the paper's difference.
+
+    - contradicted (direction): the interval lies wholly on the other side of 0;
+    - contradicted (effect size): it lies on the paper's side of 0 or covers 0, but wholly short
+      of the paper's effect (an effect as large as the paper's is excluded);
+    - reproduced: it lies wholly on the paper's side of 0 and does not exclude the paper's effect;
+    - inconclusive: it covers 0 and the paper's effect.
+
+    Without a paper effect (`None`: a family the paper did not run) only the direction of
+    `paper_effect`'s sign cannot be known either: then "reproduced" means wholly above 0
+    (ours better), "contradicted" wholly below.
+
+    Returns:
+        The verdict and a one-line reason.
+    """
+    interval = f"[{_signed(low)}, {_signed(high)}]"
+    if paper_effect is None or paper_effect == 0:
+        if low > 0:
+            return "reproduced", f"{interval} lies above 0 (no effect size of the paper's to test)"
+        if high < 0:
+            return "contradicted", f"{interval} lies below 0 (direction; no effect size of the paper's)"
+        return "inconclusive", f"{interval} covers 0"
+    sign = 1.0 if paper_effect > 0 else -1.0
+    near, far = sorted((sign * low, sign * high))  # in the paper's direction
+    effect = sign * paper_effect
+    if far < 0:
+        return (
+            "contradicted",
+            f"direction: {interval} lies on the other side of 0 from the paper's {_signed(paper_effect)}",
+        )
+    if far < effect:
+        side = "on the paper's side of 0" if near > 0 else "covering 0"
+        return (
+            "contradicted",
+            f"effect size: {interval}, {side}, excludes the paper's {_signed(paper_effect)}",
+        )
+    if near > 0:
+        return (
+            "reproduced",
+            f"{interval} lies on the paper's side of 0 and admits its {_signed(paper_effect)}",
+        )
+    return "inconclusive", f"{interval} covers both 0 and the paper's {_signed(paper_effect)}"
+
+
+def returns_matrix(rows: pd.DataFrame) -> tuple[list[int], np.ndarray] | None:
+    """Per-episode returns of rows of one (policy, config, env, protocol): (seeds, (S, E) array).
+
+    One row per seed (the first); an untrained deterministic policy's identical seeds count once.
+    None without rows, when a row has no per-episode returns, or when the seeds' episode counts differ.
+    """
+    if rows.empty:
+        return None
+    first = rows.sort_values("seed", kind="mergesort").drop_duplicates("seed")
+    texts = [str(text) for text in first["returns"]]
+    if any(text in ("", "nan", "None") for text in texts):
+        return None
+    values = [np.array([float(v) for v in text.split(";")]) for text in texts]
+    if len({v.size for v in values}) != 1 or not all(np.isfinite(v).all() for v in values):
+        return None
+    matrix = np.stack(values)
+    seeds = [int(seed) for seed in first["seed"]]
+    if len(seeds) > 1 and untrained_deterministic(first) and np.all(matrix == matrix[0]):
+        return seeds[:1], matrix[:1]
+    return seeds, matrix
+
+
+def _paired(ours: pd.DataFrame, theirs: pd.DataFrame) -> tuple[np.ndarray, np.ndarray] | None:
+    """The two groups' returns on their common seeds under a common protocol (the first such, by hash)."""
+    for protocol in sorted(set(ours["protocol_hash"]) & set(theirs["protocol_hash"])):
+        a = returns_matrix(ours[ours["protocol_hash"] == protocol])
+        b = returns_matrix(theirs[theirs["protocol_hash"] == protocol])
+        if a is None or b is None or a[1].shape[1] != b[1].shape[1]:
+            continue
+        common = sorted(set(a[0]) & set(b[0]))
+        if common:
+            return tuple(found[1][[found[0].index(s) for s in common]] for found in (a, b))
+    return None
+
+
+def retained(frame: pd.DataFrame, task: str, env: str, policy: str, config: str) -> PairedEstimate | None:
+    """mean(return on `env`) / mean(return on the task's nominal env) of one (policy, config), per seed paired."""
+    rows = select(frame, task=task, policy=policy, config=config)
+    pair = _paired(rows[rows["env"] == task], rows[rows["env"] == env])
+    if pair is None:
+        return None
+    return retained_fraction(pair[0], pair[1], seed=BOOTSTRAP_SEED)
+
+
+def _judged(
+    frame: pd.DataFrame, task: str, env: str, config: str, paper_effect: float | None
+) -> ClaimVerdict:
+    """bvi `config` against dnn on `env`: the paired difference of returns and its verdict."""
+    on_env = select(frame, task=task, env=env)
+    ours, theirs = (
+        select(on_env, policy="bvi", config=config),
+        select(on_env, policy=COMPARED_WITH[0], config=COMPARED_WITH[1]),
+    )
+    scope = Scope(task, env, (config,))
+    evidence = tuple(
+        Evidence(policy, name, "return_mean", value)
+        for policy, name, rows in (("bvi", config, ours), (*COMPARED_WITH, theirs))
+        if (value := estimate(rows, "return_mean")) is not None
+    )
+    retained_fractions = tuple(
+        (policy, name, retained(frame, task, env, policy, name))
+        for policy, name in (("bvi", config), COMPARED_WITH, ("expert", "default"))
+    )
+    pair = _paired(ours, theirs)
+    if pair is None:
+        reason = "no per-episode returns of bvi and dnn under one protocol on this env"
+        return ClaimVerdict(
+            BEATS_DNN, 2, scope, "not tested", evidence, reason=reason, paper_effect=paper_effect
+        )
+    difference = paired_difference(pair[0], pair[1], seed=BOOTSTRAP_SEED)
+    verdict, reason = effect_verdict(difference.low, difference.high, paper_effect)
+    if difference.seeds < 2:
+        verdict, reason = "inconclusive", f"one seed only; {reason}"
+    return ClaimVerdict(
+        BEATS_DNN, 2, scope, verdict, evidence, reason=reason, difference=difference,
+        paper_effect=paper_effect, retained=retained_fractions,
+    )  # fmt: skip
 
 
 def beats_dnn(frame: pd.DataFrame, task: str, env: str) -> ClaimVerdict:
-    """Table 2's claim on one modified env: each `bvi` config against each `dnn` config.
+    """Table 2's claim on one modified env: bvi `HEADLINE_CONFIG` against dnn, the other configs beside it.
 
     Args:
-        frame: leaderboard rows.
+        frame: leaderboard rows, one protocol per (task, policy, config) (`frames.one_protocol`).
         task: the nominal task, e.g. `pbvi/Swimmer-v0`.
         env: the modified env, e.g. `pbvi/SwimmerHeavy-v0`.
 
     Returns:
-        The verdict with one part per (dnn config, bvi config) pair, dnn's configs outermost; its
-        evidence is the return of every config that has rows on `env` (bvi's, then dnn's).
+        The headline verdict (its `difference`, `reason`, `retained`), with one part per other bvi
+        config that has rows on `env`, judged the same way.
     """
-    relevant = original_or(frame, task, env)
-    bvi_configs = configs(relevant, "bvi")
-    bvi = _rewards(frame, task, env, "bvi", bvi_configs)
-    dnn = _rewards(frame, task, env, "dnn", configs(relevant, "dnn"))
-    scope = Scope(task, env, tuple(bvi_configs))
-    if not bvi or not dnn:
-        return ClaimVerdict(BEATS_DNN, 2, scope, "not tested", tuple(bvi + dnn))
-    parts = tuple(_compare(task, env, ours, theirs) for theirs in dnn for ours in bvi)
-    verdicts = {part.verdict for part in parts}
-    verdict: Verdict = parts[0].verdict if len(verdicts) == 1 else "mixed"
-    return ClaimVerdict(BEATS_DNN, 2, scope, verdict, tuple(bvi + dnn), parts)
+    effect = paper.table2_effect(task)
+    headline = _judged(frame, task, env, HEADLINE_CONFIG, effect)
+    others = [c for c in configs(select(frame, task=task, env=env), "bvi") if c != HEADLINE_CONFIG]
+    parts = tuple(_judged(frame, task, env, config, effect) for config in others)
+    return dataclasses.replace(headline, parts=parts)
 
 
 def beats_dnn_everywhere(frame: pd.DataFrame) -> list[ClaimVerdict]:

@@ -17,6 +17,7 @@ import pandas as pd
 from pbvi_bench import leaderboard
 from pbvi_bench.dmc import is_dmc
 from pbvi_bench.errors import PbviError
+from pbvi_bench.protocol import DEFAULT_EPISODES
 from pbvi_bench.report import paper
 from pbvi_bench.tasks import get_task
 
@@ -26,6 +27,7 @@ __all__ = [
     "LeftOut",
     "family_of",
     "in_family",
+    "is_variant",
     "action_dims",
     "configs",
     "load",
@@ -83,15 +85,33 @@ class LeftOut:
     same_overrides: bool
 
 
-def _preference(item: tuple[object, pd.DataFrame]) -> tuple[int, bool, str, str]:
-    """Most seeds first; on a tie, the config's own values (no overrides)."""
+def is_variant(rows: pd.DataFrame) -> pd.Series:
+    """Rows of a variant of the experiment (`demos=k` training, `inertia=kept` physics): never a default cell."""
+    text = rows["protocol"].astype(str)
+    return text.str.contains(";demos=", regex=False) | text.str.contains(";inertia=", regex=False)
+
+
+def _preference(item: tuple[object, pd.DataFrame]) -> tuple[bool, bool, int, bool, str, str]:
+    """Not a variant, then the reference protocol's episodes (`protocol.DEFAULT_EPISODES`), then most
+    seeds; on a tie, the config's own values (no overrides)."""
     key, rows = item
     overrides = rows["overrides"].iloc[0]
-    return -rows["seed"].nunique(), overrides != "", overrides, str(key)
+    reference = (pd.to_numeric(rows["episodes"], errors="coerce") == DEFAULT_EPISODES).all()
+    return (
+        bool(is_variant(rows).any()),
+        not reference,
+        -rows["seed"].nunique(),
+        overrides != "",
+        overrides,
+        str(key),
+    )
 
 
 def one_protocol(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[LeftOut]]:
     """Keep one protocol (config hash and protocol hash) per (task, policy, config), so no cell pools two.
+
+    The kept one is the reference protocol's where it has rows, else the one with the most seeds;
+    a variant's rows (`is_variant`) are kept only where nothing else is.
 
     Returns:
         The kept rows, in their order, and the protocols left out, by (task, policy, config).

@@ -27,6 +27,7 @@ __all__ = [
     "PAPER_FILE",
     "TABLE1",
     "TABLE2",
+    "table2_effect",
     "TABLE3",
     "BoundRow",
     "EmphasisRow",
@@ -103,6 +104,17 @@ class ShiftRow:
     dnn_original: float
     dnn_modified: float
 
+    @property
+    def effect(self) -> float:
+        """The paper's difference on the modified task: ours − DNN."""
+        return self.ours_modified - self.dnn_modified
+
+    def retained(self, policy: str) -> float:
+        """The paper's modified / original return of `ours` or `dnn`."""
+        if policy == "ours":
+            return self.ours_modified / self.ours_original
+        return self.dnn_modified / self.dnn_original
+
 
 @dataclass(frozen=True)
 class EmphasisRow:
@@ -149,6 +161,11 @@ EPOCHS = int(_BVI["epochs"])
 """The paper's number of training epochs: the bvi config's default."""
 NLL_CONSTANT_PER_DIM = 0.5 * math.log(2.0 * math.pi * LIKELIHOOD_VARIANCE)
 """½·ln(2π·beta) (≈ 3.2215 nats at beta = 100): the NLL per action dim of N(a | f(x), beta) at a = f(x)."""
+
+
+def table2_effect(task: str) -> float | None:
+    """The paper's Table 2 difference (ours − DNN on the modified task) of `task`; None for a task it did not run."""
+    return next((row.effect for row in TABLE2 if row.task == task), None)
 
 
 def likelihood_weight(config: str) -> float | None:

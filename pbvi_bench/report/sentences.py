@@ -10,9 +10,17 @@ from pbvi_bench.report import paper
 from pbvi_bench.report.claims import EMPHASIS, ClaimVerdict
 from pbvi_bench.report.frames import LeftOut
 from pbvi_bench.report.stats import BOOTSTRAP_SEED
-from pbvi_bench.report.text import DASH, count, format_estimate, short
+from pbvi_bench.report.text import DASH, count, format_fraction, format_paired, markdown, short
 
-__all__ = ["beats_dnn", "bound_always_holds", "claims_section", "emphasis_learns", "header"]
+__all__ = [
+    "beats_dnn",
+    "bound_always_holds",
+    "claims_section",
+    "emphasis_learns",
+    "first_screen",
+    "provenance",
+    "retained_line",
+]
 
 
 def _left_out(item: LeftOut) -> str:
@@ -22,15 +30,16 @@ def _left_out(item: LeftOut) -> str:
     return f"{short(item.task)} {item.policy} {item.config} with {label} ({count(item.seeds, 'seed')})"
 
 
-def header(frame: pd.DataFrame, left_out: Sequence[LeftOut] = ()) -> list[str]:
-    """The title, what the report reads and how it counts, and the protocols of its rows."""
+def provenance(frame: pd.DataFrame, left_out: Sequence[LeftOut] = ()) -> list[str]:
+    """The report's last section: what it reads and how it counts, the protocols of its rows, the commits."""
     files = ", ".join(
         f"`{short(task)}.csv` ({len(rows)} rows)" for task, rows in frame.groupby("task", sort=True)
     )
     versions = sorted({str(v) for v in frame["pbvi_bench_version"].dropna()})
     commits = sorted({str(v) for v in frame["git_commit"].dropna()})
     lines = [
-        "# pbvi-bench report",
+        "",
+        "## Provenance",
         "",
         "A reproduction of Thakur et al., *Unifying Variational Inference and PAC-Bayes for Supervised "
         "Learning that Scales* (CoRL 2019), read from the leaderboard CSVs of this folder: "
@@ -83,29 +92,33 @@ def bound_always_holds(verdict: ClaimVerdict) -> str:
     return f"did not hold here: λ·NLL exceeds the bound in {failed} of {rows} `bvi` rows ({', '.join(where)})"
 
 
-def _comparison(part: ClaimVerdict, dnn_configs: int) -> str:
-    bvi, dnn = part.evidence
-    dnn_name = "dnn" if dnn_configs == 1 else f"dnn {dnn.config}"
-    if part.verdict == "not resolved" and bvi.estimate is not None and dnn.estimate is not None:
-        higher = "higher" if bvi.estimate.mean > dnn.estimate.mean else "lower"
-        why = f"the intervals overlap; bvi's mean is {higher}"
-    else:
-        why = "the intervals do not overlap"
+def _one_config(verdict: ClaimVerdict) -> str:
+    """`bvi C3 − dnn: +12 [-4, +30] over 5 seeds × 100 paired episodes: inconclusive (reason)`."""
+    config = verdict.scope.configs[0]
+    if verdict.difference is None:
+        return f"bvi {config} − dnn: {verdict.verdict} ({verdict.reason})"
+    d = verdict.difference
     return (
-        f"bvi {bvi.config} {format_estimate(bvi.estimate)} vs {dnn_name} {format_estimate(dnn.estimate)}: "
-        f"{part.verdict} ({why})"
+        f"bvi {config} − dnn {format_paired(d)} over {count(d.seeds, 'seed')} × {d.episodes} paired episodes: "
+        f"**{verdict.verdict}** ({verdict.reason})"
     )
 
 
 def beats_dnn(verdict: ClaimVerdict) -> str:
-    """What the rows say of Table 2's claim on one modified env, one comparison per pair of configs."""
-    if verdict.verdict == "not tested":
-        found = {item.policy for item in verdict.evidence}
-        missing = " and ".join(policy for policy in ("bvi", "dnn") if policy not in found)
-        return f"not tested here (no {missing} rows on {short(str(verdict.scope.env))})"
-    dnn_configs = len({part.evidence[1].config for part in verdict.parts})
-    summary = "mixed across configs" if verdict.verdict == "mixed" else verdict.verdict
-    return f"{summary}: " + "; ".join(_comparison(part, dnn_configs) for part in verdict.parts)
+    """What the rows say of Table 2's claim on one modified env: the headline, then the other configs beside it."""
+    text = _one_config(verdict)
+    if verdict.parts:
+        text += "; beside it: " + "; ".join(_one_config(part) for part in verdict.parts)
+    return text
+
+
+def retained_line(verdict: ClaimVerdict) -> str:
+    """`retained (modified / nominal): bvi C3 8% [..], dnn 10% [..], expert 37% [..]`."""
+    cells = [
+        f"{policy}{'' if config == 'default' else ' ' + config} {format_fraction(value)}"
+        for policy, config, value in verdict.retained
+    ]
+    return "retained (modified / nominal return): " + ", ".join(cells)
 
 
 def emphasis_learns(verdicts: Sequence[ClaimVerdict]) -> str:
@@ -132,4 +145,87 @@ def claims_section(
     lines.append(f'- "{bound.claim}" (Table {bound.table}): {bound_always_holds(bound)}')
     lines += [f'- "{v.claim}", {short(str(v.scope.env))} (Table {v.table}): {beats_dnn(v)}' for v in beats]
     lines.append(f'- "{EMPHASIS}" (Table 3): {emphasis_learns(emphasis)}')
+    return lines
+
+
+def _table2_paper(task: str) -> str:
+    row = next(row for row in paper.TABLE2 if row.task == task)
+    return (
+        f"{row.effect:+g} (ours {row.ours_modified:g} vs DNN {row.dnn_modified:g}; retained "
+        f"{row.retained('ours'):.0%} vs {row.retained('dnn'):.0%})"
+    )
+
+
+def _table2_ours(verdict: ClaimVerdict) -> str:
+    d = verdict.difference
+    if d is None:
+        return DASH
+    return f"{format_paired(d)} ({d.seeds} × {d.episodes})"
+
+
+def first_screen(
+    bound: ClaimVerdict,
+    beats: Sequence[ClaimVerdict],
+    emphasis: Sequence[ClaimVerdict],
+    dmc_beats: Sequence[ClaimVerdict] = (),
+) -> list[str]:
+    """The report's first screen: each claim, the paper's number, ours with its interval, the verdict, why.
+
+    Table 2's rows are the headline config's (`claims.HEADLINE_CONFIG`) paired difference bvi − dnn
+    on each modified env; the retained fractions follow, then the other configs' verdicts.
+    """
+    records = []
+    for verdict in beats:
+        records.append(
+            {
+                "claim (table)": f"{verdict.claim} (2)",
+                "where": short(str(verdict.scope.env)),
+                "paper: ours − DNN": _table2_paper(str(verdict.scope.task)),
+                f"here: bvi {verdict.scope.configs[0]} − dnn (seeds × episodes)": _table2_ours(verdict),
+                "verdict": verdict.verdict,
+                "why": verdict.reason,
+            }
+        )
+    for verdict in dmc_beats:
+        records.append(
+            {
+                "claim (table)": f"{verdict.claim} (2, DMC)",
+                "where": short(str(verdict.scope.env)),
+                "paper: ours − DNN": "not run by the paper",
+                f"here: bvi {verdict.scope.configs[0]} − dnn (seeds × episodes)": _table2_ours(verdict),
+                "verdict": verdict.verdict,
+                "why": verdict.reason,
+            }
+        )
+    columns = list(records[0]) if records else ["claim (table)", "where", "verdict", "why"]
+    lines = [
+        "# pbvi-bench report",
+        "",
+        "Does the Bayesian policy of Thakur et al. (CoRL 2019) hold up better than a DNN when the body changes? "
+        "Each claim with the paper's number, ours with its 95% interval, the verdict and why. Differences are "
+        "paired: every policy's episode i resets with the same seed, seed s of one policy is set beside seed s "
+        "of the other, and the interval is a two-level bootstrap over seeds and episodes. A verdict is "
+        "*reproduced* (the interval lies on the paper's side of 0 and admits its effect), *contradicted* (on "
+        "the other side, or short of the paper's effect: said which) or *inconclusive*. How the rows were made "
+        "and what differs from the paper: the end of this report.",
+        "",
+        markdown(records, columns),
+        "",
+    ]
+    lines += [f"- {short(str(v.scope.env))}: {retained_line(v)}." for v in beats if v.retained]
+    beside = [
+        f"{short(str(v.scope.env))}: " + "; ".join(_one_config(p) for p in v.parts) for v in beats if v.parts
+    ]
+    if beside:
+        lines.append(
+            "- Other bvi configs, beside the headline (not pooled into it): " + " | ".join(beside) + "."
+        )
+    lines += [
+        f'- "{bound.claim}" (Table 1): {bound_always_holds(bound)}. With the paper\'s likelihood variance of '
+        f"{paper.LIKELIHOOD_VARIANCE:g} the NLL is nearly the constant {paper.NLL_CONSTANT_PER_DIM:.3f} nats "
+        f"per action dim and the bound adds s²/2 = (β + λ)/2, {(paper.LIKELIHOOD_VARIANCE + 1) / 2:g} at λ = 1, so "
+        "holding says little; "
+        "the certified bound below is the one that can fail.",
+        f'- "{EMPHASIS}" (Table 3): {emphasis_learns(emphasis)}.',
+    ]
     return lines

@@ -8,9 +8,20 @@ from collections.abc import Sequence
 import pandas as pd
 
 from pbvi_bench import leaderboard
+from pbvi_bench.paired import PairedEstimate
 from pbvi_bench.report.stats import Estimate
 
-__all__ = ["DASH", "count", "format_estimate", "format_number", "format_paper", "markdown", "short"]
+__all__ = [
+    "DASH",
+    "count",
+    "format_estimate",
+    "format_fraction",
+    "format_number",
+    "format_paired",
+    "format_paper",
+    "markdown",
+    "short",
+]
 
 DASH = "–"
 """A cell without data."""
@@ -42,6 +53,21 @@ def format_estimate(estimate: Estimate | None) -> str:
         seeds = "1 seed" if estimate.seeds <= 1 else f"same for {estimate.seeds} seeds"
         return f"{format_number(estimate.mean)} ({seeds})"
     return f"{format_number(estimate.mean)} [{format_number(estimate.low)}, {format_number(estimate.high)}]"
+
+
+def format_paired(value: PairedEstimate | None, *, signed: bool = True) -> str:
+    """A paired difference as `+12.3 [-4.5, +30]`; `–` for None."""
+    if value is None:
+        return DASH
+    sign = (lambda v: ("+" if v > 0 else "") + format_number(v)) if signed else format_number
+    return f"{sign(value.value)} [{sign(value.low)}, {sign(value.high)}]"
+
+
+def format_fraction(value: PairedEstimate | None) -> str:
+    """A retained fraction as a percentage with its interval, `41% [30%, 52%]`; `–` for None."""
+    if value is None:
+        return DASH
+    return f"{value.value:.0%} [{value.low:.0%}, {value.high:.0%}]"
 
 
 def format_paper(value: float | None) -> str:

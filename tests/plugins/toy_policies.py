@@ -38,3 +38,17 @@ class SlowZeroPolicy(ZeroPolicy):
 
         time.sleep(0.01)
         return super().act(observations)
+
+
+class EpisodeRecorder(ZeroPolicy):
+    """Zero actions; `fit` writes the episode ids and the step count it was given to `record`."""
+
+    def __init__(self, record: str) -> None:
+        self.record = record
+
+    def fit(self, demonstrations) -> None:
+        import json
+
+        episodes = sorted({int(e) for e in demonstrations.episode_ids})
+        with open(self.record, "w") as handle:
+            json.dump({"episodes": episodes, "steps": int(demonstrations.num_steps)}, handle)

@@ -1,0 +1,227 @@
+"""The report's compact tables: one per task (policy × the five numbers a reader asks for), and the deviations.
+
+Rendering only, like `tables`: estimates from `stats.estimate`, retained fractions from
+`claims.retained`, differences from `pbvi_bench.paired`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pandas as pd
+
+from pbvi_bench.paired import paired_difference
+from pbvi_bench.report import claims
+from pbvi_bench.report.frames import select
+from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate, ratio_estimate
+from pbvi_bench.report.text import DASH, format_estimate, format_fraction, format_paired, markdown, short
+from pbvi_bench.stats import natural_key
+from pbvi_bench.tasks import shifts_of
+
+__all__ = ["DEVIATIONS", "Deviation", "deviations_section", "task_tables"]
+
+
+def _modified_env(task: str) -> str | None:
+    """The task's paper-shift env (the first, by id), else None."""
+    shifted = sorted(env.id for env in shifts_of(task) if env.role == "paper-shift")
+    return shifted[0] if shifted else None
+
+
+def _task_records(frame: pd.DataFrame, task: str, modified: str | None) -> list[dict[str, object]]:
+    rows = select(frame, task=task)
+    records = []
+    groups = rows.groupby(["policy", "config"], sort=False)
+    for policy, config in sorted(groups.groups, key=lambda key: (natural_key(key[0]), natural_key(key[1]))):
+        group = select(rows, policy=policy, config=config)
+        nominal = group[group["env"] == task]
+        if nominal.empty:
+            continue
+        on_modified = group[group["env"] == modified] if modified else group.iloc[:0]
+        certified = nominal[pd.to_numeric(nominal["cert_bound"], errors="coerce").notna()]
+        records.append(
+            {
+                "policy": policy,
+                "config": config,
+                "seeds × episodes": f"{nominal['seed'].nunique()} × {int(nominal['episodes'].iloc[0])}",
+                "nominal return": format_estimate(estimate(nominal, "return_mean")),
+                "modified return": format_estimate(estimate(on_modified, "return_mean")),
+                "retained": format_fraction(claims.retained(frame, task, modified, policy, config))
+                if modified
+                else DASH,
+                "validation NLL": format_estimate(estimate(nominal, "nll_predictive")),
+                "certificate / held-out risk": format_estimate(
+                    ratio_estimate(certified, certified, "cert_bound")
+                    if certified.empty
+                    else _per_seed_ratio(certified)
+                ),
+            }
+        )
+    return records
+
+
+def _per_seed_ratio(rows: pd.DataFrame):
+    """The per-seed ratio cert_bound / cert_risk_val, as an estimate across seeds."""
+    ratios = rows.assign(
+        cert_ratio=pd.to_numeric(rows["cert_bound"], errors="coerce")
+        / pd.to_numeric(rows["cert_risk_val"], errors="coerce")
+    )
+    return estimate(ratios, "cert_ratio")
+
+
+def task_tables(frame: pd.DataFrame) -> list[str]:
+    """One compact table per nominal task with rows: policy × {nominal return, modified return,
+    retained fraction, validation NLL, certificate / held-out risk}, each across seeds with its interval."""
+    lines = [
+        "",
+        "## Per task",
+        "",
+        "One row per (policy, config) under the protocol each cell keeps (the reference protocol, 100 paired "
+        "episodes per env, where it has rows); the modified env is the task's paper shift. Retained: modified / "
+        "nominal return, seeds paired. Certificate / held-out risk: the per-step certified bound over the "
+        "bounded risk on the validation episodes (assumes i.i.d. steps).",
+    ]
+    for task in sorted(frame.loc[frame["env"] == frame["task"], "task"].unique(), key=natural_key):
+        modified = _modified_env(task)
+        records = _task_records(frame, task, modified)
+        if not records:
+            continue
+        lines += ["", f"### {short(task)} (modified: {short(modified) if modified else DASH})", ""]
+        lines.append(markdown(records, list(records[0])))
+    return lines
+
+
+@dataclass(frozen=True)
+class Deviation:
+    """One way this benchmark's experiment differs from the paper's (or from its original code).
+
+    Attributes:
+        name: what differs.
+        paper: what the paper (or its code) did.
+        here: what the reference protocol does.
+        disclosed: where the project says so.
+        variant: how the paper's way is run here (a config, an option), or None.
+        measure: (task, env, policy, config of the variant, protocol marker of the variant) whose
+            paired difference against the reference (same policy, the reference config) is the
+            measured effect; None where nothing here measures it.
+    """
+
+    name: str
+    paper: str
+    here: str
+    disclosed: str
+    variant: str | None = None
+    measure: tuple[str, str, str, str, str, str] | None = None
+
+
+DEVIATIONS = (
+    Deviation(
+        "Swimmer's mass change",
+        "supplementary table: torso length 4 and a 28 kg mid segment; the code applied the length only",
+        "SwimmerHeavy-v0 applies both, SwimmerLongTorso-v0 the length only",
+        "tasks/SwimmerHeavy.toml, README (Environments)",
+        "pbvi/SwimmerLongTorso-v0",
+    ),
+    Deviation(
+        "M Monte-Carlo samples",
+        "the code's M 'samples' were M separately parameterized posteriors (an ensemble)",
+        "M samples of one posterior, as the paper's equations",
+        "baseline_configs/policies/bvi.toml",
+        "bvi config `original`",
+        ("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "bvi", "original", "C3", ""),
+    ),
+    Deviation(
+        "Validation NLL",
+        "at the learner's own states, labelled with the demonstrator's sampled actions",
+        "at the demonstrator's states of held-out validation episodes",
+        "README (Metrics)",
+    ),
+    Deviation(
+        "Time feature",
+        "the code appends t·1e-3 to the state of both learners",
+        "no time feature",
+        "baseline_configs/policies/bvi.toml",
+    ),
+    Deviation(
+        "Checkpoint",
+        "the code restores the lowest-minibatch-MSE checkpoint",
+        "the last epoch's weights",
+        "this table",
+    ),
+    Deviation(
+        "Shifted bodies' inertia",
+        "the code sets body_mass at run time: the inertia stays the nominal body's",
+        "MuJoCo recomputes the inertia of an edited body",
+        "pbvi_bench/envs.py",
+        "`--inertia kept`",
+        ("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "dnn", "default", "default", ";inertia=kept"),
+    ),
+    Deviation(
+        "Demonstrations",
+        "the code's default (`-pbn`) trains on 1 episode",
+        "10 training episodes",
+        "README (Demonstrations)",
+        "`--demos 1`",
+        ("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "dnn", "default", "default", ";demos=1"),
+    ),
+    Deviation(
+        "Evaluation episodes",
+        "10 rollouts",
+        "100 rollouts per env, the same resets for every policy",
+        "this report's first screen",
+    ),
+)
+"""The deviations a reader must know of, in the order of the experiment."""
+
+
+def _variant_effect(everything: pd.DataFrame, measure: tuple[str, str, str, str, str, str]) -> str:
+    """The paired difference on the modified env: the variant's rows minus the reference's, or `–`."""
+    task, env, policy, config, reference_config, marker = measure
+    rows = select(everything, task=task, env=env, policy=policy)
+    text = rows["protocol"].astype(str)
+    plain = ~text.str.contains(";demos=", regex=False) & ~text.str.contains(";inertia=", regex=False)
+    variant = rows[text.str.contains(marker, regex=False)] if marker else rows[plain]
+    variant = variant[variant["config"] == config]
+    reference = rows[plain & (rows["config"] == reference_config)]
+    references = reference.assign(episodes_key=reference["episodes"]).groupby("episodes_key")
+    for episodes, group in variant.groupby("episodes"):
+        if episodes not in references.groups:
+            continue
+        ours = claims.returns_matrix(group)
+        theirs = claims.returns_matrix(references.get_group(episodes))
+        if ours is None or theirs is None:
+            continue
+        common = sorted(set(ours[0]) & set(theirs[0]))
+        if not common:
+            continue
+        a = ours[1][[ours[0].index(s) for s in common]]
+        b = theirs[1][[theirs[0].index(s) for s in common]]
+        effect = paired_difference(a, b, seed=BOOTSTRAP_SEED)
+        return f"{format_paired(effect)} on {short(env)} ({effect.seeds} × {effect.episodes})"
+    return "no rows yet"
+
+
+def deviations_section(everything: pd.DataFrame) -> list[str]:
+    """The deviations table: paper vs here, where it is disclosed, and its measured effect where rows measure it."""
+    records = [
+        {
+            "what": item.name,
+            "paper (or its code)": item.paper,
+            "here": item.here,
+            "disclosed in": item.disclosed,
+            "the paper's way, here": item.variant or DASH,
+            "measured effect on the return": _variant_effect(everything, item.measure)
+            if item.measure
+            else DASH,
+        }
+        for item in DEVIATIONS
+    ]
+    return [
+        "",
+        "## Deviations from the paper",
+        "",
+        "Each difference between this experiment and the paper's (or its original code's), and its effect where "
+        "rows measure it: the variant's return minus the reference's on the modified env, same policy, seeds and "
+        "episodes paired.",
+        "",
+        markdown(records, list(records[0])),
+    ]
