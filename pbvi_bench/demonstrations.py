@@ -41,6 +41,8 @@ CERTIFY_SPLIT = "certify"
 demand (`pbvi-bench datasets collect --split certify`), checksummed in the manifest, and not
 shipped when large (the file is git-ignored; `verify` checks it only where it exists)."""
 LOADABLE_SPLITS = (*SPLITS, CERTIFY_SPLIT)
+TIME_FEATURE_SCALE = 1e-3
+"""The time feature is the step within the episode times this (the original code's t·1e-3)."""
 STEP_FIELDS = (
     "observations",
     "actions",
@@ -161,6 +163,23 @@ class Demonstrations:
         mask = np.isin(self.episode_ids, episodes[:count])
         arrays = {name: getattr(self, name)[mask] for name in STEP_FIELDS}
         return Demonstrations(**arrays, metadata={**self.metadata, "demos": count})
+
+    def with_time_feature(self) -> Demonstrations:
+        """The steps with the time feature t·`TIME_FEATURE_SCALE` appended to each observation.
+
+        t counts the steps of an episode from 0 at its reset (steps are stored in time order).
+        The original code of the paper fed its learners this extra state feature. Idempotent:
+        a split that has it (`metadata["time_feature"]`) is returned as it is.
+        """
+        if self.metadata.get("time_feature"):
+            return self
+        starts = np.r_[0, np.flatnonzero(np.diff(self.episode_ids)) + 1]
+        lengths = np.diff(np.r_[starts, self.num_steps])
+        steps = np.arange(self.num_steps) - np.repeat(starts, lengths)
+        column = (steps * TIME_FEATURE_SCALE).astype(self.observations.dtype)[:, None]
+        arrays = {name: getattr(self, name) for name in STEP_FIELDS}
+        arrays["observations"] = np.hstack([self.observations, column])
+        return Demonstrations(**arrays, metadata={**self.metadata, "time_feature": True})
 
     def __repr__(self) -> str:
         task = self.metadata.get("task_id", "?")

@@ -19,8 +19,8 @@ The episodes are stepped in one of two ways:
   committed demonstrations and the experts' recorded returns were made this way, so their bytes
   and numbers reproduce only sequentially.
 
-An `act` with an `on_reset(seeds)` method is told the reset seeds of the rows of the calls that
-follow (all of them at once when batched, one when sequential): a sampler seeds per-episode
+An `act` with an `on_reset(seeds)` method (or the bound method of an object that has one, such
+as a learner's `act`) is told the reset seeds of the rows of the calls that follow (all of them at once when batched, one when sequential): a sampler seeds per-episode
 generators from them, and `Replay` picks the recorded episodes to replay.
 """
 
@@ -193,7 +193,7 @@ def _lockstep(
     space = envs.single_action_space
     low, high = space.low, space.high
     act_shape = (num, *space.shape)
-    on_reset = getattr(act, "on_reset", None)
+    on_reset = getattr(act, "on_reset", None) or getattr(getattr(act, "__self__", None), "on_reset", None)
     if on_reset is not None:
         on_reset(seeds)
     obs, _ = envs.reset(seed=seeds)

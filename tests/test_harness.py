@@ -330,6 +330,20 @@ def test_demos_trains_on_exactly_the_first_k_training_episodes(tmp_path):
         RunSpec("pbvi/Swimmer-v0", "expert", demos=1)
 
 
+def test_the_original_codes_dnn_is_scored_with_its_time_feature_and_reloads(tmp_path):
+    spec = RunSpec("pbvi/Swimmer-v0", "dnn", config="paper", overrides={"epochs": 3},
+                   shifts=("pbvi/SwimmerHeavy-v0",), episodes=2, out_dir=str(tmp_path),
+                   leaderboard_dir=str(tmp_path / "board"), progress=False)  # fmt: skip
+    rows = harness.run(spec)
+    assert [row.config for row in rows] == ["paper", "paper"]
+    assert all(math.isfinite(row.nll_gibbs) for row in rows)  # validation steps carry their t column
+    [checkpoint] = tmp_path.glob("*/seed0/checkpoint")
+    again = harness.run(dataclasses.replace(spec, policy=None, config=None, overrides={},
+                                            checkpoint=str(checkpoint), leaderboard_dir=None))  # fmt: skip
+    assert [row.returns for row in again] == [row.returns for row in rows]
+    assert [row.nll_gibbs for row in again] == pytest.approx([row.nll_gibbs for row in rows], rel=1e-12)
+
+
 def test_kept_inertia_is_the_evaluated_physics_and_enters_the_protocol(tmp_path):
     kwargs = dict(shifts=("pbvi/HalfCheetahLight-v0",), episodes=2, out_dir=str(tmp_path),
                   leaderboard_dir=None, progress=False)  # fmt: skip
@@ -453,7 +467,7 @@ def test_a_run_interrupted_in_its_first_seed_leaves_no_run_folder(tmp_path, monk
         (["--seeds", "1.0"], "--seeds expects comma-separated integers >= 0"),
         (["--seeds", "-1"], "--seeds expects comma-separated integers >= 0"),
         (["--threads", "0"], "--threads must be an integer >= 1, got 0"),
-        (["--config", "C9"], "dnn has no named configs (got 'C9')"),
+        (["--config", "C9"], "unknown dnn config 'C9'. Allowed: paper"),
     ],
 )
 def test_bad_values_get_one_line_errors(tmp_path, args, message):

@@ -501,7 +501,7 @@ def test_named_configs_and_override_files(tmp_path):
         policies.load_config("bvi", overrides={"num_sample": 3})
 
 
-@pytest.mark.parametrize("name", ["dnn", "mcdropout", "ensemble"])
+@pytest.mark.parametrize("name", ["mcdropout", "ensemble"])
 def test_a_named_config_of_a_learner_without_any_says_so(name):
     message = rf"^{name} has no named configs \(got 'C9'\); pass a TOML file of overrides, or no --config$"
     with pytest.raises(PbviError, match=message) as caught:
@@ -661,3 +661,59 @@ def test_an_sb3_zip_loads_acts_and_applies_its_normalization(tmp_path):
     normalized.save(tmp_path / "saved")
     loaded = policies.load(tmp_path / "saved")
     np.testing.assert_array_equal(loaded.act(observations), normalized.act(observations))
+
+
+# --- the original code's DNN: time feature and lowest-minibatch-MSE checkpoint --------------------
+
+
+def test_the_time_feature_is_the_step_within_each_episode_times_a_thousandth():
+    data = Demonstrations.synthetic(num_episodes=3, steps=7, obs_dim=2, act_dim=1, seed=0)
+    featured = data.with_time_feature()
+    assert featured.obs_dim == data.obs_dim + 1 and featured.metadata["time_feature"] is True
+    np.testing.assert_array_equal(featured.observations[:, :-1], data.observations)
+    np.testing.assert_allclose(featured.observations[:, -1], np.tile(np.arange(7), 3) * 1e-3, rtol=1e-6)
+    assert featured.with_time_feature() is featured  # idempotent
+
+
+def test_a_time_feature_learner_reads_its_clock_in_rollouts_and_the_column_in_stored_steps():
+    data = Demonstrations.synthetic(num_episodes=2, steps=30, obs_dim=3, act_dim=2, seed=1)
+    policy = policies.make("dnn", epochs=3, time_feature=True).fit(data, progress=False)
+    observations = data.observations[:4].astype(np.float64)
+    policy.on_reset([0, 1, 2, 3])
+    first, second = policy.act(observations), policy.act(observations)
+    for t, acted in ((0, first), (1, second)):
+        stored = np.hstack([observations, np.full((4, 1), t * 1e-3)])
+        np.testing.assert_allclose(acted, policy.predictive(stored)[0][0].astype(np.float32), rtol=1e-6)
+    assert not np.allclose(first, second)  # the clock moved
+    policy.on_reset([0])
+    np.testing.assert_array_equal(policy.act(observations), first)
+
+
+class _RecordingDnn(policies.LEARNERS["dnn"]):
+    """A dnn that records, for every step, its minibatch MSE and the weights it was measured at."""
+
+    def _train_step(self, observations, actions, minibatch):
+        weights = [p.detach().clone() for p in self.model.network.parameters()]
+        stats = super()._train_step(observations, actions, minibatch)
+        self.steps = [*getattr(self, "steps", []), (float(stats["loss"]), weights)]
+        return stats
+
+
+@pytest.mark.parametrize("keep_best", [True, False])
+def test_keep_best_restores_the_weights_of_the_lowest_minibatch_mse(keep_best):
+    data = Demonstrations.synthetic(num_episodes=2, steps=40, obs_dim=3, act_dim=2, seed=2)
+    config = policies.LEARNERS["dnn"].config_class(epochs=30, minibatches=4, lr=0.05, keep_best=keep_best)
+    policy = _RecordingDnn(config).fit(data, progress=False)
+    losses = [loss for loss, _ in policy.steps]
+    best = int(np.argmin(losses))
+    assert best < len(losses) - 1  # the lowest is not the last step: the test tells the two apart
+    final = [p.detach() for p in policy.model.network.parameters()]
+    restored = all(torch.equal(a, b) for a, b in zip(final, policy.steps[best][1], strict=True))
+    assert restored is keep_best
+
+
+def test_dnn_config_paper_is_the_original_codes_dnn():
+    config = policies.load_config("dnn", "paper")
+    assert config["time_feature"] is True and config["keep_best"] is True
+    with pytest.raises(PbviError, match="keep_best must be true or false, got 'yes'"):
+        policies.make("dnn", keep_best="yes")

@@ -51,6 +51,7 @@ SEEDS = (0, 1, 2)
 # fraction of the task's scale each policy earns: (nominal, shifted)
 SHARES = {"C1": (0.05, 0.02), "C2": (0.9, 0.5), "C3": (0.96, 0.45), "default": (0.97, 0.1)}
 WEIGHTS = {"C1": 1.0, "C2": 1e6, "C3": 1e12}
+EPISODE_OFFSETS = tuple(40.0 * k for k in (-4.5, -3.5, -2.5, -1.5, -0.5, 0.5, 1.5, 2.5, 3.5, 4.5))
 REASON = "input/output z-scoring fitted on the certified split; predictive variance from the training actions"
 ASSUMPTION = (
     "the 10000 training steps are i.i.d. draws from the data distribution (steps within an episode are not "
@@ -83,11 +84,13 @@ def fixture_rows(task: str) -> list[dict]:
                     "policy": policy,
                     "config": config,
                     "config_hash": f"hash-{config}",
-                    "overrides": "epochs=300" if policy == "dnn" else "",
+                    "overrides": "epochs=300" if config == "C1" else "",
                     "seed": seed,
                     "episodes": 10,
                     "failed_episodes": 0,
                     "return_mean": value,
+                    # ten paired episodes: each start costs every policy the same (the offsets' mean is 0)
+                    "returns": ";".join(repr(value + offset) for offset in EPISODE_OFFSETS),
                     "return_std": 5.0,
                     "normalized_score": 100.0 * value / spec["scale"],
                     "score_reference": task,
@@ -215,10 +218,13 @@ def test_format_number_and_estimate_by_hand():
 def test_report_has_every_section(built):
     path, text = built
     assert path.name == REPORT_FILE and path.parent.name.startswith("leaderboard")
-    for heading in ("## Claims of the paper, checked here", "## Table 1:", "## Table 2:", "## Table 3:",
+    for heading in ("## Per task", "## Deviations from the paper", "## Table 1:", "## Table 2:", "## Table 3:",
                     "## The certified bound beside the paper's heuristic bound", "## Leaderboard per task",
-                    "### Swimmer-v0", "### HalfCheetah-v0", "## Figures"):  # fmt: skip
+                    "### Swimmer-v0", "### HalfCheetah-v0", "## Figures", "## Provenance"):  # fmt: skip
         assert heading in text, heading
+    first_screen = text[: text.index("## Per task")].splitlines()
+    assert first_screen[0] == "# pbvi-bench report" and len(first_screen) <= 50
+    assert text.index("## Provenance") > text.index("## Figures")  # provenance last
 
 
 def test_report_holds_the_papers_numbers(built):
@@ -354,7 +360,7 @@ def test_the_emphasis_claim_held_where_c1_failed_and_c2_c3_learned(board_rows):
     assert ant.verdict == "not tested" and all(e.estimate is None for e in ant.evidence)
 
 
-def test_the_dnn_claim_is_mixed_where_c1_loses_and_untested_without_rows(board_rows):
+def test_table2_judges_c3_paired_against_the_papers_effect_and_puts_the_others_beside_it(board_rows):
     verdicts = claims.beats_dnn_everywhere(board_rows)
     assert [(v.scope.task, v.scope.env) for v in verdicts] == [
         ("pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0"),
@@ -362,37 +368,46 @@ def test_the_dnn_claim_is_mixed_where_c1_loses_and_untested_without_rows(board_r
         ("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0"),
     ]
     heavy, long_torso, light = verdicts
-    assert heavy.verdict == "mixed" and heavy.scope.configs == ("C1", "C2", "C3")
+    # Swimmer: C3 0.45 of 300 against dnn's 0.1, the same starts: +105 for every seed and episode
+    assert heavy.verdict == "reproduced" and heavy.scope.configs == ("C3",)
+    assert (heavy.difference.value, heavy.difference.low, heavy.difference.high) == pytest.approx(
+        (105, 105, 105)
+    )
+    assert heavy.paper_effect == pytest.approx(71.0)
+    # C1 ran under another protocol (300 epochs): never paired with dnn's rows
     assert [(p.scope.configs, p.verdict) for p in heavy.parts] == [
-        (("C1",), "did not hold"),
-        (("C2",), "held"),
-        (("C3",), "held"),
+        (("C1",), "not tested"),
+        (("C2",), "reproduced"),
     ]
-    ours, theirs = heavy.parts[1].evidence
-    assert (ours.policy, ours.config, theirs.policy, theirs.config) == ("bvi", "C2", "dnn", "default")
-    assert ours.estimate.mean == pytest.approx(153.0) and theirs.estimate.mean == pytest.approx(33.0)
-    assert not ours.estimate.overlaps(theirs.estimate)
-    assert light.verdict == "mixed"
-    assert (long_torso.verdict, long_torso.evidence, long_torso.parts) == ("not tested", (), ())
+    # HalfCheetah: +1750 for certain, short of the paper's +2634
+    assert light.verdict == "contradicted" and "effect size" in light.reason and "+2634" in light.reason
+    assert long_torso.verdict == "not tested" and long_torso.difference is None
+    retained = {(policy, config): value for policy, config, value in heavy.retained}
+    assert retained[("bvi", "C3")].value == pytest.approx(
+        sum(135 + 3 * s for s in SEEDS) / sum(288 + 3 * s for s in SEEDS)
+    )
+    assert retained[("expert", "default")] is None  # no expert rows in the fixture
 
 
 def test_claim_sentences_render_the_verdicts(built, board_rows):
     _, text = built
-    listed = section(text, "## Claims of the paper, checked here")
-    assert '"The bound always holds" (Table 1): held here, in all 18 `bvi` rows on nominal envs' in listed
+    first = text[: text.index("## Per task")]
+    assert '"The bound always holds" (Table 1): held here, in all 18 `bvi` rows on nominal envs' in first
     assert "uninformative" in section(text, "## Table 1:")
     assert (
         'C1 fails to learn, C2 and C3 learn" (Table 3): held on Swimmer-v0, HalfCheetah-v0; not tested on Ant-v0'
-        in listed
+        in first
     )
+    heavy_row = cells(table_row(first, "Ours beats DNN on the modified task (2)", "SwimmerHeavy-v0"))
+    assert heavy_row[2].startswith("+71 (ours 133 vs DNN 62") and heavy_row[3] == "+105 [+105, +105] (3 × 10)"
+    assert heavy_row[4] == "reproduced"
     heavy, long_torso, _ = claims.beats_dnn_everywhere(board_rows)
     table2 = section(text, "## Table 2:")
     line = next(line for line in table2.splitlines() if line.startswith("- Swimmer-v0 → SwimmerHeavy-v0"))
     assert line.endswith(f'"ours beats DNN on the modified task": {sentences.beats_dnn(heavy)}.')
-    assert line.count("did not hold") == 1 and "mixed across configs" in line
-    assert "bvi C2 153 [" in line and "(the intervals do not overlap)" in line
-    assert sentences.beats_dnn(long_torso) == "not tested here (no bvi and dnn rows on SwimmerLongTorso-v0)"
-    assert f"SwimmerLongTorso-v0 (Table 2): {sentences.beats_dnn(long_torso)}" in listed
+    assert "bvi C3 − dnn +105 [+105, +105] over 3 seeds × 10 paired episodes: **reproduced**" in line
+    assert "beside it: bvi C1 − dnn: not tested" in line
+    assert sentences.beats_dnn(long_torso).startswith("bvi C3 − dnn: not tested (no per-episode returns")
 
 
 def test_certificate_section_quotes_the_assumption_and_shows_dashes_without_posterior(built):
@@ -470,41 +485,6 @@ def test_an_unreadable_trace_is_refused_naming_the_file(tmp_path):
     (folder / "traces" / "run-Swimmer-v0-bvi-C2-seed1.csv").write_text("loss,elbo\n1,2\n")
     with pytest.raises(PbviError, match="run-Swimmer-v0-bvi-C2-seed1.csv.* has no 'epoch' column"):
         write_report(folder)
-
-
-def test_overlapping_intervals_leave_the_dnn_comparison_unresolved():
-    def rows(policy: str, config: str, returns: list[float]) -> list[dict[str, object]]:
-        return [
-            {
-                "task": "pbvi/Swimmer-v0",
-                "env": "pbvi/SwimmerHeavy-v0",
-                "policy": policy,
-                "config": config,
-                "seed": seed,
-                "return_mean": value,
-            }
-            for seed, value in enumerate(returns)
-        ]
-
-    frame = pd.DataFrame(
-        rows("bvi", "C2", [60.0, 62.0, 64.0])
-        + rows("bvi", "C1", [-20.0, -21.0, -22.0])
-        + rows("dnn", "default", [10.0, 60.0, 130.0])
-    )
-    verdict = claims.beats_dnn(frame, "pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0")
-    assert verdict.verdict == "mixed" and verdict.scope.configs == ("C1", "C2")
-    by_config = {part.scope.configs: part for part in verdict.parts}
-    assert by_config[("C1",)].verdict == "did not hold" and by_config[("C2",)].verdict == "not resolved"
-    ours, theirs = by_config[("C2",)].evidence
-    assert (ours.estimate.mean, ours.estimate.low, ours.estimate.high) == pytest.approx((62.0, 60.0, 64.0))
-    assert theirs.estimate.mean == pytest.approx(200 / 3) and ours.estimate.overlaps(theirs.estimate)
-    text = sentences.beats_dnn(verdict)
-    assert text.startswith("mixed across configs: ")
-    assert "bvi C1 -21 [-22, -20] vs dnn 66.67" in text
-    assert (
-        "bvi C2 62 [60, 64] vs dnn" in text
-        and "not resolved (the intervals overlap; bvi's mean is lower)" in text
-    )
 
 
 def test_plot_trace_draws_one_trace_as_the_report_does(tmp_path):

@@ -22,7 +22,9 @@ def rows() -> pd.DataFrame:
                 records.append({
                     "task": CHEETAH, "env": env, "env_role": get_task(env).role, "shift_value": get_task(env).shift_value,
                     "policy": policy, "config": config, "seed": seed, "return_mean": value + seed,
-                    "normalized_score": (value + seed) / 8.0,
+                    "normalized_score": (value + seed) / 8.0, "protocol_hash": "p", "protocol": "train[config]",
+                    # five paired episodes whose starts cost every policy the same (their mean is 0)
+                    "returns": ";".join(repr(value + seed + offset) for offset in (-20.0, -10.0, 0.0, 10.0, 20.0)),
                 })  # fmt: skip
     return pd.DataFrame.from_records(records)
 
@@ -41,13 +43,18 @@ def test_the_same_rules_decide_the_dmc_claims():
     frame = rows()
     beats = [claims.beats_dnn(frame, task, env) for task, env in claims.dmc_modified_envs()]
     emphasis = [claims.emphasis_learns(frame, task) for task in claims.dmc_nominal_tasks()]
-    # C2 and C3 beat dnn on the light cheetah, C1 loses: mixed across configs
-    assert [b.verdict for b in beats] == ["mixed", "not tested", "not tested"]
-    assert [p.verdict for p in beats[0].parts] == ["did not hold", "held", "held"]
+    # C3 (the headline) beats dnn on the light cheetah by 220, C1 loses by 170, C2 wins by 200; the
+    # paper ran no DMC body, so the verdict rests on the direction alone
+    assert [b.verdict for b in beats] == ["reproduced", "not tested", "not tested"]
+    assert beats[0].difference.value == pytest.approx(220.0) and beats[0].paper_effect is None
+    assert [(p.scope.configs, p.verdict) for p in beats[0].parts] == [
+        (("C1",), "contradicted"),
+        (("C2",), "reproduced"),
+    ]
     assert [e.verdict for e in emphasis] == ["held", "not tested"]
     assert [e.estimate.mean for e in emphasis[0].evidence] == pytest.approx([41 / 8, 601 / 8, 641 / 8])
     lines = "\n".join(tables.dmc_section(frame, ([], []), (beats, emphasis)))
-    assert "| Ours beats DNN on the modified task | not tested | mixed |" in lines
+    assert "| Ours beats DNN on the modified task | not tested | reproduced |" in lines
     assert "| C1 fails to learn, C2 and C3 learn | not tested | held |" in lines
     assert "dmc-cheetah-run-v0 → dmc-cheetah-run-Light-v0" in lines
     assert "normalized: 5.125 / 75.12 / 80.12" in lines

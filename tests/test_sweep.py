@@ -152,12 +152,10 @@ FINISHED_GRIDS = [
 ]  # fmt: skip
 """The committed grids whose every run has its row in the committed leaderboard."""
 COMMITTED_GRIDS = [
-    *FINISHED_GRIDS,
-    "dmc.toml",
-    "perturbed.toml",
-    "power-swimmer.toml",
-    "power-halfcheetah.toml",
-]  # in progress
+    *FINISHED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml", "power-halfcheetah.toml", "variants.toml",
+    "variants-kept.toml",
+]  # fmt: skip
+"""Every committed grid: the finished ones, then those in progress."""
 
 
 def test_every_committed_grid_is_checked():

@@ -188,6 +188,12 @@ def score_seed(
     protocol = protocol_of(spec, identity)
     seed_dir = run_dir / f"seed{seed}"
     seed_dir.mkdir(parents=True, exist_ok=True)
+    # a learner with the time feature reads stored steps with their t column (rollouts: its clock)
+    featured = identity.config.get("time_feature") is True
+    if featured and train is not None:
+        train = train.with_time_feature()
+    if featured and certify is not None:
+        certify = certify.with_time_feature()
     policy = build_policy(spec, identity, seed, train, seed_dir)
     trace = finish_trace(policy, train)
     save_trace(trace, seed_dir)
@@ -210,6 +216,8 @@ def score_seed(
     for env in tqdm(envs, desc=f"evaluate seed {seed}", unit="env", disable=not spec.progress):
         # loaded (and checksum-verified) once per env, for every metric group that reads it
         validation = validation_split(env) if isinstance(policy, Policy) else None
+        if featured and validation is not None:
+            validation = validation.with_time_feature()
         row = {
             **common,
             **env_columns(policy, env, spec, paper, cert, validation),

@@ -2,6 +2,10 @@
 
 For NLL and calibration it predicts N(f(x), σ²) with a per-dimension variance σ² fitted on its
 training residuals after training (the maximum-likelihood variance of those residuals).
+
+`keep_best = true` restores, after the last epoch, the weights with which a minibatch had the
+lowest MSE of the whole training (the weights that step started from), as the original code's
+DNN did; with `time_feature = true` that is config `paper`.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from typing import ClassVar
 
 import torch
 
+from pbvi_bench.errors import PbviError
 from pbvi_bench.policies.learner import Learner, LearnerConfig
 from pbvi_bench.policies.networks import MLPWithVariance, layer_sizes
 from pbvi_bench.policies.point_networks import PointNetworks
@@ -21,7 +26,15 @@ MIN_VARIANCE = 1e-8
 
 @dataclass(frozen=True)
 class DnnConfig(LearnerConfig):
-    """Config of `dnn`: only the shared keys (the paper's values)."""
+    """Config of `dnn`: the shared keys (the paper's values) and the original code's checkpoint choice."""
+
+    keep_best: bool = False
+    """restore the weights of the lowest minibatch MSE seen in training instead of the last ones."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not isinstance(self.keep_best, bool):
+            raise PbviError(f"keep_best must be true or false, got {self.keep_best!r}")
 
 
 class DnnPolicy(Learner):
@@ -40,15 +53,22 @@ class DnnPolicy(Learner):
 
     def _initialize_model(self, generator: torch.Generator, num_steps: int) -> None:
         self.model.network.initialize(generator)
+        self._best: tuple[float, list[torch.Tensor]] | None = None
 
     def _train_step(
         self, observations: torch.Tensor, actions: torch.Tensor, minibatch: int
     ) -> dict[str, torch.Tensor]:
         loss = (self.model.network(observations) - actions).square().mean()
+        if self.config.keep_best and (self._best is None or loss.item() < self._best[0]):
+            # the weights this minibatch's MSE was measured at, before the step moves them
+            self._best = (loss.item(), [p.detach().clone() for p in self.model.network.parameters()])
         self._descend(loss)
         return {"loss": loss.detach()}
 
     def _finish_fit(self, observations: torch.Tensor, actions: torch.Tensor) -> None:
+        if self.config.keep_best and self._best is not None:
+            for parameter, best in zip(self.model.network.parameters(), self._best[1], strict=True):
+                parameter.copy_(best)
         residuals = (self.model.network(observations) - actions).double()
         self.model.variance.copy_(residuals.square().mean(0).clamp_min(MIN_VARIANCE))
 

@@ -26,7 +26,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from pbvi_bench.checks import check_integer, check_number
-from pbvi_bench.demonstrations import Demonstrations
+from pbvi_bench.demonstrations import TIME_FEATURE_SCALE, Demonstrations
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.policies.base import EpochCallback
 from pbvi_bench.policies.networks import Standardizer
@@ -54,6 +54,9 @@ class LearnerConfig:
     """Adam learning rate (the paper: 1e-3)."""
     hidden: tuple[int, ...] = (90, 30, 10)
     """hidden layer widths, ReLU (the paper: 90-30-10)."""
+    time_feature: bool = False
+    """append t·1e-3 (t: the step within the episode) to the observation, as the original code
+    did for its learners; in rollouts t counts the `act` calls since `on_reset`."""
 
     def __post_init__(self) -> None:
         if isinstance(self.hidden, list):
@@ -62,6 +65,8 @@ class LearnerConfig:
         check_integer("epochs", self.epochs, minimum=1)
         check_integer("minibatches", self.minibatches, minimum=1)
         check_number("lr", self.lr, above=0.0)
+        if not isinstance(self.time_feature, bool):
+            raise PbviError(f"time_feature must be true or false, got {self.time_feature!r}")
         if not isinstance(self.hidden, tuple) or not self.hidden:
             raise PbviError(f"hidden must be a non-empty list of layer widths, got {self.hidden!r}")
         for width in self.hidden:
@@ -257,6 +262,7 @@ class Learner:
         self._adam: AdamUpdate | None = None
         self._trained: tuple[nn.Parameter, ...] = ()
         self._generator: torch.Generator | None = None
+        self._clock = 0  # act calls since the last on_reset: t of the time feature in rollouts
 
     def __repr__(self) -> str:
         fitted = "fitted" if self.model is not None else "not fitted"
@@ -341,6 +347,8 @@ class Learner:
         Raises:
             PbviError: on empty, mis-shaped or non-finite data, or when the loss becomes non-finite.
         """
+        if self.config.time_feature:
+            demonstrations = _time_featured(demonstrations)
         observations, actions = training_arrays(demonstrations, self.config.minibatches)
         x, y = self._initialize(observations, actions)
         rng = np.random.default_rng(self.config.seed)
@@ -407,6 +415,16 @@ class Learner:
     def _z_observations(self, observations: np.ndarray) -> torch.Tensor:
         standardizer = self._require_fitted()
         observations = np.asarray(observations)
+        if (
+            self.config.time_feature
+            and observations.ndim == 2
+            and observations.shape[1] == standardizer.obs_dim - 1
+        ):
+            # an env's observations (a rollout): t is the clock; stored ones carry their own column
+            clock = np.full(
+                (observations.shape[0], 1), self._clock * TIME_FEATURE_SCALE, dtype=observations.dtype
+            )
+            observations = np.hstack([observations, clock])
         if observations.ndim != 2 or observations.shape[1] != standardizer.obs_dim:
             hint = " (for one observation pass observations[None])" if observations.ndim == 1 else ""
             raise PbviError(
@@ -440,7 +458,12 @@ class Learner:
             (batch, act_dim) float32 in action units, not clipped.
         """
         means, _ = self.predictive(observations)
+        self._clock += 1
         return means.mean(axis=0).astype(np.float32)
+
+    def on_reset(self, seeds: Any) -> None:
+        """New episodes start (the rollout calls this at their reset): the time feature's clock restarts at 0."""
+        self._clock = 0
 
     # -- persistence ----------------------------------------------------------------------------
 
@@ -496,6 +519,15 @@ class Learner:
         if trace_path.exists():
             policy.training_trace = json.loads(trace_path.read_text())
         return policy
+
+
+def _time_featured(demonstrations: Any) -> Any:
+    """Training data with the time feature column (`Demonstrations.with_time_feature`)."""
+    if not isinstance(demonstrations, Demonstrations):
+        raise PbviError(
+            f"time_feature=true needs Demonstrations (their episode ids give t), got {type(demonstrations).__name__}"
+        )
+    return demonstrations.with_time_feature()
 
 
 def predict_in_chunks(

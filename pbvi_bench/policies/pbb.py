@@ -717,6 +717,7 @@ class PbbPolicy(Learner):
         model = self.model
         with torch.no_grad():
             means = torch.cat([model.network(chunk, model.network.mean) for chunk in x.split(4096)], dim=1)
+        self._clock += 1
         return self.standardizer.action_means(means[0]).astype(np.float32)
 
     def posterior_predictive(

@@ -13,7 +13,7 @@ import pandas as pd
 from pbvi_bench.paired import paired_difference
 from pbvi_bench.report import claims
 from pbvi_bench.report.frames import select
-from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate, ratio_estimate
+from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate, estimate
 from pbvi_bench.report.text import DASH, format_estimate, format_fraction, format_paired, markdown, short
 from pbvi_bench.stats import natural_key
 from pbvi_bench.tasks import shifts_of
@@ -42,7 +42,7 @@ def _task_records(frame: pd.DataFrame, task: str, modified: str | None) -> list[
             {
                 "policy": policy,
                 "config": config,
-                "seeds × episodes": f"{nominal['seed'].nunique()} × {int(nominal['episodes'].iloc[0])}",
+                "seeds × episodes": f"{nominal['seed'].nunique()} × {_episodes(nominal)}",
                 "nominal return": format_estimate(estimate(nominal, "return_mean")),
                 "modified return": format_estimate(estimate(on_modified, "return_mean")),
                 "retained": format_fraction(claims.retained(frame, task, modified, policy, config))
@@ -50,16 +50,20 @@ def _task_records(frame: pd.DataFrame, task: str, modified: str | None) -> list[
                 else DASH,
                 "validation NLL": format_estimate(estimate(nominal, "nll_predictive")),
                 "certificate / held-out risk": format_estimate(
-                    ratio_estimate(certified, certified, "cert_bound")
-                    if certified.empty
-                    else _per_seed_ratio(certified)
+                    None if certified.empty else _per_seed_ratio(certified)
                 ),
             }
         )
     return records
 
 
-def _per_seed_ratio(rows: pd.DataFrame):
+def _episodes(rows: pd.DataFrame) -> str:
+    """The rows' episodes per env (one protocol: one number), `–` where none is recorded."""
+    values = pd.to_numeric(rows["episodes"], errors="coerce").dropna()
+    return str(int(values.iloc[0])) if not values.empty else DASH
+
+
+def _per_seed_ratio(rows: pd.DataFrame) -> Estimate | None:
     """The per-seed ratio cert_bound / cert_risk_val, as an estimate across seeds."""
     ratios = rows.assign(
         cert_ratio=pd.to_numeric(rows["cert_bound"], errors="coerce")
