@@ -1,6 +1,6 @@
 """The `pbvi-bench` command line: thin wrappers over the library, one subcommand group each.
 
-The commands live in one module per group (`catalog`, `data`, `runs`, `board`) and import the
+The commands live in one module per group (`catalog`, `data`, `runs`, `board`, `site`) and import the
 heavy libraries (torch, the harness, pandas' aggregates) inside themselves, so the command line
 starts fast; this module only puts them together.
 """
@@ -24,6 +24,7 @@ from pbvi_bench.cli.data import (
     experts_train,
 )
 from pbvi_bench.cli.runs import run, sweep
+from pbvi_bench.cli.site import site
 
 app = typer.Typer(help="pbvi-bench: generalization and certified uncertainty of learned MuJoCo controllers.")
 app.add_typer(datasets_app, name="datasets")
@@ -34,6 +35,7 @@ app.command("leaderboard")(leaderboard_command)
 app.command()(sweep)
 app.command()(report)
 app.command()(compare)
+app.command()(site)
 
 __all__ = [
     "AGGREGATE_REPS",
@@ -55,6 +57,7 @@ __all__ = [
     "main",
     "report",
     "run",
+    "site",
     "sweep",
     "tasks",
 ]
