@@ -275,11 +275,13 @@ def report(
         Path, typer.Option(help="Leaderboard folder to read and write REPORT.md into.")
     ] = Path("leaderboard"),
 ) -> None:
-    """Write REPORT.md (the paper's tables checked, certified bounds, figures) from the CSVs."""
+    """Write REPORT.md (the paper's tables checked, certified bounds, figures) and the site/ from the CSVs."""
     from pbvi_bench.report import write_report
+    from pbvi_bench.site import build_site
 
     try:
         path = write_report(leaderboard)
+        site = build_site(leaderboard, leaderboard / "site")
     except PbviError as error:
         raise fail(error) from None
-    typer.echo(f"wrote {path}")
+    typer.echo(f"wrote {path} and {len(site.pages)} pages in {site.folder}")

@@ -190,7 +190,15 @@ def task_page(
         filters.append(_filter("rows", "rows", [(s, s) for s in sources], table_id))
     rows = [_leaderboard_row(m) for m in methods]
     row_data = [
-        {"protocol": m.protocol_hash, "policy": m.policy, "rows": _source_label(m.source)} for m in methods
+        {
+            "protocol": m.protocol_hash,
+            "policy": m.policy,
+            "rows": _source_label(m.source),
+            "config": m.config,
+            "config-hash": m.config_hash,
+            "method": m.slug,
+        }
+        for m in methods
     ]
     classes = ["reference" if m.reference else "yours" for m in methods]
     envs = sorted({env for m in methods for env in m.envs if env != task})
