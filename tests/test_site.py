@@ -25,8 +25,8 @@ from pbvi_bench.site.reproduce import reproduce_command
 
 runner = CliRunner()
 COMMITTED = Path(__file__).resolve().parents[1] / "leaderboard"
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMEDRIVER = Path("/usr/bin/chromedriver")
+CHROMIUM = Path(shutil.which("chromium") or "/usr/bin/chromium")
+CHROMEDRIVER = Path(shutil.which("chromedriver") or "/usr/bin/chromedriver")
 
 # ---------------------------------------------------------------------------------------------
 # A small leaderboard from the committed CSVs: all of Hopper (one env, certificates, claims),

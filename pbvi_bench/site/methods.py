@@ -128,10 +128,16 @@ def read_rows(reference: Path, against: Path | None = None) -> pd.DataFrame:
 
 
 def _aggregates(frame: pd.DataFrame) -> dict[str, dict[tuple[str, ...], Estimate]]:
-    """Per site metric: (source, task, env, policy, config, config_hash, protocol_hash) -> estimate."""
+    """Per site metric: (source, task, env, policy, config, config_hash, protocol_hash) -> estimate.
+
+    The return on every env, the other metrics on the nominal env.
+    """
     found: dict[str, dict[tuple[str, ...], Estimate]] = {}
+    nominal = frame[frame["env"] == frame["task"]]
     for name, column in METRICS.items():
-        table = leaderboard.aggregate(frame, column, seed=BOOTSTRAP_SEED)
+        # only the return is shown per env; the others on the nominal env (each env is its own group)
+        rows = frame if name == "return" else nominal
+        table = leaderboard.aggregate(rows, column, seed=BOOTSTRAP_SEED)
         found[name] = {}
         for row in table.to_dict("records"):
             value = from_aggregate(row["mean"], row["ci_low"], row["ci_high"], row["n"], row["seeds"])
