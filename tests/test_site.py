@@ -245,11 +245,11 @@ def test_reproduce_command_is_built_from_the_rows_and_uses_run_options(site, fol
         assert reproduce_command(method) in (site.folder / method_path(method)).read_text(encoding="utf-8")
 
 
-def test_front_page_has_every_claim_and_links_every_task(site):
+def test_front_page_has_every_claim_and_links_every_task(site, folders):
     from pbvi_bench.site.front import claim_lines
 
     text = (site.folder / "index.html").read_text(encoding="utf-8")
-    lines = claim_lines(Path(site.methods[0].source.removeprefix("reference:")))
+    lines = claim_lines(folders["reference"])
     assert text.count('<li><span class="verdict') == len(lines) > 0
     for line in lines:
         assert f">{line.verdict}</span> Table {line.table}" in text

@@ -147,6 +147,14 @@ def _aggregates(frame: pd.DataFrame) -> dict[str, dict[tuple[str, ...], Estimate
     return found
 
 
+def _lookup(
+    estimates: dict[str, dict[tuple[str, ...], Estimate]], name: str, key: tuple[str, ...], env: str
+) -> Estimate | None:
+    """The estimate of metric `name` on `env` of the method whose `METHOD_KEYS` values are `key`."""
+    source, task, *rest = key
+    return estimates[name].get((source, task, env, *rest))
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "_"
 
@@ -163,17 +171,18 @@ def methods(frame: pd.DataFrame) -> list[Method]:
         frame: rows from `read_rows`.
 
     Returns:
-        One `Method` per group of `METHOD_KEYS`, with unique slugs.
+        One `Method` per group of `METHOD_KEYS`; a slug names its keys (`yours-` first for a user's rows).
     """
     estimates = _aggregates(frame)
     found = []
     for key, rows in frame.groupby(METHOD_KEYS, sort=True):
-        source, task, policy, config, config_hash, protocol_hash = (str(k) for k in key)
+        names = tuple(str(k) for k in key)
+        source, task, policy, config, config_hash, protocol_hash = names
         nominal = rows[rows["env"] == task]
         shifted = rows[rows["env"] != task]
 
-        def at(name: str, env: str = task) -> Estimate | None:
-            return estimates[name].get((source, task, env, policy, config, config_hash, protocol_hash))  # noqa: B023
+        def at(name: str, env: str, names: tuple[str, ...] = names) -> Estimate | None:
+            return _lookup(estimates, name, names, env)
 
         envs = _env_order(task, rows["env"])
         mine = "" if source.startswith(REFERENCE_PREFIX) else "yours-"
@@ -190,12 +199,12 @@ def methods(frame: pd.DataFrame) -> list[Method]:
                 seeds=tuple(sorted(int(s) for s in rows["seed"].unique())),
                 envs=envs,
                 env_returns=tuple(at("return", env) for env in envs),
-                nominal_return=at("return"),
+                nominal_return=at("return", task),
                 shifted_return=estimate(shifted, "return_mean") if not shifted.empty else None,
                 retained=ratio_estimate(shifted, nominal, "return_mean") if not shifted.empty else None,
-                nll=at("nll"),
-                certificate=at("certificate"),
-                heldout_risk=at("heldout_risk"),
+                nll=at("nll", task),
+                certificate=at("certificate", task),
+                heldout_risk=at("heldout_risk", task),
                 slug=_slug(f"{mine}{policy}-{config}-{config_hash}-{protocol_hash}"),
             )
         )

@@ -131,7 +131,6 @@ def front_page(
 
 def _leaderboard_row(method: Method) -> list[Cell]:
     link = f"../{method_path(method)}"
-    shifted = len(method.envs) - (1 if method.task in method.envs else 0)
     return [
         text_cell(method.policy, href=link),
         text_cell(method.config),
@@ -139,7 +138,7 @@ def _leaderboard_row(method: Method) -> list[Cell]:
         text_cell(method.protocol_hash, title=method.protocol),
         Cell(str(len(method.seeds)), sort=str(len(method.seeds))),
         estimate_cell(method.nominal_return),
-        estimate_cell(method.shifted_return) if shifted else text_cell(None),
+        estimate_cell(method.shifted_return),
         estimate_cell(method.retained),
         estimate_cell(method.nll),
         estimate_cell(method.certificate),
