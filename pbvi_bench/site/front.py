@@ -13,7 +13,7 @@ from pathlib import Path
 
 from pbvi_bench.report import claims, frames
 from pbvi_bench.report.claims import ClaimVerdict, Evidence
-from pbvi_bench.report.text import count, format_estimate, short
+from pbvi_bench.report.text import count, format_estimate, format_paired, short
 
 __all__ = ["ClaimLine", "claim_lines"]
 
@@ -26,7 +26,8 @@ class ClaimLine:
         table: the paper's table that makes the claim.
         claim: the claim's words.
         where: where it was checked (a task or env, or `every task`).
-        verdict: `held`, `did not hold`, `not resolved`, `mixed` or `not tested`.
+        verdict: `held` or `did not hold` (Tables 1 and 3), `reproduced`, `contradicted` or
+            `inconclusive` (Table 2), or `not tested`.
         evidence: the measurements behind it, as text.
         task: the nominal task it speaks of (its page is linked); None for every task.
     """
@@ -55,7 +56,15 @@ def _line(verdict: ClaimVerdict) -> ClaimLine:
         where = short(scope.task)
     else:
         where = "every task"
-    if verdict.evidence:
+    if verdict.reason:
+        # Table 2: the paired difference and why it decides what it decides
+        difference = (
+            f"bvi {scope.configs[0]} − dnn {format_paired(verdict.difference)}; "
+            if verdict.difference
+            else ""
+        )
+        evidence = difference + verdict.reason
+    elif verdict.evidence:
         evidence = "; ".join(_evidence_text(item) for item in verdict.evidence)
     else:
         # a summing-up verdict: how its parts came out
