@@ -1,6 +1,6 @@
 """The `pbvi-bench` command line: thin wrappers over the library, one subcommand group each.
 
-The commands live in one module per group (`catalog`, `data`, `runs`, `board`, `site`) and import the
+The commands live in one module per group (`catalog`, `data`, `runs`, `board`, `site`, `verify`) and import the
 heavy libraries (torch, the harness, pandas' aggregates) inside themselves, so the command line
 starts fast; this module only puts them together.
 """
@@ -25,6 +25,7 @@ from pbvi_bench.cli.data import (
 )
 from pbvi_bench.cli.runs import run, sweep
 from pbvi_bench.cli.site import site
+from pbvi_bench.cli.verify import verify
 
 app = typer.Typer(help="pbvi-bench: generalization and certified uncertainty of learned MuJoCo controllers.")
 app.add_typer(datasets_app, name="datasets")
@@ -36,6 +37,7 @@ app.command()(sweep)
 app.command()(report)
 app.command()(compare)
 app.command()(site)
+app.command()(verify)
 
 __all__ = [
     "AGGREGATE_REPS",
