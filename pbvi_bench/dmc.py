@@ -16,18 +16,26 @@ Gymnasium's `Dict` space and `FlattenObservation`), each flattened in C order. `
 
 dm_control chooses its OpenGL backend once, when its renderer is first imported. On a headless
 Linux machine `make_dmc_env` sets `MUJOCO_GL` before that import, by the same rule as the
-Gymnasium family's offscreen render modes (`pbvi_bench.envs.default_mujoco_gl`), so
+Gymnasium family's offscreen render modes (`pbvi_bench.rendering.default_mujoco_gl`), so
 `render_mode="rgb_array"` works without a display.
+
+The table of bases (`DmcBase`, `DMC_BASES`, `OBSERVATION_KEYS`, `is_dmc`) lives in
+`pbvi_bench.dmc_bases`, which imports nothing of the package, so that `pbvi_bench.tasks` can
+validate a spec without importing this module; the names are importable from here too.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from functools import cache
 from typing import TYPE_CHECKING, Any
 
+from pbvi_bench.dmc_bases import DMC_BASES as DMC_BASES
+from pbvi_bench.dmc_bases import OBSERVATION_KEYS as OBSERVATION_KEYS
+from pbvi_bench.dmc_bases import DmcBase as DmcBase
+from pbvi_bench.dmc_bases import is_dmc as is_dmc
 from pbvi_bench.errors import PbviError
+from pbvi_bench.rendering import default_mujoco_gl
 
 if TYPE_CHECKING:
     from pbvi_bench.dmc_wrapper import FlatDmControlEnv
@@ -36,57 +44,7 @@ RENDER_MODES = ("rgb_array", "depth_array")
 ENV_KWARGS = ("render_mode", "render_kwargs")
 
 
-@dataclass(frozen=True)
-class DmcBase:
-    """One suite domain and task that pbvi tasks can modify.
-
-    Attributes:
-        domain: suite domain, e.g. `cheetah`.
-        task: suite task name, e.g. `run`.
-        model_args: positional arguments of the domain's `get_model_and_assets` (swimmer: links).
-        task_class: the domain's task class, built with `random=None` (seeded at reset).
-        time_limit: seconds per episode, as the suite's loader passes it.
-        control_timestep: seconds per control step as the loader passes it (None: one physics step).
-        max_episode_steps: control steps per episode (time limit / control timestep).
-        observation_keys: the suite's observation keys in the flattened order (sorted).
-    """
-
-    domain: str
-    task: str
-    model_args: tuple[int, ...]
-    task_class: str
-    time_limit: float
-    control_timestep: float | None
-    max_episode_steps: int
-    observation_keys: tuple[str, ...]
-
-    @property
-    def suite_id(self) -> str:
-        """`domain-task`, as Shimmy names the env (`dm_control/<suite_id>-v0`)."""
-        return f"{self.domain}-{self.task}"
-
-
-DMC_BASES: dict[str, DmcBase] = {
-    # cheetah.run(): physics timestep 0.01, time limit 10 s, no control_timestep.
-    "dm_control/cheetah-run-v0": DmcBase(
-        "cheetah", "run", (), "Cheetah", 10.0, None, 1000, ("position", "velocity")
-    ),
-    # swimmer.swimmer6(): 6 links, time limit 30 s, control timestep 0.03 s (15 physics steps).
-    "dm_control/swimmer-swimmer6-v0": DmcBase(
-        "swimmer", "swimmer6", (6,), "Swimmer", 30.0, 0.03, 1000, ("body_velocities", "joints", "to_target")
-    ),
-}
-OBSERVATION_KEYS = {name: base.observation_keys for name, base in DMC_BASES.items()}
-
-
-def is_dmc(base_env: str) -> bool:
-    """Whether `base_env` names a DeepMind Control Suite base."""
-    return base_env in DMC_BASES
-
-
 def _set_headless_gl() -> None:
-    from pbvi_bench.envs import default_mujoco_gl  # envs imports this module lazily
-
     backend = default_mujoco_gl("rgb_array")
     if backend is not None:
         os.environ["MUJOCO_GL"] = backend

@@ -35,19 +35,19 @@ CPU without a GPU), else to `osmesa` when libOSMesa can; a `PYOPENGL_PLATFORM` o
 `osmesa` is followed instead. An explicit `MUJOCO_GL` is never changed. The value is inherited by
 worker processes started afterwards; `mujoco.Renderer` (not Gymnasium's) chose its backend when
 `mujoco` was imported, so for it set `MUJOCO_GL` before that. On Debian/Ubuntu, EGL needs
-`libegl1 libegl-mesa0 libgl1-mesa-dri`, OSMesa `libosmesa6`.
+`libegl1 libegl-mesa0 libgl1-mesa-dri`, OSMesa `libosmesa6`. `default_mujoco_gl` and the
+probes it uses live in `pbvi_bench.rendering`, which the DMC factory uses too; they are importable
+from here.
 """
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import inspect
 import json
 import math
 import os
 import re
-import sys
 import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -63,13 +63,15 @@ from pbvi_bench import dmc
 from pbvi_bench.checks import check_choice, check_number
 from pbvi_bench.errors import PbviError
 from pbvi_bench.protocol import INERTIA
+from pbvi_bench.rendering import HEADLESS_GL_LIBRARIES as HEADLESS_GL_LIBRARIES
+from pbvi_bench.rendering import OFFSCREEN_RENDER_MODES as OFFSCREEN_RENDER_MODES
+from pbvi_bench.rendering import default_mujoco_gl as default_mujoco_gl
+from pbvi_bench.rendering import gl_backend_available as gl_backend_available
+from pbvi_bench.rendering import headless_gl_backend as headless_gl_backend
 from pbvi_bench.tasks import TaskSpec, get_task
 
 CHANGE_KINDS = ("segment_length", "mass_scale", "body_mass")
 SEGMENT_GEOM_TYPES = (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER)
-OFFSCREEN_RENDER_MODES = ("rgb_array", "depth_array", "rgbd_tuple")
-# Headless OpenGL backends in order of preference, with the shared libraries each one loads.
-HEADLESS_GL_LIBRARIES = {"egl": ("libEGL.so.1", "libEGL.so"), "osmesa": ("libOSMesa.so.8", "libOSMesa.so")}
 
 
 def cache_dir() -> Path:
@@ -306,63 +308,6 @@ def model_path(base_env: str, changes: Mapping[str, Any] | None = None) -> Path 
         tmp.write_text(xml)
         os.replace(tmp, path)  # atomic: concurrent makers never see a half-written file
     return path
-
-
-@cache
-def _loadable(library: str) -> bool:
-    try:
-        ctypes.CDLL(library)
-    except OSError:
-        return False
-    return True
-
-
-def gl_backend_available(backend: str) -> bool:
-    """Whether the shared library of a headless OpenGL backend (`egl` or `osmesa`) loads here.
-
-    Only the library is probed: a libEGL without a working driver still counts (set `MUJOCO_GL`
-    yourself then).
-
-    Raises:
-        PbviError: `backend` is not one of `egl`, `osmesa`.
-    """
-    if backend not in HEADLESS_GL_LIBRARIES:
-        raise PbviError(
-            f"unknown headless OpenGL backend {backend!r}; allowed: {', '.join(HEADLESS_GL_LIBRARIES)}"
-        )
-    return any(_loadable(library) for library in HEADLESS_GL_LIBRARIES[backend])
-
-
-def headless_gl_backend() -> str | None:
-    """The first of `egl`, `osmesa` whose shared library loads on this machine, else None."""
-    return next((backend for backend in HEADLESS_GL_LIBRARIES if gl_backend_available(backend)), None)
-
-
-def default_mujoco_gl(
-    render_mode: str | None, environ: Mapping[str, str] | None = None, system: str | None = None
-) -> str | None:
-    """The `MUJOCO_GL` value `make_env` sets for `render_mode`, or None to leave it alone.
-
-    Args:
-        render_mode: the requested render mode.
-        environ: the environment variables (default `os.environ`).
-        system: the platform, as `sys.platform` (default `sys.platform`).
-
-    Returns:
-        None unless an offscreen mode is requested on Linux with `MUJOCO_GL`, `DISPLAY` and
-        `WAYLAND_DISPLAY` unset or empty; then `PYOPENGL_PLATFORM` when it is `egl` or `osmesa`
-        (None when it names another platform), else `headless_gl_backend()`.
-    """
-    environ = os.environ if environ is None else environ
-    system = sys.platform if system is None else system
-    if render_mode not in OFFSCREEN_RENDER_MODES or not system.startswith("linux"):
-        return None
-    if any(environ.get(name) for name in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")):
-        return None
-    platform = environ.get("PYOPENGL_PLATFORM", "").strip().lower()
-    if platform:
-        return platform if platform in HEADLESS_GL_LIBRARIES else None
-    return headless_gl_backend()
 
 
 def merge_changes(spec: TaskSpec, **user: Mapping[str, float] | None) -> dict[str, dict[str, float]]:

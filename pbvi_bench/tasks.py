@@ -15,7 +15,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from pbvi_bench.dmc import DMC_BASES, is_dmc
+from pbvi_bench.dmc_bases import DMC_BASES, is_dmc
 from pbvi_bench.errors import PbviError, unknown_name
 
 TASKS_DIR = Path(__file__).resolve().parent / "task_specs"

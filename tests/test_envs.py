@@ -291,7 +291,8 @@ def test_default_mujoco_gl_only_fills_in_a_missing_setting_on_headless_linux(
     ("available", "expected"), [({"egl", "osmesa"}, "egl"), ({"osmesa"}, "osmesa"), (set(), None)]
 )
 def test_egl_is_preferred_and_osmesa_the_fallback(monkeypatch, available, expected):
-    monkeypatch.setattr(pbvi_bench.envs, "gl_backend_available", lambda backend: backend in available)
+    # headless_gl_backend looks the probe up in pbvi_bench.rendering, where it is defined.
+    monkeypatch.setattr(pbvi_bench.rendering, "gl_backend_available", lambda backend: backend in available)
     assert headless_gl_backend() == expected
     assert default_mujoco_gl("rgb_array", {}, "linux") == expected
 
