@@ -181,12 +181,13 @@ def _diagnosis(row: pd.Series, differences: list[Difference]) -> str | None:
         return None
     if not predicted and any(pd.notna(row.get(column)) for column in _PREDICTIONS):
         return "the policy's predictions on stored states are identical: the physics or the rollout differs"
-    relative = max((d.largest / max(abs(float(d.recorded)), 1e-12) for d in predicted), default=math.nan)
+    nlls = [d for d in predicted if d.column.startswith("nll")]  # an RMSE can be ~0: no relative scale
+    relative = max((d.largest / max(abs(float(d.recorded)), 1e-12) for d in nlls), default=math.nan)
     if relative <= 1e-4:
         return (
             f"the policy's predictions on stored states differ only by rounding (relative {relative:.1g}): "
-            "this machine's floating-point kernels differ from the recording one's, and each episode's "
-            "dynamics amplify an action's last bits over its steps"
+            "another machine's floating-point kernels, or another order of the same operations at the "
+            "recorded commit; each episode's dynamics amplify an action's last bits over its steps"
         )
     return None
 
