@@ -15,6 +15,7 @@ A process that never imported pbvi_bench (a `spawn` worker: the default on macOS
 
 from importlib.metadata import PackageNotFoundError, version
 
+from pbvi_bench import dmc  # noqa: F401  (registers the DeepMind Control Suite's bodies with `envs`)
 from pbvi_bench.tasks import register_all
 
 try:

@@ -34,6 +34,7 @@ from pbvi_bench.dmc_bases import DMC_BASES as DMC_BASES
 from pbvi_bench.dmc_bases import OBSERVATION_KEYS as OBSERVATION_KEYS
 from pbvi_bench.dmc_bases import DmcBase as DmcBase
 from pbvi_bench.dmc_bases import is_dmc as is_dmc
+from pbvi_bench.envs import ModelFamily, register_family
 from pbvi_bench.errors import PbviError
 from pbvi_bench.rendering import default_mujoco_gl
 
@@ -105,3 +106,6 @@ def make_dmc_env(base_env: str, xml: str | None, **env_kwargs: Any) -> FlatDmCon
         render_mode=render_mode,
         render_kwargs=dict(env_kwargs.get("render_kwargs") or {}),
     )
+
+
+register_family(ModelFamily(name="DMC", owns=is_dmc, model=suite_model, make=make_dmc_env))

@@ -49,7 +49,7 @@ import math
 import os
 import re
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -59,7 +59,6 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from pbvi_bench import dmc
 from pbvi_bench.checks import check_choice, check_number
 from pbvi_bench.errors import PbviError
 from pbvi_bench.protocol import INERTIA
@@ -151,16 +150,52 @@ def validate_changes(base_env: str, changes: Mapping[str, Any]) -> dict[str, dic
     return clean
 
 
+@dataclass(frozen=True)
+class ModelFamily:
+    """Base envs that are not Gymnasium's v5 MuJoCo envs: where their models come from, how their env is built.
+
+    A family registers itself with `register_family` (the DeepMind Control Suite's, `pbvi_bench.dmc`,
+    when the package is imported), so this module edits and builds its bodies without importing it.
+
+    Attributes:
+        name: the family's name, for messages.
+        owns: whether a base env id belongs to the family.
+        model: base env -> (its XML text, the files it includes, keyed as the XML names them).
+        make: (base env, edited XML or None for the unedited model, **env kwargs) -> the env.
+    """
+
+    name: str
+    owns: Callable[[str], bool]
+    model: Callable[[str], tuple[str, dict[str, bytes]]]
+    make: Callable[..., gym.Env]
+
+
+_FAMILIES: list[ModelFamily] = []
+
+
+def register_family(family: ModelFamily) -> None:
+    """Add a family of base envs (once per name; registering a name again replaces it)."""
+    _FAMILIES[:] = [known for known in _FAMILIES if known.name != family.name]
+    _FAMILIES.append(family)
+
+
+def family_of(base_env: str) -> ModelFamily | None:
+    """The registered family a base env belongs to; None for a Gymnasium v5 env."""
+    return next((family for family in _FAMILIES if family.owns(base_env)), None)
+
+
 @cache
 def _base_spec_xml(base_env: str) -> str:
-    if dmc.is_dmc(base_env):
-        return dmc.suite_model(base_env)[0]
+    family = family_of(base_env)
+    if family is not None:
+        return family.model(base_env)[0]
     return base_xml_path(base_env).read_text()
 
 
 def _base_spec(base_env: str) -> mujoco.MjSpec:
-    if dmc.is_dmc(base_env):
-        xml, include = dmc.suite_model(base_env)
+    family = family_of(base_env)
+    if family is not None:
+        xml, include = family.model(base_env)
         return mujoco.MjSpec.from_string(xml, include=include)
     return mujoco.MjSpec.from_string(_base_spec_xml(base_env))
 
@@ -296,7 +331,7 @@ def model_path(base_env: str, changes: Mapping[str, Any] | None = None) -> Path 
     """
     clean = validate_changes(base_env, changes or {})
     if not any(clean.values()):
-        return None if dmc.is_dmc(base_env) else base_xml_path(base_env)
+        return None if family_of(base_env) is not None else base_xml_path(base_env)
     key = json.dumps({"base": _base_spec_xml(base_env), "changes": clean, "mujoco": mujoco.__version__})
     path = (
         cache_dir()
@@ -358,13 +393,14 @@ def make_env(
         raise PbviError("xml_file cannot be set on a pbvi task; use body_mass, mass_scale or segment_length")
     check_choice("inertia", inertia, INERTIA)
     changes = merge_changes(spec, body_mass=body_mass, segment_length=segment_length, mass_scale=mass_scale)
-    if dmc.is_dmc(spec.base_env) and inertia == "kept":
-        raise PbviError(f"inertia='kept' applies to Gymnasium-family tasks, not {task_id!r} (DMC)")
+    family = family_of(spec.base_env)
+    if family is not None and inertia == "kept":
+        raise PbviError(f"inertia='kept' applies to Gymnasium-family tasks, not {task_id!r} ({family.name})")
     if inertia == "kept" and (changes["body_mass"] or changes["mass_scale"]):
         return _with_masses_at_run_time(spec.base_env, changes, env_kwargs)
-    if dmc.is_dmc(spec.base_env):
+    if family is not None:
         path = model_path(spec.base_env, changes)
-        return dmc.make_dmc_env(spec.base_env, None if path is None else path.read_text(), **env_kwargs)
+        return family.make(spec.base_env, None if path is None else path.read_text(), **env_kwargs)
     env_cls = gym.envs.registration.load_env_creator(gym.spec(spec.base_env).entry_point)
     backend = default_mujoco_gl(env_kwargs.get("render_mode"))
     if backend is not None:

@@ -234,12 +234,14 @@ def test_the_package_has_no_import_cycle():
     assert not stale, "KNOWN_CYCLES lists cycles that are gone (remove them):\n" + "\n".join(stale)
 
 
-def test_tasks_and_the_dmc_factory_stay_below_envs():
-    """The task specs need only the table of DMC bases, the DMC factory only that table and the
-    rendering defaults: neither reaches `envs`, nor each other (ARCHITECTURE.md's module table)."""
+def test_the_dmc_code_sits_above_the_task_and_env_layers():
+    """The task specs need only the table of DMC bases; the env layer builds DMC bodies through the
+    family `dmc` registers (`envs.register_family`), so it imports neither `dmc` nor the suite: the DMC
+    code depends on the task and env layers, never the other way round (ARCHITECTURE.md's module table)."""
     graph = import_graph()
     assert reachable(graph, "pbvi_bench.tasks") & {"pbvi_bench.dmc", "pbvi_bench.envs"} == set()
-    assert reachable(graph, "pbvi_bench.dmc") & {"pbvi_bench.envs", "pbvi_bench.tasks"} == set()
+    assert "pbvi_bench.dmc" not in reachable(graph, "pbvi_bench.envs")
+    assert "pbvi_bench.envs" in graph["pbvi_bench.dmc"]
     assert reachable(graph, "pbvi_bench.dmc_bases") == set()
     assert reachable(graph, "pbvi_bench.rendering") == {"pbvi_bench.errors"}
 
