@@ -621,3 +621,24 @@ def test_pbb_targets_are_judged_on_the_lowest_five_seeds_of_pbb_and_of_dnn(board
     every = format_number(returns[0] / float(dnn_returns.mean()))
     assert every.startswith("1.0") and values["return / dnn, all seeds"].startswith(every + " [")
     assert values["return / dnn, all seeds"].endswith("(6 and 6 seeds)")
+
+
+def test_the_demos_figure_plots_the_retained_fraction_per_number_of_demonstrations(tmp_path):
+    from pbvi_bench.report import figures
+
+    records = []
+    for demos, kept in ((0, 0.5), (1, 0.1)):
+        protocol = "train[config];episodes=100;actions=deterministic" + (f";demos={demos}" if demos else "")
+        for env, share in (("pbvi/HalfCheetah-v0", 1.0), ("pbvi/HalfCheetahLight-v0", kept)):
+            for seed in range(3):
+                values = [share * (4000.0 + 10 * seed + episode) for episode in range(100)]
+                records.append({"task": "pbvi/HalfCheetah-v0", "env": env, "policy": "dnn", "config": "default",
+                                "seed": seed, "episodes": 100, "protocol": protocol, "protocol_hash": f"p{demos}",
+                                "returns": ";".join(map(repr, values)), "return_mean": float(np.mean(values))})  # fmt: skip
+    frame = pd.DataFrame(records)
+    lines = figures.demos_figure(frame, tmp_path / "demos.png")
+    assert "![Retained fraction against the number of demonstrations per policy](demos.png)" in lines
+    assert (tmp_path / "demos.png").exists()
+    assert figures._demos_of(frame).tolist()[:3] == [10, 10, 10]  # the reference rows train on all 10
+    only_reference = frame[frame["protocol_hash"] == "p0"]
+    assert "figure omitted" in figures.demos_figure(only_reference, tmp_path / "none.png")[-1]

@@ -50,7 +50,7 @@ REPORT_FILE = "REPORT.md"
 """Name of the Markdown report inside the leaderboard folder."""
 
 
-def _figures(frame: pd.DataFrame, folder: Path, traces: Path) -> list[str]:
+def _figures(frame: pd.DataFrame, everything: pd.DataFrame, folder: Path, traces: Path) -> list[str]:
     """Draw every figure into `folder`; one without data leaves a note and no stale PNG."""
     lines = ["", "## Figures"]
     for name, draw in (
@@ -65,6 +65,7 @@ def _figures(frame: pd.DataFrame, folder: Path, traces: Path) -> list[str]:
                 frames.in_family(frame, frames.DMC), p, family=frames.DMC
             ),
         ),
+        ("demos", lambda p: figures.demos_figure(everything, p)),
         ("profile", lambda p: figures.profile_figure(frame, p)),
         ("certificate", lambda p: figures.certificate_figure(frame, p)),
     ):
@@ -109,7 +110,7 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
     emphasis = claims.emphasis_learns_everywhere(frame)
     dmc_beats = [claims.beats_dnn(frame, task, env) for task, env in claims.dmc_modified_envs()]
     dmc_emphasis = [claims.emphasis_learns(frame, task) for task in claims.dmc_nominal_tasks()]
-    figure_lines = _figures(frame, folder, traces)
+    figure_lines = _figures(frame, everything, folder, traces)
     lines = [
         *sentences.first_screen(bound, beats, emphasis, dmc_beats),
         *summary.task_tables(frame),

@@ -16,11 +16,13 @@ import numpy as np
 import pandas as pd
 
 from pbvi_bench.errors import PbviError
+from pbvi_bench.report import paper
 from pbvi_bench.report.frames import select, shift_axis, shift_value
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate
 from pbvi_bench.report.text import count, short
 from pbvi_bench.report.traces import MONITOR_COLUMN, read_traces, trace_r, with_monitor
 from pbvi_bench.stats import natural_key
+from pbvi_bench.tasks import get_task
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -30,6 +32,7 @@ if TYPE_CHECKING:
 __all__ = [
     "FIGURE_FILES",
     "certificate_figure",
+    "demos_figure",
     "generalization_figure",
     "plot_trace",
     "profile_figure",
@@ -42,11 +45,17 @@ FIGURE_FILES = MappingProxyType(
         "generalization": "report_generalization.png",
         "dmc_generalization": "report_dmc_generalization.png",
         "certificate": "report_certificate.png",
+        "demos": "report_demos.png",
         "profile": "report_profile.png",
     }
 )
 """Figure name -> PNG file written beside the report."""
 _MARKERS = ("s", "D", "^", "v", "P", "X")
+GENERALIZATION_SERIES = (
+    ("expert", "default"), ("dnn", "default"), ("bvi", "C3"), ("bvi", "original"), ("ensemble", "default"),
+    ("mcdropout", "default"),
+)  # fmt: skip
+"""The (policy, config) series of the generalization figure, in legend order: six, each its own colour."""
 
 
 def _save(fig: Figure, path: Path) -> None:
@@ -224,9 +233,34 @@ def _generalization_panel(
                              fillstyle="none", label=short(env)))  # fmt: skip
     axis.axvline(1.0, color="grey", linestyle=":", linewidth=1)
     axis.set_xlabel(f"{axis_name} (nominal = 1)")
+    handles += _paper_points(axis, task, axis_name, colors)
     axis.set_ylabel("return (mean, 95% CI)")
     axis.set_title(f"{short(task)}: {axis_name}", fontsize=10)
     axis.legend(handles=handles, fontsize=7)
+
+
+def _paper_points(
+    axis: Axes, task: str, axis_name: str, colors: dict[tuple[str, str], tuple]
+) -> list[Line2D]:
+    """The paper's Table 2 returns (ours and DNN, original and modified) where the panel's axis has them."""
+    handles = []
+    for row in paper.TABLE2:
+        if row.task != task:
+            continue
+        modified = [get_task(env.env) for env in row.modified_envs if shift_axis(env.env, task) == axis_name]
+        if not modified:
+            continue
+        x = [1.0, float(modified[0].shift_value)]
+        for label, values, key, marker in (
+            ("paper: ours", (row.ours_original, row.ours_modified), ("bvi", "C3"), "*"),
+            ("paper: DNN", (row.dnn_original, row.dnn_modified), ("dnn", "default"), "X"),
+        ):
+            color = colors.get(key, "black")
+            axis.plot(x, values, linestyle="none", marker=marker, markersize=11, color=color,
+                      markeredgecolor="black", zorder=5)  # fmt: skip
+            handles.append(_line(color=color, marker=marker, markeredgecolor="black", linestyle="none",
+                                 markersize=9, label=label))  # fmt: skip
+    return handles
 
 
 def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") -> list[str]:
@@ -238,7 +272,10 @@ def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") 
     panels = sorted({(t, a) for t, e in pairs if (a := shift_axis(e, t)) is not None})
     if not panels:
         return [*heading, "No rows on a shifted env with a known shift axis: figure omitted."]
-    series = sorted(set(zip(frame["policy"], frame["config"], strict=True)))
+    present = set(zip(frame["policy"], frame["config"], strict=True))
+    series = [key for key in GENERALIZATION_SERIES if key in present]
+    if not series:
+        return [*heading, "No rows of the figure's policies on a shifted env: figure omitted."]
     colors = dict(zip(series, _colors(len(series)), strict=True))
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
@@ -246,13 +283,87 @@ def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") 
         in_panel = [t == task and (e == t or shift_axis(e, t) == axis_name) for t, e in pairs]
         _generalization_panel(axis, frame[np.array(in_panel, dtype=bool)], task, axis_name, colors)
     _save(fig, path)
+    names = ", ".join(f"{policy} {config}" for policy, config in GENERALIZATION_SERIES)
     return [
         *heading,
-        f"![Return against the shift value]({path.name})",
+        f"![Return against the shift value, each policy a colour, the paper's points as stars and crosses]({path.name})",
         "",
-        "Return (mean and 95% CI across seeds) of each policy and config against the shift's value, one panel "
-        "per (task, shift axis); the nominal env sits at 1 (dotted line), ladder envs are joined by lines and "
-        "the paper's modified tasks are the hollow markers.",
+        "Return (mean and 95% CI across seeds) against the shift's value, one panel per (task, shift axis), "
+        f"at most {len(GENERALIZATION_SERIES)} series ({names}; the other configs are in the tables per task); "
+        "the nominal env sits at 1 (dotted line), ladder envs are joined by lines, the paper's modified tasks "
+        "are the hollow markers, and the paper's own Table 2 returns are the stars (ours) and crosses (DNN).",
+    ]
+
+
+# ---------------------------------------------------------------------------------------------
+# Retained fraction against the number of demonstrations
+
+DEMOS_SERIES = (("dnn", "default"), ("bvi", "C3"), ("ensemble", "default"))
+"""The (policy, config) series of the demonstrations figure (the `demos` grid's)."""
+
+
+def _demos_of(rows: pd.DataFrame) -> pd.Series:
+    """Each row's training episodes: its protocol's `demos=k`, else every episode of the split (10)."""
+    found = rows["protocol"].astype(str).str.extract(r";demos=(\d+)", expand=False)
+    return pd.to_numeric(found, errors="coerce").fillna(10).astype(int)
+
+
+def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
+    """Retained fraction (modified / nominal return, seeds paired) against the number of training
+    episodes, per policy, one panel per task's paper shift; the reference protocol's rows only
+    (100 episodes, recomputed inertia)."""
+    from pbvi_bench.report import claims
+
+    heading = ["", "### Retained fraction against the number of demonstrations", ""]
+    rows = everything[
+        (pd.to_numeric(everything["episodes"], errors="coerce") == 100)
+        & ~everything["protocol"].astype(str).str.contains(";inertia=", regex=False)
+    ]
+    rows = rows.assign(demos=_demos_of(rows))
+    panels = []
+    for row in paper.TABLE2:
+        env = row.modified_envs[0].env
+        points = {}
+        for key in DEMOS_SERIES:
+            for demos, group in select(rows, task=row.task, policy=key[0], config=key[1]).groupby("demos"):
+                value = claims.retained(group, row.task, env, *key)
+                if value is not None:
+                    points.setdefault(key, []).append((int(demos), value))
+        if any(len(found) > 1 for found in points.values()):
+            panels.append((row, env, points))
+    if not panels:
+        return [*heading, "No policy has rows for two numbers of demonstrations yet: figure omitted."]
+    colors = dict(zip(DEMOS_SERIES, _colors(len(DEMOS_SERIES)), strict=True))
+    fig = _figure(5.5 * len(panels), 4.0)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    for axis, (row, env, points) in zip(axes, panels, strict=True):
+        for key, found in points.items():
+            found.sort(key=lambda item: item[0])
+            xs = [demos for demos, _ in found]
+            ys = [value.value for _, value in found]
+            below = [value.value - value.low for _, value in found]
+            above = [value.high - value.value for _, value in found]
+            axis.errorbar(xs, ys, yerr=[below, above], fmt="o-", color=colors[key], capsize=3, markersize=4,
+                          label=f"{key[0]} {key[1]}")  # fmt: skip
+        for label, fraction, marker in (("paper: ours", row.retained("ours"), "*"),
+                                        ("paper: DNN", row.retained("dnn"), "X")):  # fmt: skip
+            axis.axhline(
+                fraction, color="grey", linestyle="--" if marker == "*" else ":", linewidth=1, label=label
+            )
+        axis.set_xscale("log")
+        axis.set_xticks([1, 2, 5, 10], labels=["1", "2", "5", "10"])
+        axis.set_xlabel("training episodes (demonstrations)")
+        axis.set_ylabel(f"retained: {short(env)} / {short(row.task)} return")
+        axis.set_title(short(env), fontsize=10)
+        axis.legend(fontsize=7)
+    _save(fig, path)
+    return [
+        *heading,
+        f"![Retained fraction against the number of demonstrations per policy]({path.name})",
+        "",
+        "Each policy's modified / nominal return (seeds paired, two-level 95% interval) when trained on the first "
+        "1, 2, 5 or all 10 training episodes (`--demos`), on the paper's modified task; the dashed and dotted "
+        "lines are the paper's retained fractions of ours and of the DNN.",
     ]
 
 
