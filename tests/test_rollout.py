@@ -69,3 +69,20 @@ def test_strict_raises_instead_of_failing_the_episode():
         rollout(raising, TASK, episodes=2, sequential=True, strict=True)
     with pytest.raises(PbviError, match="episodes must be at least 1"):
         rollout(_seeded_act, TASK, episodes=0)
+
+
+def test_a_networks_batched_and_one_row_rollouts_differ_only_by_rounding_on_the_first_steps():
+    """A fitted network's batched forward pass may round differently from its one-row pass: on the
+    first steps the two rollouts' actions agree to float32 rounding (later, dynamics may amplify it)."""
+    from pbvi_bench.datasets import load
+    from pbvi_bench.policies import make
+
+    policy = make("dnn", epochs=2).fit(load("pbvi/Swimmer-v0", "train"), progress=False)
+    kwargs = dict(episodes=4, seed=3, record=True, max_episode_steps=5)
+    batched = rollout(policy.act, "pbvi/Swimmer-v0", **kwargs)
+    sequential = rollout(policy.act, "pbvi/Swimmer-v0", sequential=True, **kwargs)
+    np.testing.assert_array_equal(
+        batched.steps.observations[::5], sequential.steps.observations[::5]
+    )  # resets
+    np.testing.assert_allclose(batched.steps.actions, sequential.steps.actions, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(batched.returns, sequential.returns, rtol=1e-4)
