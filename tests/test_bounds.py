@@ -726,6 +726,22 @@ def test_the_empirical_bernstein_check_rejects_broken_steps(mutant):
     assert not _bernstein_exact(mutant).holds(), mutant.__name__
 
 
+def test_the_empirical_bernstein_step_by_hand_below_one():
+    # 200 networks' risks, half 0.2 and half 0.3: the bound lies well below 1, so a wrong log term shows
+    risks = np.tile([0.2, 0.3], 100)
+    m, delta = 200, 0.05
+    log_term = math.log(2 / delta)  # ln(2/δ'): a two-sided Bernstein inequality's
+    expected = 0.25 + math.sqrt(2 * np.var(risks, ddof=1) * log_term / m) + 7 * log_term / (3 * (m - 1))
+    assert expected < 0.5
+    assert bounds.empirical_bernstein_risk_bound(risks, delta) == pytest.approx(expected, rel=1e-12)
+    one_sided = (
+        0.25
+        + math.sqrt(2 * np.var(risks, ddof=1) * math.log(1 / delta) / m)
+        + 7 * math.log(1 / delta) / (3 * (m - 1))
+    )
+    assert abs(expected - one_sided) > 1e-3  # the hand value tells ln(2/δ') from ln(1/δ')
+
+
 def test_the_empirical_bernstein_step_by_hand_and_where_it_beats_kl():
     risks = np.array([0.2, 0.25, 0.3, 0.25])
     log_term = math.log(2 / 0.1)

@@ -485,3 +485,20 @@ def test_a_prior_loss_scoped_to_the_weights_leaves_the_predictive_sigma_to_the_r
     scoped = small(**settings, prior_loss_scope="weights").fit(data, progress=False, loss=narrow)
     torch.testing.assert_close(scoped.model.means(), own.model.means(), rtol=0, atol=0)
     torch.testing.assert_close(scoped.model.stds(), own.model.stds(), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("grid", [12, 39])  # the K of the reference configs lie in 12-39
+def test_ln_k_of_a_reference_configs_grid_enters_the_certificate_in_full(data, grid):
+    policy = small(prior_std_grid_size=grid).fit(data, progress=False)
+    arrays = [values.detach().double().numpy() for values in (policy.model.means(), policy.model.stds(),
+                                                              policy.model.prior_means())]  # fmt: skip
+    closed_form = bounds.gaussian_kl(*arrays, policy.config.prior_std)
+    assert policy.kl_divergence() == pytest.approx(closed_form + math.log(grid), rel=1e-12)
+
+
+def test_ln_k_of_a_reference_configs_grid_enters_the_training_objective_in_full(data):
+    # K changes nothing but the objective's KL term: a ln K capped below ln 12 would train both alike
+    twelve = small(prior_std_grid_size=12, epochs=6).fit(data, progress=False)
+    thirty_nine = small(prior_std_grid_size=39, epochs=6).fit(data, progress=False)
+    torch.testing.assert_close(twelve.model.prior_weights, thirty_nine.model.prior_weights, rtol=0, atol=0)
+    assert not torch.equal(twelve.model.network.mean, thirty_nine.model.network.mean)
