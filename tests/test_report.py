@@ -435,12 +435,17 @@ def test_certificate_section_quotes_the_assumption_and_shows_dashes_without_post
 
 
 # The fixture has no DeepMind Control Suite rows: that family's figure is omitted with a note.
-DRAWN_FIGURES = {key: name for key, name in FIGURE_FILES.items() if key != "dmc_generalization"}
+# the fixture has no DMC rows and no rows of fewer demonstrations: those two figures are omitted
+DRAWN_FIGURES = {
+    key: name for key, name in FIGURE_FILES.items() if key not in ("dmc_generalization", "demos")
+}
 
 
 def test_figures_are_written_and_embedded(built):
     path, text = built
     assert not (path.parent / FIGURE_FILES["dmc_generalization"]).exists()
+    assert not (path.parent / FIGURE_FILES["demos"]).exists()
+    assert "No policy has rows for two numbers of demonstrations yet: figure omitted." in text
     dmc = section(text, "### Generalization (DeepMind Control Suite)")
     assert "No rows on a shifted env with a known shift axis: figure omitted." in dmc
     for name in DRAWN_FIGURES.values():
