@@ -28,11 +28,13 @@ certificate split only through the posterior Q, which is what the certificate pa
 
 Rollouts act with the posterior mean network (θ = μ); `predictive` gives `prediction_samples`
 networks drawn once from Q (seed + 2^32).
+
+The splits and P's training (2.) are in `pbb_prior`, Q's model, loss, objective and training
+(3.) in `pbb_posterior`, the certificate's split and KL (4.) in `pbb_certificate`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -42,25 +44,29 @@ from typing import ClassVar, Self
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch import nn
-from tqdm.auto import tqdm
 
-from pbvi_bench import bounds
 from pbvi_bench.bounded_loss import LOSSES, BoundedNLL
 from pbvi_bench.checks import check_choice, check_flag, check_integer, check_number, check_probability
-from pbvi_bench.demonstrations import STEP_FIELDS, Demonstrations
+from pbvi_bench.demonstrations import Demonstrations
 from pbvi_bench.errors import PbviError
 from pbvi_bench.policies.base import EpochCallback
 from pbvi_bench.policies.learner import (
     PREDICTION_SEED_OFFSET,
     Learner,
     LearnerConfig,
-    minibatch_indices,
     predict_in_chunks,
     training_arrays,
 )
-from pbvi_bench.policies.networks import MeanFieldMLP, Standardizer, layer_sizes
+from pbvi_bench.policies.networks import Standardizer, layer_sizes
+from pbvi_bench.policies.pbb_certificate import certificate_split, certified_kl
+from pbvi_bench.policies.pbb_posterior import (
+    OBJECTIVES,
+    PbbModel,
+    TorchBoundedNLL,
+    fit_posterior,
+    pac_bayes_objective,
+)
+from pbvi_bench.policies.pbb_prior import PRIOR_LOSS_SCOPES, _holdout_episodes, fit_prior, split_episodes
 from pbvi_bench.protocol import DEFAULT_LOSS
 
 __all__ = [
@@ -74,9 +80,6 @@ __all__ = [
     "split_episodes",
 ]
 
-OBJECTIVES = ("f-quad", "f-classic")
-PRIOR_LOSS_SCOPES = ("all", "weights")
-"""What of the prior's point estimate `PbbConfig.prior_loss` trains: every parameter, or the weights only."""
 POSTERIOR_CHUNK = 64
 """Networks drawn and evaluated at once by `posterior_predictive` (bounds its memory)."""
 PRIOR_TRACE_FILE = "prior_trace.json"
@@ -168,200 +171,6 @@ class PbbConfig(LearnerConfig):
         return math.log(self.prior_std_grid_size)
 
 
-def split_episodes(
-    demonstrations: Demonstrations, prior_fraction: float
-) -> tuple[Demonstrations, Demonstrations]:
-    """The prior split and the certificate split: whole episodes, the first ones by id for the prior.
-
-    The prior gets the first k = ⌊prior_fraction · E + ½⌋ of the E episodes, the certificate the
-    other E − k; both keep their episode ids and the metadata, with `metadata["subset"]` naming
-    the part and its episodes.
-
-    Args:
-        demonstrations: the training split.
-        prior_fraction: in (0, 1).
-
-    Returns:
-        (prior split, certificate split).
-
-    Raises:
-        PbviError: not `Demonstrations`, or a fraction that leaves either part without an episode.
-    """
-    if not isinstance(demonstrations, Demonstrations):
-        raise PbviError(
-            f"pbb splits its training data by episode: it needs Demonstrations, got {type(demonstrations).__name__}"
-        )
-    prior_fraction = check_number("prior_fraction", prior_fraction, above=0.0, below=1.0)
-    episodes = np.unique(demonstrations.episode_ids)
-    num_prior = math.floor(prior_fraction * episodes.size + 0.5)
-    if not 1 <= num_prior < episodes.size:
-        raise PbviError(
-            f"prior_fraction={prior_fraction!r} of {episodes.size} training episodes gives the prior "
-            f"{num_prior} and the certificate {episodes.size - num_prior}; each needs at least one episode"
-        )
-    in_prior = np.isin(demonstrations.episode_ids, episodes[:num_prior])
-    return _episode_subset(demonstrations, in_prior, "prior"), _episode_subset(
-        demonstrations, ~in_prior, "certificate"
-    )
-
-
-def _holdout_episodes(prior: Demonstrations, holdout: float) -> tuple[Demonstrations, Demonstrations | None]:
-    """The prior split's training episodes and its held-out last ones (None for `holdout` = 0)."""
-    if holdout == 0.0:
-        return prior, None
-    episodes = np.unique(prior.episode_ids)
-    num_held = max(1, math.floor(holdout * episodes.size + 0.5))
-    if num_held >= episodes.size:
-        raise PbviError(
-            f"prior_holdout={holdout!r} of the prior's {episodes.size} episodes leaves none to train the "
-            "prior on; use more episodes, a larger prior_fraction or prior_holdout=0"
-        )
-    held = np.isin(prior.episode_ids, episodes[-num_held:])
-    return _episode_subset(prior, ~held, "prior"), _episode_subset(prior, held, "prior holdout")
-
-
-def _episode_subset(data: Demonstrations, mask: np.ndarray, part: str) -> Demonstrations:
-    arrays = {name: getattr(data, name)[mask] for name in STEP_FIELDS}
-    subset = {"part": part, "episodes": np.unique(arrays["episode_ids"]).tolist()}
-    return dataclasses.replace(data, **arrays, metadata={**data.metadata, "subset": subset})
-
-
-class TorchBoundedNLL:
-    """`BoundedNLL` in torch, differentiable, for z-scored predictions and actions.
-
-    Per step, the value of `BoundedNLL(sigma_min, sigma_max, z_max)` in action units for the
-    action-unit mean act_mean + act_std·μ and standard deviation act_std·e^s (the z-scoring's
-    mean cancels in the error): with σ̃² = clip(act_std² e^{2s}, σ_min², σ_max²),
-
-        ℓ = Σ_d [½ ln(2π σ̃_d²) + ½ min(act_std_d² (a_d − μ_d)² / σ̃_d², z_max²)], rescaled to [0, 1].
-
-    Args:
-        loss: the clamps (those the certificate speaks of).
-        action_std: (act_dim,) the z-scoring's action standard deviations.
-    """
-
-    def __init__(self, loss: BoundedNLL, action_std: torch.Tensor) -> None:
-        self.action_std = action_std.float()
-        self.log_action_std = action_std.double().log().float()
-        self.min_variance, self.max_variance = loss.sigma_min**2, loss.sigma_max**2
-        self.max_squared_error = loss.z_max**2
-        action_dim = int(action_std.shape[0])
-        self.lowest = loss.min_nll(action_dim)
-        self.width = loss.max_nll(action_dim) - self.lowest
-
-    def __call__(self, means: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Per-sample, per-step bounded loss.
-
-        Args:
-            means: (S, B, A) float32, z-scored means of S networks.
-            log_std: (S, 1, A) or (S, B, A) float32, s: log σ of z-scored actions.
-            actions: (B, A) float32, z-scored actions.
-
-        Returns:
-            (S, B) float32 in [0, 1] (up to rounding).
-        """
-        variance = torch.exp(2.0 * (log_std + self.log_action_std)).clamp(
-            self.min_variance, self.max_variance
-        )
-        squared = (((actions - means) * self.action_std).square() / variance).clamp(
-            max=self.max_squared_error
-        )
-        nll = 0.5 * (torch.log(2.0 * math.pi * variance) + squared).sum(-1)
-        return (nll - self.lowest) / self.width
-
-
-def pac_bayes_objective(
-    objective: str, risk: torch.Tensor, kl: torch.Tensor, num_steps: int, delta: float
-) -> torch.Tensor:
-    """A PAC-Bayes training objective of Pérez-Ortiz et al. (2021), an upper bound to minimize.
-
-    With c = (KL + ln(2√n/δ)) / (2n):
-    f-quad = (√(L̂ + c) + √c)²; f-classic = L̂ + √c.
-
-    Args:
-        objective: "f-quad" or "f-classic".
-        risk: L̂, 0-d, the empirical bounded risk in [0, 1].
-        kl: KL(Q ‖ P) in nats, 0-d.
-        num_steps: n, the steps the certificate will count.
-        delta: δ, in (0, 1).
-
-    Returns:
-        0-d, differentiable in `risk` and `kl`.
-
-    Raises:
-        PbviError: an unknown objective, n < 1 or δ outside (0, 1).
-    """
-    check_choice("objective", objective, OBJECTIVES)
-    complexity = (kl + bounds.pac_bayes_log_term(num_steps, delta)) / (2 * num_steps)
-    if objective == "f-quad":
-        return (torch.sqrt(risk + complexity) + torch.sqrt(complexity)).square()
-    return risk + torch.sqrt(complexity)
-
-
-def _inverse_softplus(value: float) -> float:
-    """ρ with softplus(ρ) = value > 0."""
-    return math.log(math.expm1(value))
-
-
-class PbbModel(nn.Module):
-    """Q over θ = (w, s) and the prior's means θ_P = (w_P, s_P).
-
-    State-dict keys: `network.mean`, `network.rho` (Q over the MLP's flat weights w, (1, D)),
-    `log_std_mean`, `log_std_rho` (Q over s, (1, A)), and the buffers `prior_weights` (1, D) and
-    `prior_log_std` (1, A).
-
-    Args:
-        sizes: layer widths, (obs_dim, *hidden, act_dim).
-    """
-
-    def __init__(self, sizes: tuple[int, ...]) -> None:
-        super().__init__()
-        self.network = MeanFieldMLP(sizes)
-        action_dim = sizes[-1]
-        self.log_std_mean = nn.Parameter(torch.zeros(1, action_dim))
-        self.log_std_rho = nn.Parameter(torch.zeros(1, action_dim))
-        self.register_buffer("prior_weights", torch.zeros(1, self.network.num_weights))
-        self.register_buffer("prior_log_std", torch.zeros(1, action_dim))
-
-    def means(self) -> torch.Tensor:
-        """(1, D + A): μ, Q's means of (w, s)."""
-        return torch.cat([self.network.mean, self.log_std_mean], dim=1)
-
-    def stds(self) -> torch.Tensor:
-        """(1, D + A): σ = softplus(ρ), Q's standard deviations of (w, s)."""
-        return F.softplus(torch.cat([self.network.rho, self.log_std_rho], dim=1))
-
-    def prior_means(self) -> torch.Tensor:
-        """(1, D + A): θ_P."""
-        return torch.cat([self.prior_weights, self.prior_log_std], dim=1)
-
-    def draw(self, num_samples: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """S networks from Q by reparameterization (the weights' noise first, then the log σ's).
-
-        Returns:
-            weights: (S, D) float32; log_std: (S, A) float32; both differentiable in μ and ρ.
-        """
-        weights, _ = self.network.sample(num_samples, generator)
-        noise = torch.randn(num_samples, self.log_std_mean.shape[1], generator=generator)
-        return weights, self.log_std_mean + F.softplus(self.log_std_rho) * noise
-
-    def evaluate(
-        self, observations: torch.Tensor, weights: torch.Tensor, log_std: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The predictive of S networks at z-scored `observations: (batch, obs_dim)`.
-
-        Returns:
-            means: (S, batch, A) float32; log_std: (S, 1, A) float32 (z-scored action units).
-        """
-        return self.network(observations, weights), log_std.unsqueeze(1)
-
-    def kl_divergence(self, prior_std: float) -> torch.Tensor:
-        """0-d float32, differentiable: KL(Q ‖ N(θ_P, prior_std² I)) = Σ [ln(σ_P/σ) + (σ² + (μ − θ_P)²)/(2σ_P²) − ½]."""
-        std = self.stds()
-        squared = std.square() + (self.means() - self.prior_means()).square()
-        return (math.log(prior_std) - std.log() + squared / (2.0 * prior_std**2) - 0.5).sum()
-
-
 class PbbPolicy(Learner):
     """PAC-Bayes by backprop on the certificate split, against a prior learned on the prior split.
 
@@ -404,26 +213,13 @@ class PbbPolicy(Learner):
         return self.config.certificate_samples
 
     def certificate_data(self, train: Demonstrations) -> Demonstrations:
-        """The certificate split of `train`: the episodes after the prior's (`split_episodes`)."""
-        return split_episodes(train, self.config.prior_fraction)[1]
+        """The certificate split of `train`: the episodes after the prior's (`certificate_split`)."""
+        return certificate_split(train, self.config.prior_fraction)
 
     def kl_divergence(self) -> float:
-        """KL(Q ‖ P) + ln K in nats, over every weight, bias and log σ (closed form, float64).
-
-        ln K (K = `prior_std_grid_size`) makes it an upper bound on KL(Q ‖ P_mix), P_mix the
-        uniform mixture of the priors of the K candidate σ_P, which are all fixed before the
-        certificate split: the certificate then holds whichever candidate was chosen. Where the
-        candidates differ in their prior split too, + ln K is the union bound over the K
-        certificates (δ/K each: ln(2√n/(δ/K)) = ln(2√n/δ) + ln K).
-        """
+        """KL(Q ‖ P) + ln K in nats, over every weight, bias and log σ (`certified_kl`: closed form, float64)."""
         self._require_fitted()
-        model = self.model
-        with torch.no_grad():
-            arrays = [
-                values.double().numpy() for values in (model.means(), model.stds(), model.prior_means())
-            ]
-        kl = bounds.gaussian_kl(arrays[0], arrays[1], arrays[2], self.config.prior_std)
-        return kl + self.config.mixture_kl
+        return certified_kl(self.model, self.config.prior_std, self.config.mixture_kl)
 
     # -- training -------------------------------------------------------------------------------
 
@@ -484,25 +280,43 @@ class PbbPolicy(Learner):
                 standardizer.observations(holdout_part.observations),
                 standardizer.actions(holdout_part.actions),
             )
-        self.prior_trace = self._fit_prior(
+        self.prior_trace = fit_prior(
+            self.model,
+            self._initial_log_std(),
             (standardizer.observations(fitted_observations), standardizer.actions(fitted_actions)),
             holdout,
             (standardizer.observations(prior_observations), standardizer.actions(prior_actions)),
             prior_loss,
             loss,
             loss if config.prior_loss is not None and config.prior_loss_scope == "weights" else None,
-            generator,
-            rng,
-            progress,
+            num_epochs=config.num_prior_epochs,
+            lr=config.lr,
+            minibatches=config.minibatches,
+            prior_std=config.prior_std,
+            refit=config.prior_refit,
+            seed=config.seed,
+            generator=generator,
+            rng=rng,
+            progress=progress,
         )
-        self.training_trace = self._fit_posterior(
+        self.training_trace = fit_posterior(
+            self.model,
             standardizer.observations(certificate_observations),
             standardizer.actions(certificate_actions),
             loss,
-            generator,
-            rng,
-            on_epoch,
-            progress,
+            objective_name=config.objective,
+            epochs=config.epochs,
+            lr=config.posterior_learning_rate,
+            minibatches=config.minibatches,
+            num_samples=config.num_samples,
+            prior_std=config.prior_std,
+            mixture_kl=config.mixture_kl,
+            delta=config.delta,
+            kl_divergence=self.kl_divergence,
+            generator=generator,
+            rng=rng,
+            on_epoch=on_epoch,
+            progress=progress,
         )
         self.model.eval()
         self._forget_predictions()
@@ -519,164 +333,6 @@ class PbbPolicy(Learner):
         action_std = self.standardizer.act_std
         start = action_std.clamp(min(2.0 * loss.sigma_min, middle), max(0.5 * loss.sigma_max, middle))
         return (start / action_std).log().float().unsqueeze(0)
-
-    def _check_finite(self, value: float, phase: str, epoch: int) -> None:
-        if not math.isfinite(value):
-            name, lr = (
-                ("posterior_lr", self.config.posterior_learning_rate)
-                if phase == "posterior"
-                else ("lr", self.config.lr)
-            )
-            raise PbviError(
-                f"pbb {phase} training diverged at epoch {epoch}: loss is {value}; try a lower {name} (now {lr})"
-            )
-
-    def _fit_prior(
-        self,
-        fitted: tuple[torch.Tensor, torch.Tensor],
-        holdout: tuple[torch.Tensor, torch.Tensor] | None,
-        prior: tuple[torch.Tensor, torch.Tensor],
-        loss: TorchBoundedNLL,
-        selection_loss: TorchBoundedNLL,
-        log_std_loss: TorchBoundedNLL | None,
-        generator: torch.Generator,
-        rng: np.random.Generator,
-        progress: bool,
-    ) -> list[dict[str, float]]:
-        """Train θ_P, a point estimate, on the z-scored prior split with `loss`; set P and start Q at it.
-
-        Each of `fitted`, `holdout` and `prior` is (z-scored observations, z-scored actions): the
-        prior episodes trained on, the held-out ones, all of them. With `holdout`, θ_P is the
-        epoch's parameters with the lowest held-out `selection_loss` (the first of equals); with
-        `prior_refit`, θ_P is then trained again from the same start and minibatch seed on
-        `prior` for that many epochs, as `prior_holdout = 0` would train it (trace records with
-        `refit_risk` in place of `risk`). With `log_std_loss`, `loss` trains the weights only and
-        `log_std_loss` the log σ s (each with the other's parameters held fixed); the recorded risk
-        is still `loss`'s.
-        """
-        config, model = self.config, self.model
-        model.network.initialize(rho_init=0.0, mean_init="fan_in", generator=generator)
-        start = (model.network.mean.detach().clone(), self._initial_log_std())
-        train = partial(self._train_point, loss=loss, log_std_loss=log_std_loss, rng=rng, progress=progress)
-        trace, chosen = train(start, *fitted, config.num_prior_epochs, "risk", holdout, selection_loss)
-        if config.prior_refit and holdout is not None:
-            epochs = int(min(trace, key=lambda record: record["holdout_risk"])["epoch"])
-            # a fresh minibatch stream: the refit is the prior_holdout = 0, prior_epochs = e one
-            refit_trace, chosen = train(
-                start, *prior, epochs, "refit_risk", rng=np.random.default_rng(config.seed)
-            )
-            trace += refit_trace
-        chosen_weights, chosen_log_std = chosen
-        with torch.no_grad():
-            model.prior_weights.copy_(chosen_weights)
-            model.prior_log_std.copy_(chosen_log_std)
-            model.network.mean.copy_(chosen_weights)
-            model.log_std_mean.copy_(chosen_log_std)
-            rho = _inverse_softplus(config.prior_std)
-            model.network.rho.fill_(rho)
-            model.log_std_rho.fill_(rho)
-        return trace
-
-    def _train_point(
-        self,
-        start: tuple[torch.Tensor, torch.Tensor],
-        observations: torch.Tensor,
-        actions: torch.Tensor,
-        epochs: int,
-        risk_key: str,
-        holdout: tuple[torch.Tensor, torch.Tensor] | None = None,
-        selection_loss: TorchBoundedNLL | None = None,
-        *,
-        loss: TorchBoundedNLL,
-        log_std_loss: TorchBoundedNLL | None,
-        rng: np.random.Generator,
-        progress: bool,
-    ) -> tuple[list[dict[str, float]], tuple[torch.Tensor, torch.Tensor]]:
-        """Adam on the point estimate (w, s) from `start` for `epochs` epochs: (trace, chosen (w, s)).
-
-        The chosen parameters are the last epoch's, or with `holdout` those with the lowest held-out
-        `selection_loss`.
-        """
-        config, model = self.config, self.model
-        weights = nn.Parameter(start[0].clone())
-        log_std = nn.Parameter(start[1].clone())
-        optimizer = torch.optim.Adam([weights, log_std], lr=config.lr)
-        trace = []
-        best: tuple[float, torch.Tensor, torch.Tensor] | None = None
-        description = "fit pbb prior" if risk_key == "risk" else "refit pbb prior"
-        bar = tqdm(range(1, epochs + 1), desc=description, unit="epoch", disable=not progress)
-        for epoch in bar:
-            risks = []
-            for indices in minibatch_indices(rng, observations.shape[0], config.minibatches, 1):
-                means, spread = model.evaluate(observations[indices], weights, log_std)
-                if log_std_loss is None:
-                    risk = loss(means, spread, actions[indices]).mean()
-                    objective = risk
-                else:
-                    risk = loss(means, spread.detach(), actions[indices]).mean()
-                    objective = risk + log_std_loss(means.detach(), spread, actions[indices]).mean()
-                optimizer.zero_grad(set_to_none=True)
-                objective.backward()
-                optimizer.step()
-                risks.append(risk.detach())
-            record = {"epoch": epoch, risk_key: float(torch.stack(risks).double().mean())}
-            self._check_finite(record[risk_key], "prior", epoch)
-            if holdout is not None:
-                with torch.no_grad():
-                    means, spread = model.evaluate(holdout[0], weights, log_std)
-                    record["holdout_risk"] = float(selection_loss(means, spread, holdout[1]).double().mean())
-                if best is None or record["holdout_risk"] < best[0]:
-                    best = (record["holdout_risk"], weights.detach().clone(), log_std.detach().clone())
-            trace.append(record)
-            bar.set_postfix(risk=f"{record[risk_key]:.5g}", refresh=False)
-        bar.close()
-        if best is not None:
-            return trace, (best[1], best[2])
-        return trace, (weights.detach(), log_std.detach())
-
-    def _fit_posterior(
-        self,
-        observations: torch.Tensor,
-        actions: torch.Tensor,
-        loss: TorchBoundedNLL,
-        generator: torch.Generator,
-        rng: np.random.Generator,
-        on_epoch: EpochCallback | None,
-        progress: bool,
-    ) -> list[dict[str, float]]:
-        """Train Q on the z-scored certificate split with the configured PAC-Bayes objective."""
-        config, model = self.config, self.model
-        num_steps = observations.shape[0]
-        optimizer = torch.optim.Adam(model.parameters(), lr=config.posterior_learning_rate)
-        trace = []
-        model.train()
-        bar = tqdm(range(1, config.epochs + 1), desc="fit pbb posterior", unit="epoch", disable=not progress)
-        for epoch in bar:
-            objectives, risks = [], []
-            for indices in minibatch_indices(rng, num_steps, config.minibatches, 1):
-                weights, log_std = model.draw(config.num_samples, generator)
-                means, spread = model.evaluate(observations[indices], weights, log_std)
-                risk = loss(means, spread, actions[indices]).mean()
-                kl = model.kl_divergence(config.prior_std) + config.mixture_kl
-                objective = pac_bayes_objective(config.objective, risk, kl, num_steps, config.delta)
-                optimizer.zero_grad(set_to_none=True)
-                objective.backward()
-                optimizer.step()
-                objectives.append(objective.detach())
-                risks.append(risk.detach())
-            record = {
-                "epoch": epoch,
-                "loss": float(torch.stack(objectives).double().mean()),
-                "risk_train": float(torch.stack(risks).double().mean()),
-                "kl": self.kl_divergence(),
-            }
-            self._check_finite(record["loss"], "posterior", epoch)
-            if on_epoch is not None:
-                record.update(on_epoch(epoch) or {})
-            trace.append(record)
-            bar.set_postfix(loss=f"{record['loss']:.5g}", kl=f"{record['kl']:.4g}", refresh=False)
-        bar.close()
-        return trace
 
     # -- prediction -----------------------------------------------------------------------------
 
