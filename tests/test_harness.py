@@ -511,3 +511,32 @@ def test_the_monte_carlo_step_is_the_protocols_and_bernstein_is_tighter_at_many_
     )
     with pytest.raises(PbviError, match="monte_carlo must be one of"):
         spec("hoeffding")
+
+
+def _saved_dnn_checkpoint(folder):
+    """A one-epoch dnn on Swimmer-shaped synthetic data, saved with its identity as a run checkpoint."""
+    from pbvi_bench import policies
+    from pbvi_bench.policies.identity import IDENTITY_FILE, learner_identity
+
+    data = Demonstrations.synthetic(num_episodes=2, steps=20, obs_dim=8, act_dim=2, seed=0)
+    policies.make("dnn", epochs=1, hidden=[4]).fit(data, progress=False).save(folder)
+    identity = learner_identity("pbvi/Swimmer-v0", "dnn", None, {"epochs": 1, "hidden": [4]}, quick=False)
+    (folder / IDENTITY_FILE).write_text(json.dumps(identity.record()))
+    return folder
+
+
+@pytest.mark.parametrize("damage", ["truncated", "random bytes"])
+def test_a_damaged_checkpoint_state_is_one_line_naming_the_file(tmp_path, damage):
+    checkpoint = _saved_dnn_checkpoint(tmp_path / "checkpoint")
+    state = checkpoint / "state.pt"
+    content = state.read_bytes()
+    state.write_bytes(
+        content[: len(content) // 2] if damage == "truncated" else np.random.default_rng(0).bytes(500)
+    )
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--checkpoint", str(checkpoint),
+                                 "--episodes", "1", "--shifts", "none", "--leaderboard", str(tmp_path / "b"),
+                                 "--out", str(tmp_path / "r")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert f"cannot read the policy state {str(state)!r}" in " ".join(result.output.split())
+    assert "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "b").exists()

@@ -505,15 +505,27 @@ class Learner:
         state_path = directory / STATE_FILE
         if not state_path.exists():
             raise PbviError(f"no policy state at {str(state_path)!r}")
-        state = torch.load(state_path, weights_only=True)
-        obs_dim, act_dim = (
-            state["standardizer"]["obs_mean"].shape[0],
-            state["standardizer"]["act_mean"].shape[0],
-        )
-        policy.standardizer = Standardizer(obs_dim, act_dim)
-        policy.standardizer.load_state_dict(state["standardizer"])
-        policy.model = policy._build(obs_dim, act_dim)
-        policy.model.load_state_dict(state["model"])
+        try:
+            state = torch.load(state_path, weights_only=True)
+        except Exception as error:  # torch raises RuntimeError, UnpicklingError, EOFError, ... on bad bytes
+            raise PbviError(
+                f"cannot read the policy state {str(state_path)!r} ({_first_sentence(error)}): the file is "
+                f"truncated or not one that {cls.__name__}.save wrote; save the policy again"
+            ) from None
+        try:
+            obs_dim, act_dim = (
+                state["standardizer"]["obs_mean"].shape[0],
+                state["standardizer"]["act_mean"].shape[0],
+            )
+            policy.standardizer = Standardizer(obs_dim, act_dim)
+            policy.standardizer.load_state_dict(state["standardizer"])
+            policy.model = policy._build(obs_dim, act_dim)
+            policy.model.load_state_dict(state["model"])
+        except (KeyError, TypeError, AttributeError, IndexError, RuntimeError) as error:
+            raise PbviError(
+                f"the policy state {str(state_path)!r} does not fit a {cls.name!r} policy with config "
+                f"{str(directory / CONFIG_FILE)!r} ({_first_sentence(error)})"
+            ) from None
         policy.model.eval()
         trace_path = directory / TRACE_FILE
         if trace_path.exists():
@@ -544,12 +556,26 @@ def predict_in_chunks(
     return torch.cat([means for means, _ in parts], 1), torch.cat([variances for _, variances in parts], 1)
 
 
+def _first_sentence(error: BaseException) -> str:
+    """`Type: first sentence of the message`, on one line (torch's load errors run to paragraphs)."""
+    text = " ".join(str(error).split())
+    sentence = text.split(". ")[0].rstrip(".")
+    if len(sentence) > 120:
+        sentence = sentence[:117] + "..."
+    return f"{type(error).__name__}: {sentence}" if sentence else type(error).__name__
+
+
 def read_config_file(directory: Path) -> dict[str, Any]:
     """The `{"name": ..., "config": {...}}` record of a saved policy folder."""
     path = directory / CONFIG_FILE
     if not path.exists():
         raise PbviError(f"no saved policy at {str(directory)!r}: {CONFIG_FILE} is missing")
-    record = json.loads(path.read_text())
+    try:
+        record = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise PbviError(
+            f"{str(path)!r} is not a saved policy's JSON record ({_first_sentence(error)})"
+        ) from None
     if not isinstance(record, dict) or "name" not in record or not isinstance(record.get("config", {}), dict):
         raise PbviError(f"{str(path)!r} must hold {{'name': ..., 'config': {{...}}}}, got {record!r}")
     record.setdefault("config", {})

@@ -125,7 +125,14 @@ def load_plugin(directory: Path, record: dict[str, Any]) -> Any:
     cls = resolve_class(name)
     loader = getattr(cls, "load", None)
     if callable(loader):
-        return loader(directory)
+        try:
+            return loader(directory)
+        except PbviError:
+            raise
+        except Exception as error:
+            raise PbviError(
+                f"plug-in {name!r}: load({str(directory)!r}) raised {type(error).__name__}: {error}"
+            ) from error
     return make_plugin(name, **record["config"])
 
 
