@@ -540,3 +540,15 @@ def test_a_damaged_checkpoint_state_is_one_line_naming_the_file(tmp_path, damage
     assert f"cannot read the policy state {str(state)!r}" in " ".join(result.output.split())
     assert "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1
     assert not (tmp_path / "b").exists()
+
+
+def test_a_plugin_whose_constructor_raises_is_one_line(tmp_path):
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:RaisingInit",
+                                 "--set", "width=5", "--episodes", "1", "--shifts", "none",
+                                 "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path / "r")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert "plug-in 'toy_policies.py:RaisingInit': __init__ raised ValueError: width must be even, got 5" in (
+        result.output
+    )
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "b").exists() and not list((tmp_path / "r").glob("*"))

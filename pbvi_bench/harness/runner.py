@@ -93,11 +93,23 @@ def build_policy(
 
 
 def _make(identity: PolicyIdentity, seed: int) -> Any:
-    """A fresh policy of the identity's build and config (a built-in learner gets `seed`)."""
+    """A fresh policy of the identity's build and config (a built-in learner gets `seed`).
+
+    Raises:
+        PbviError: also when a plug-in's constructor raises (named with the plug-in and the error).
+    """
     config = dict(identity.config)
     if identity.build in policies.available():
         config["seed"] = seed
-    return policies.make(identity.build, **config)
+        return policies.make(identity.build, **config)
+    try:
+        return policies.make(identity.build, **config)
+    except PbviError:
+        raise
+    except Exception as error:
+        raise PbviError(
+            f"plug-in {identity.policy!r}: __init__ raised {type(error).__name__}: {error}"
+        ) from error
 
 
 def _fit(identity: PolicyIdentity, seed: int, data: Demonstrations, spec: RunSpec, *, traced: bool) -> Any:

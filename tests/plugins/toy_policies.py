@@ -52,3 +52,10 @@ class EpisodeRecorder(ZeroPolicy):
         episodes = sorted({int(e) for e in demonstrations.episode_ids})
         with open(self.record, "w") as handle:
             json.dump({"episodes": episodes, "steps": int(demonstrations.num_steps)}, handle)
+
+
+class RaisingInit(ZeroPolicy):
+    """A constructor that refuses its argument."""
+
+    def __init__(self, width: int = 3) -> None:
+        raise ValueError(f"width must be even, got {width}")
