@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from pbvi_bench.bounded_loss import loss_by_name
-from pbvi_bench.checks import check_seeds
+from pbvi_bench.checks import check_integer, check_seeds
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.harness import DEFAULT_LEADERBOARD, RunSpec, identify, protocol_of, publish_traces
 from pbvi_bench.leaderboard import ScoreResult, append_rows, completed
@@ -194,6 +194,7 @@ def run_sweep(
         specs: from `load_grid`.
         executor: `local` (a process pool of `workers`, default the machine's cores) or `ray`
             (tasks on the Ray cluster at `address`, or a local Ray instance when None).
+        workers: local worker processes, an integer >= 1; None: the machine's cores.
         on_result: called after each run's rows are written (progress reporting).
 
     Returns:
@@ -201,6 +202,8 @@ def run_sweep(
     """
     if executor not in EXECUTORS:
         raise unknown_name("executor", executor, EXECUTORS)
+    if workers is not None:
+        check_integer("workers", workers, minimum=1)
     todo = pending(specs)
     if not todo:
         return []

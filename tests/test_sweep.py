@@ -238,3 +238,21 @@ def test_the_sweeps_time_left_is_the_mean_pace_so_far():
     assert _remaining(100.0, 1, 4) == 300.0
     assert _remaining(300.0, 3, 4) == 100.0 and _remaining(400.0, 4, 4) == 0.0
     assert _clock(3 * 3600 + 62.4) == "3:01:02"
+
+
+@pytest.mark.parametrize("workers", ["0", "-2"])
+def test_zero_or_negative_workers_are_refused_before_any_run(tmp_path, workers):
+    from typer.testing import CliRunner
+
+    from pbvi_bench.cli import app
+
+    result = CliRunner().invoke(app, ["sweep", str(write_grid(tmp_path)), "--workers", workers,
+                                      "--out", str(tmp_path / "runs"), "--leaderboard", str(tmp_path / "b")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert f"--workers must be an integer >= 1, got {workers}" in result.output
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "b").exists()
+    with pytest.raises(PbviError, match="workers must be an integer >= 1, got 0"):
+        grid = load_grid(
+            write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "b")
+        )
+        run_sweep(grid, workers=0)

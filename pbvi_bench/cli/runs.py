@@ -258,7 +258,7 @@ def sweep(
         str | None, typer.Option(help="Ray cluster address (default: a local Ray instance).")
     ] = None,
     workers: Annotated[
-        int | None, typer.Option(help="Local worker processes (default: the machine's cores).")
+        int | None, typer.Option(help="Local worker processes, >= 1 (default: the machine's cores).")
     ] = None,
     out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
     leaderboard: Annotated[
@@ -266,9 +266,12 @@ def sweep(
     ] = Path(DEFAULT_LEADERBOARD),
 ) -> None:
     """Run a grid of (task × policy × config × seed); runs already in the leaderboard are skipped."""
+    from pbvi_bench.checks import check_integer
     from pbvi_bench.sweep import load_grid, pending, run_sweep
 
     try:
+        if workers is not None:
+            check_integer("--workers", workers, minimum=1)
         specs = load_grid(grid, out_dir=str(out), leaderboard_dir=str(leaderboard))
         todo = len(pending(specs))
         console.print(
