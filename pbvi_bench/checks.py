@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
@@ -20,6 +21,7 @@ from pbvi_bench.errors import PbviError
 __all__ = [
     "check_choice",
     "check_flag",
+    "check_folder",
     "check_integer",
     "check_number",
     "check_probability",
@@ -234,3 +236,22 @@ def finite_array(name: str, value: ArrayLike, *, ndim: int | None = None, min_le
             f"{name} must be {ndim}-D with at least {min_length} value(s), got shape {array.shape}"
         )
     return array
+
+
+def check_folder(name: str, path: str | Path) -> Path:
+    """`path` as a `Path`, unless it could never be a folder: it is a file, or lies under a file.
+
+    A folder that does not exist yet is allowed (it is created when written to).
+
+    Raises:
+        PbviError: e.g. `--out 'runs.txt' is a file; it must be a folder (an existing one or one
+            that can be created)`, or `... lies under the file 'runs.txt'; ...`.
+    """
+    path = Path(path)
+    for candidate in (path, *path.parents):
+        if candidate.exists() and not candidate.is_dir():
+            where = "is a file" if candidate == path else f"lies under the file {str(candidate)!r}"
+            raise PbviError(
+                f"{name} {str(path)!r} {where}; it must be a folder (an existing one or one that can be created)"
+            )
+    return path

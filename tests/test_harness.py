@@ -552,3 +552,21 @@ def test_a_plugin_whose_constructor_raises_is_one_line(tmp_path):
     )
     assert "Traceback" not in result.output
     assert not (tmp_path / "b").exists() and not list((tmp_path / "r").glob("*"))
+
+
+@pytest.mark.parametrize("option", ["--leaderboard", "--out"])
+@pytest.mark.parametrize("under", [False, True])
+def test_a_file_given_as_leaderboard_or_out_folder_is_refused_before_training(tmp_path, option, under):
+    taken = tmp_path / "taken.txt"
+    taken.write_text("not a folder\n")
+    folder = taken / "sub" if under else taken
+    record = tmp_path / "record.json"  # EpisodeRecorder.fit writes it: its absence says no training ran
+    paths = {"--leaderboard": str(tmp_path / "b"), "--out": str(tmp_path / "r"), option: str(folder)}
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:EpisodeRecorder",
+                                 "--set", f"record={record}", "--episodes", "1", "--shifts", "none",
+                                 *(item for pair in paths.items() for item in pair)])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    where = f"lies under the file {str(taken)!r}" if under else "is a file"
+    assert f"{option} {str(folder)!r} {where}; it must be a folder" in " ".join(result.output.split())
+    assert "Traceback" not in result.output
+    assert not record.exists() and not (tmp_path / "b").exists() and not (tmp_path / "r").exists()

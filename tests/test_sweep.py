@@ -256,3 +256,21 @@ def test_zero_or_negative_workers_are_refused_before_any_run(tmp_path, workers):
             write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "b")
         )
         run_sweep(grid, workers=0)
+
+
+@pytest.mark.parametrize("option", ["--leaderboard", "--out"])
+def test_a_file_given_as_the_sweeps_leaderboard_or_out_is_refused_before_any_run(tmp_path, option):
+    from typer.testing import CliRunner
+
+    from pbvi_bench.cli import app
+
+    taken = tmp_path / "taken.txt"
+    taken.write_text("not a folder\n")
+    paths = {"--leaderboard": str(tmp_path / "b"), "--out": str(tmp_path / "runs"), option: str(taken)}
+    result = CliRunner().invoke(app, ["sweep", str(write_grid(tmp_path)), "--workers", "1",
+                                      *(item for pair in paths.items() for item in pair)])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert f"{option} {str(taken)!r} is a file; it must be a folder" in " ".join(result.output.split())
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "b").exists()
+    with pytest.raises(PbviError, match="--leaderboard .* lies under the file"):
+        load_grid(write_grid(tmp_path), leaderboard_dir=str(taken / "board"))

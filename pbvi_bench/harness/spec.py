@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pbvi_bench import bounds, datasets, policies
-from pbvi_bench.checks import check_choice, check_seeds
+from pbvi_bench.checks import check_choice, check_folder, check_seeds
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
 from pbvi_bench.policies.identity import (
@@ -102,6 +102,9 @@ class RunSpec:
                 raise PbviError(f"{name} must be an integer >= 0, got {count!r}")
         check_choice("monte_carlo", self.monte_carlo, bounds.MONTE_CARLO_STEPS)
         check_choice("inertia", self.inertia, INERTIA)
+        check_folder("--out", self.out_dir)  # a file there fails now, not after training
+        if self.leaderboard_dir is not None:
+            check_folder("--leaderboard", self.leaderboard_dir)
         if self.demos and self.evaluates_only:
             raise PbviError(f"demos={self.demos} selects training episodes; this run trains nothing")
         if self.quick:
