@@ -570,3 +570,21 @@ def test_a_file_given_as_leaderboard_or_out_folder_is_refused_before_training(tm
     assert f"{option} {str(folder)!r} {where}; it must be a folder" in " ".join(result.output.split())
     assert "Traceback" not in result.output
     assert not record.exists() and not (tmp_path / "b").exists() and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("shift", ["pbvi/HalfCheetahLight-v0", "pbvi/dmc-swimmer6-Heavy-v0"])
+def test_a_shift_of_another_task_family_is_refused_before_training(tmp_path, shift):
+    family = "halfcheetah" if "Cheetah" in shift else "dmc-swimmer6"
+    message = f"shift {shift!r} is of the {family} family"
+    with pytest.raises(
+        PbviError, match=message + r".* not the swimmer family of 'pbvi/Swimmer-v0'; allowed: "
+    ):
+        RunSpec("pbvi/Swimmer-v0", "dnn", shifts=("pbvi/SwimmerHeavy-v0", shift))
+    record = tmp_path / "record.json"
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:EpisodeRecorder",
+                                 "--set", f"record={record}", "--episodes", "1", "--shifts", shift,
+                                 "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path / "r")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    output = " ".join(result.output.split())
+    assert message in output and "pbvi/SwimmerTorso10-v0" in output and "Traceback" not in output
+    assert not record.exists() and not (tmp_path / "b").exists()

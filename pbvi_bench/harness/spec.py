@@ -107,6 +107,7 @@ class RunSpec:
             check_folder("--leaderboard", self.leaderboard_dir)
         if self.demos and self.evaluates_only:
             raise PbviError(f"demos={self.demos} selects training episodes; this run trains nothing")
+        self.evaluated_envs()  # an unknown shift or one of another task family fails here
         if self.quick:
             object.__setattr__(self, "episodes", min(self.episodes, QUICK["episodes"]))
             object.__setattr__(
@@ -120,14 +121,26 @@ class RunSpec:
         return bool(self.checkpoint) or self.policy == "expert" or str(self.policy).startswith("sb3:")
 
     def evaluated_envs(self) -> list[TaskSpec]:
-        """The task itself, then its family: the nominal task's shifts (and, for a shifted task, the nominal one)."""
+        """The task itself, then its family: the nominal task's shifts (and, for a shifted task, the nominal one).
+
+        Raises:
+            PbviError: for an unknown id, or a shift of another family (another nominal task).
+        """
         task = get_task(self.task_id)
         if self.shifts == "none":
             return [task]
         if self.shifts == "default":
             family = [get_task(task.nominal), *shifts_of(task.nominal)]
             return [task, *(env for env in family if env.id != task.id)]
-        return [task, *(get_task(env_id) for env_id in self.shifts if env_id != task.id)]
+        envs = [get_task(env_id) for env_id in self.shifts if env_id != task.id]
+        for env in envs:
+            if env.nominal != task.nominal:
+                allowed = [task.nominal, *(t.id for t in shifts_of(task.nominal))]
+                raise PbviError(
+                    f"shift {env.id!r} is of the {env.family} family (nominal {env.nominal!r}), not the "
+                    f"{task.family} family of {self.task_id!r}; allowed: {', '.join(allowed)}"
+                )
+        return [task, *envs]
 
 
 def identify(spec: RunSpec) -> PolicyIdentity:
