@@ -588,3 +588,18 @@ def test_a_shift_of_another_task_family_is_refused_before_training(tmp_path, shi
     output = " ".join(result.output.split())
     assert message in output and "pbvi/SwimmerTorso10-v0" in output and "Traceback" not in output
     assert not record.exists() and not (tmp_path / "b").exists()
+
+
+def test_a_perturbed_certificate_for_a_plugin_without_point_networks_is_one_line(tmp_path):
+    record = tmp_path / "record.json"
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:EpisodeRecorder",
+                                 "--set", f"record={record}", "--episodes", "1", "--shifts", "none",
+                                 "--perturbed-certificate", "8", "--leaderboard", str(tmp_path / "b"),
+                                 "--out", str(tmp_path / "r")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    output = " ".join(result.output.split())
+    assert (
+        "'toy_policies.py:EpisodeRecorder' has no point_networks(). Policies that have: dnn, ensemble"
+        in output
+    )
+    assert "Traceback" not in output and not record.exists() and not (tmp_path / "b").exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -236,16 +237,33 @@ def test_a_run_with_the_perturbed_certificate_fills_every_env_row(tmp_path, fast
     assert run(plain)[0].protocol_hash != rows[0].protocol_hash
 
 
-def test_a_policy_without_point_networks_gets_no_perturbed_columns(tmp_path, fast_search):
+@pytest.mark.parametrize("policy", ["bvi", "pbb", "expert", "tests/plugins/toy_policies.py:EpisodeRecorder"])
+def test_a_policy_without_point_networks_is_refused_before_training(tmp_path, policy):
     from pbvi_bench.harness import run
 
+    overrides = {"record": str(tmp_path / "record.json")} if ":" in policy else {}
     spec = RunSpec(
-        task_id=TASK, policy="bvi", config="C1", quick=True, shifts="none", perturbed_certificate=32,
+        task_id=TASK, policy=policy, overrides=overrides, quick=True, shifts="none", perturbed_certificate=32,
         out_dir=str(tmp_path / "runs"), leaderboard_dir=None, progress=False,
     )  # fmt: skip
-    (row,) = run(spec)
-    assert row.perturbed_bound is None and row.perturbed_return_mean is None
-    assert row.cert_bound is not None
+    label = policy.rpartition("/")[2]
+    message = (
+        f"perturbed_certificate=32 perturbs a policy's point networks; {label!r} has no point_networks(). "
+        "Policies that have: dnn, ensemble, mcdropout, or a plug-in class with point_networks() and fit()"
+    )
+    with pytest.raises(PbviError, match=re.escape(message)):
+        run(spec)
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "record.json").exists()
+
+
+def test_a_plugin_with_point_networks_but_no_fit_is_refused(tmp_path):
+    from pbvi_bench.harness import identify
+
+    spec = RunSpec(
+        task_id=TASK, policy="tests/plugins/toy_policies.py:PointNetworksOnly", perturbed_certificate=8
+    )
+    with pytest.raises(PbviError, match="'toy_policies.py:PointNetworksOnly' has no fit"):
+        identify(spec)
 
 
 def test_a_bad_number_of_networks_is_named():

@@ -9,6 +9,7 @@ from pbvi_bench import bounds, datasets, policies
 from pbvi_bench.checks import check_choice, check_folder, check_seeds
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
+from pbvi_bench.policies.base import HasPointNetworks
 from pbvi_bench.policies.identity import (
     PolicyIdentity,
     checkpoint_identity,
@@ -16,6 +17,7 @@ from pbvi_bench.policies.identity import (
     learner_identity,
     plugin_identity,
 )
+from pbvi_bench.policies.plugins import SB3_PREFIX, resolve_class
 from pbvi_bench.protocol import DEFAULT_EPISODES, INERTIA, QUICK, Protocol
 from pbvi_bench.tasks import TaskSpec, get_task, shifts_of
 
@@ -151,8 +153,15 @@ def identify(spec: RunSpec) -> PolicyIdentity:
 
     Raises:
         PbviError: an unknown policy, a bad config value, or a checkpoint that is not one, was
-            trained for another task, or contradicts the spec.
+            trained for another task, or contradicts the spec; a perturbed-network certificate
+            for a policy without `point_networks` or that is not trained.
     """
+    identity = _identity(spec)
+    _check_perturbed(spec, identity)
+    return identity
+
+
+def _identity(spec: RunSpec) -> PolicyIdentity:
     if spec.checkpoint:
         return _checkpoint_identity(spec)
     if spec.policy == "expert":
@@ -164,6 +173,36 @@ def identify(spec: RunSpec) -> PolicyIdentity:
     if spec.config is not None:
         raise PbviError(f"--config applies to built-in learners; plug-in {spec.policy!r} takes --set values")
     return plugin_identity(spec.task_id, spec.policy, spec.overrides)
+
+
+def _check_perturbed(spec: RunSpec, identity: PolicyIdentity) -> None:
+    """Refuse `perturbed_certificate` for a policy that has no `point_networks` or is not trained.
+
+    The certificate perturbs the policy's point networks and refits it on part of the training
+    episodes for its prior (`harness.perturbed`); without either, the run would score nothing
+    of it, yet its protocol would say it did.
+    """
+    if not spec.perturbed_certificate:
+        return
+    networked = [
+        name for name in policies.available() if issubclass(policies.LEARNERS[name], HasPointNetworks)
+    ]
+    allowed = f"{', '.join(networked)}, or a plug-in class with point_networks() and fit()"
+    build = identity.build
+    if build in policies.LEARNERS:
+        cls: type | None = policies.LEARNERS[build]
+    else:
+        cls = None if build.startswith(SB3_PREFIX) else resolve_class(build)
+    if cls is None or not issubclass(cls, HasPointNetworks):
+        raise PbviError(
+            f"perturbed_certificate={spec.perturbed_certificate} perturbs a policy's point networks; "
+            f"{identity.policy!r} has no point_networks(). Policies that have: {allowed}"
+        )
+    if not identity.trained:
+        raise PbviError(
+            f"perturbed_certificate={spec.perturbed_certificate} refits the policy on part of the training "
+            f"episodes for its prior; {identity.policy!r} has no fit(). Policies that have both: {allowed}"
+        )
 
 
 def _checkpoint_identity(spec: RunSpec) -> PolicyIdentity:

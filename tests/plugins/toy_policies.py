@@ -59,3 +59,10 @@ class RaisingInit(ZeroPolicy):
 
     def __init__(self, width: int = 3) -> None:
         raise ValueError(f"width must be even, got {width}")
+
+
+class PointNetworksOnly(ZeroPolicy):
+    """Has `point_networks` but no `fit`: nothing trains a prior for the perturbed certificate."""
+
+    def point_networks(self):
+        raise AssertionError("never called: the run is refused first")
