@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from typer.testing import CliRunner
 
 from pbvi_bench import datasets
@@ -136,3 +138,26 @@ def test_messages_keep_their_brackets():
     with contextlib.redirect_stderr(buffer):
         fail(PbviError("protocol train[epochs=30] differs"))
     assert "train[epochs=30]" in buffer.getvalue()
+
+
+def test_version_prints_the_package_version():
+    import pbvi_bench
+
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0, result.output
+    assert result.output.strip() == f"pbvi-bench {pbvi_bench.__version__}"
+
+
+def test_help_shows_conventional_metavars():
+    for command in (["run"], ["sweep"], ["datasets", "collect"], []):
+        result = runner.invoke(app, [*command, "--help"])
+        assert result.exit_code == 0, result.output
+        for typer_style in ("<str>", "<int>", "<bool>", "<path>", "<list[str]>"):
+            assert typer_style not in result.output, (command, typer_style)
+    run_help = runner.invoke(app, ["run", "--help"]).output
+    rows = (re.match(r"^│\s*\*?\s*(--[\w-]+)", line) for line in run_help.splitlines())
+    lines = {row[1]: row.string for row in rows if row}
+    assert " TEXT " in lines["--task"] and " INTEGER " in lines["--episodes"] and " PATH " in lines["--out"]
+    assert " TEXT " in lines["--set"]
+    for flag in ("--quick", "--help"):
+        assert not {"TEXT", "INTEGER", "BOOLEAN"} & set(lines[flag].split()), lines[flag]

@@ -7,6 +7,8 @@ starts fast; this module only puts them together.
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import typer
 
 from pbvi_bench.cli.board import AGGREGATE_REPS, compare, leaderboard_command, report
@@ -28,6 +30,32 @@ from pbvi_bench.cli.site import site
 from pbvi_bench.cli.verify import verify
 
 app = typer.Typer(help="pbvi-bench: generalization and certified uncertainty of learned MuJoCo controllers.")
+
+
+def _print_version(value: bool) -> None:
+    """`--version`: print the package version and exit 0."""
+    if value:
+        from pbvi_bench import __version__
+
+        console.print(f"pbvi-bench {__version__}", highlight=False, markup=False)
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            callback=_print_version,
+            is_eager=True,
+            help="Print the version of pbvi-bench and exit.",
+        ),
+    ] = False,
+) -> None:
+    """The options before any command (`--version`)."""
+
+
 app.add_typer(datasets_app, name="datasets")
 app.add_typer(experts_app, name="experts")
 app.command()(tasks)

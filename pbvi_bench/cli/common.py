@@ -10,12 +10,48 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
+from typer.core import TyperArgument, TyperOption
 
 from pbvi_bench.errors import PbviError
 
 console = Console(width=None if sys.stdout.isatty() else 200)  # no wrapping when piped
 
 THREADS_HELP = "Torch intra-op threads of this process (1: fastest when other work shares the cores)."
+
+
+TYPE_NAMES = {"str": "TEXT", "int": "INTEGER", "float": "FLOAT", "bool": "BOOLEAN", "path": "PATH"}
+"""click's metavars of the types typer labels `<str>`, `<int>`, `<float>`, `<bool>`, `<path>`."""
+
+
+def conventional_metavar(label: str) -> str:
+    """typer's type label as click writes it: `<int>` -> `INTEGER`, `<list[str]>` -> `TEXT`, `<a|b>` -> `[a|b]`."""
+    inner = label.removeprefix("<").removesuffix(">")
+    if inner.startswith("list[") and inner.endswith("]"):
+        inner = inner[len("list[") : -1]
+    if "|" in inner:
+        return f"[{inner}]"
+    return " ".join(TYPE_NAMES.get(word.lower(), word.upper()) for word in inner.split())
+
+
+def _option_metavar(option: TyperOption, ctx: typer.Context) -> str | None:
+    """An option's help metavar: its own, none for a flag (`--help`, `--quick`), else click's name of its type."""
+    if option.metavar is not None:
+        return option.metavar
+    if option.is_flag or option.count:
+        return None
+    metavar = conventional_metavar(option.display_type(ctx))
+    return metavar + "..." if option.nargs != 1 else metavar
+
+
+def _argument_metavar(argument: TyperArgument, ctx: typer.Context) -> str:
+    """An argument's help type column: click's name of its type (`PATH`)."""
+    return conventional_metavar(argument.display_type(ctx))
+
+
+# every command's help shows click's metavars (TEXT, INTEGER, PATH; none for a flag), not typer's
+# `<str>`, `<int>`, `<bool>`: typer has no setting for it, so its two parameter classes get ours
+TyperOption.display_type_rich = _option_metavar
+TyperArgument.display_type_rich = _argument_metavar
 
 
 def fail(error: Exception) -> typer.Exit:
