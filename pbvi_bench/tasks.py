@@ -1,8 +1,12 @@
-"""Task specs: one TOML file per task under `tasks/`, parsed into frozen `TaskSpec` records.
+"""Task specs: one TOML file per task, parsed into frozen `TaskSpec` records.
 
 A task is a stock Gymnasium v5 MuJoCo environment or DeepMind Control Suite task plus body changes (absolute masses, mass
 factors, segment lengths). `pbvi_bench.envs` turns a spec into a model; `register_all` puts every
 spec into Gymnasium's registry.
+
+The packaged specs are in `pbvi_bench/task_specs/` (a bad one is an error); a checkout's own
+`tasks/` folder may add tasks: a bad file there is a warning naming the file and the key, and
+only that task is left out.
 """
 
 from __future__ import annotations
@@ -10,7 +14,8 @@ from __future__ import annotations
 import json
 import re
 import tomllib
-from dataclasses import asdict, dataclass, field
+import warnings
+from dataclasses import MISSING, asdict, dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -19,6 +24,8 @@ from pbvi_bench.dmc_bases import DMC_BASES, is_dmc
 from pbvi_bench.errors import PbviError, unknown_name
 
 TASKS_DIR = Path(__file__).resolve().parent / "task_specs"
+USER_TASKS_DIR = Path(__file__).resolve().parent.parent / "tasks"
+"""The checkout's task folder: files there that are not packaged specs add tasks (read when it exists)."""
 GYMNASIUM_BASE_ENVS = ("Swimmer-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5")
 # DeepMind Control Suite bases are named as Shimmy registers them, e.g. `dm_control/cheetah-run-v0`.
 BASE_ENVS = GYMNASIUM_BASE_ENVS + tuple(DMC_BASES)
@@ -85,25 +92,105 @@ class TaskSpec:
 
     @classmethod
     def from_toml(cls, path: Path) -> TaskSpec:
-        """Parse one task file; unknown keys are an error that lists the allowed ones."""
-        data: dict[str, Any] = tomllib.loads(path.read_text())
-        allowed = set(cls.__dataclass_fields__)
-        unknown = set(data) - allowed
+        """Parse one task file.
+
+        Raises:
+            PbviError: one line naming the file and what is wrong: not TOML, an unknown or
+                missing key (the allowed ones listed), a value of the wrong type, or a bad id,
+                base env or role.
+        """
+        try:
+            data: dict[str, Any] = tomllib.loads(path.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+            raise PbviError(f"{path}: not valid TOML: {error}") from None
+        fields = cls.__dataclass_fields__
+        unknown = set(data) - set(fields)
         if unknown:
-            raise PbviError(f"{path.name}: unknown keys {sorted(unknown)!r}; allowed: {sorted(allowed)}")
-        return cls(**data)
+            raise PbviError(f"{path}: unknown keys {sorted(unknown)!r}; allowed: {sorted(fields)}")
+        required = [
+            name for name, f in fields.items() if f.default is MISSING and f.default_factory is MISSING
+        ]
+        missing = [name for name in required if name not in data]
+        if missing:
+            raise PbviError(f"{path}: missing keys {missing!r}; required: {required}")
+        for key, value in data.items():
+            _check_value(path, key, value, fields[key].type)
+        try:
+            return cls(**data)
+        except PbviError as error:
+            raise PbviError(f"{path}: {error}") from None
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _check_value(path: Path, key: str, value: object, annotation: object) -> None:
+    """Refuse a task file value of the wrong type: a string, a number, or a table of body -> number."""
+    if annotation in ("str", str) and not isinstance(value, str):
+        raise PbviError(f"{path}: {key} must be a string, got {value!r}")
+    if annotation in ("float", float) and not _is_number(value):
+        raise PbviError(f"{path}: {key} must be a number, got {value!r}")
+    if str(annotation).startswith("dict"):
+        if not isinstance(value, dict):
+            raise PbviError(f"{path}: {key} must be a table of body = number, got {value!r}")
+        for body, number in value.items():
+            if not _is_number(number):
+                raise PbviError(f"{path}: {key}.{body} must be a number, got {number!r}")
 
 
 @cache
 def all_tasks() -> dict[str, TaskSpec]:
-    """Every task in `tasks/`, keyed by id (read once; the files are package data)."""
-    specs = {}
+    """Every task, keyed by id (read once): the packaged specs, then the checkout's `tasks/` files.
+
+    A bad packaged spec raises. A bad file in `tasks/` (not TOML, an unknown key, a wrong type,
+    a `nominal` that is no nominal task, an id defined otherwise already) is a warning naming the
+    file and the key, and that task is left out; a file identical to a packaged spec is that spec.
+    """
+    specs: dict[str, TaskSpec] = {}
+    sources: dict[str, Path] = {}
     for path in sorted(TASKS_DIR.glob("*.toml")):
         spec = TaskSpec.from_toml(path)
         if spec.id in specs:
             raise PbviError(f"task id {spec.id!r} is defined twice (second time in {path.name})")
+        specs[spec.id], sources[spec.id] = spec, path
+    for spec in specs.values():
+        _check_nominal(spec, specs, sources[spec.id])
+    user = USER_TASKS_DIR if USER_TASKS_DIR.resolve() != TASKS_DIR.resolve() else None
+    added: dict[str, TaskSpec] = {}
+    for path in sorted(user.glob("*.toml")) if user is not None and user.is_dir() else []:
+        try:
+            spec = TaskSpec.from_toml(path)
+            if spec.id in specs or spec.id in added:
+                if specs.get(spec.id) == spec:
+                    continue  # a copy of a packaged spec
+                raise PbviError(f"{path}: id {spec.id!r} is already defined by {sources[spec.id]}")
+        except PbviError as error:
+            warnings.warn(f"{error}; this task is not registered", stacklevel=2)
+            continue
+        added[spec.id], sources[spec.id] = spec, path
+    # nominal tasks first, so that a shift of a left-out nominal task is left out too
+    for spec in sorted(added.values(), key=lambda t: t.role != "nominal"):
+        try:
+            _check_nominal(spec, specs, sources[spec.id])
+        except PbviError as error:
+            warnings.warn(f"{error}; this task is not registered", stacklevel=2)
+            continue
         specs[spec.id] = spec
     return specs
+
+
+def _check_nominal(spec: TaskSpec, specs: dict[str, TaskSpec], path: Path) -> None:
+    """A nominal task names itself as `nominal`; a shifted one names a nominal task of `specs`."""
+    if spec.role == "nominal":
+        if spec.nominal != spec.id:
+            raise PbviError(
+                f"{path}: nominal {spec.nominal!r} must be the task's own id {spec.id!r} (role nominal)"
+            )
+        return
+    nominals = [t.id for t in specs.values() if t.role == "nominal"]
+    if spec.nominal not in nominals:
+        raise PbviError(f"{path}: nominal: {unknown_name('nominal task id', spec.nominal, nominals)}")
 
 
 def get_task(task_id: str) -> TaskSpec:

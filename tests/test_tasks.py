@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -203,3 +204,97 @@ def test_spawned_async_vector_envs_work_with_the_prefixed_id(spawned):
     assert spawned["make_vec pbvi_bench:pbvi/SwimmerHeavy-v0"] == [2, 8]
     # make_vec sends its workers the spec, whose entry point imports pbvi_bench: the plain id works too.
     assert spawned["make_vec pbvi/SwimmerHeavy-v0"] == [2, 8]
+
+
+USER_SHIFT = (
+    'id = "pbvi/SwimmerTorso5-v0"\nbase_env = "Swimmer-v5"\nfamily = "swimmer"\nrole = "ladder"\n'
+    'nominal = "pbvi/Swimmer-v0"\ndescription = "torso 5 long"\nsource = "a user"\nshift_axis = "torso length"\n'
+    "shift_value = 5.0\n\n[segment_length]\ntorso = 5.0\n"
+)
+BAD_USER_FILES = {
+    "UnknownKey.toml": ("masses = 3\n" + USER_SHIFT.replace("Torso5", "Torso7"), "unknown keys ['masses']"),
+    "WrongType.toml": (
+        USER_SHIFT.replace("Torso5", "Torso8").replace("shift_value = 5.0", 'shift_value = "big"'),
+        "shift_value must be a number, got 'big'",
+    ),
+    "WrongBodyType.toml": (
+        USER_SHIFT.replace("Torso5", "Torso9").replace("torso = 5.0", 'torso = "long"'),
+        "segment_length.torso must be a number, got 'long'",
+    ),
+    "Syntax.toml": (USER_SHIFT.replace('"torso length"', '"torso length'), "not valid TOML"),
+    "NominalTypo.toml": (
+        USER_SHIFT.replace("Torso5", "Torso11").replace(
+            'nominal = "pbvi/Swimmer-v0"', 'nominal = "pbvi/Swimer-v0"'
+        ),
+        "nominal: unknown nominal task id 'pbvi/Swimer-v0'. Did you mean 'pbvi/Swimmer-v0'?",
+    ),
+    "Redefined.toml": (
+        (TASKS_DIR / "SwimmerHeavy.toml").read_text().replace("mid = 28.0", "mid = 30.0"),
+        "id 'pbvi/SwimmerHeavy-v0' is already defined by",
+    ),
+}
+
+
+@pytest.fixture
+def user_tasks(tmp_path, monkeypatch):
+    """A user task folder in place of the checkout's, read afresh (and the real one read again after)."""
+    import pbvi_bench.tasks as tasks_module
+
+    folder = tmp_path / "tasks"
+    folder.mkdir()
+    monkeypatch.setattr(tasks_module, "USER_TASKS_DIR", folder)
+    all_tasks.cache_clear()
+    yield folder
+    all_tasks.cache_clear()
+
+
+def test_a_bad_user_task_file_is_a_warning_naming_it_and_the_other_tasks_load(user_tasks):
+    from typer.testing import CliRunner
+
+    from pbvi_bench.cli import app
+
+    packaged = len(list(TASKS_DIR.glob("*.toml")))
+    (user_tasks / "Swimmer.toml").write_text((TASKS_DIR / "Swimmer.toml").read_text())  # a copy: no warning
+    (user_tasks / "SwimmerTorso5.toml").write_text(USER_SHIFT)
+    for name, (text, _) in BAD_USER_FILES.items():
+        (user_tasks / name).write_text(text)
+    with pytest.warns(UserWarning) as caught:
+        tasks = all_tasks()
+    messages = sorted(str(warning.message) for warning in caught)
+    assert len(messages) == len(BAD_USER_FILES), messages
+    for name, (_, problem) in BAD_USER_FILES.items():
+        (message,) = [m for m in messages if m.startswith(f"{user_tasks / name}: ")]
+        assert problem in message and message.endswith("; this task is not registered")
+        assert "\n" not in message
+    assert len(tasks) == packaged + 1 and tasks["pbvi/SwimmerTorso5-v0"].segment_length == {"torso": 5.0}
+    assert not {"pbvi/SwimmerTorso7-v0", "pbvi/SwimmerTorso11-v0"} & set(tasks)
+    assert tasks["pbvi/SwimmerHeavy-v0"].body_mass == {"mid": 28.0}  # the packaged spec stands
+    assert "pbvi/SwimmerTorso5-v0" in [t.id for t in shifts_of("pbvi/Swimmer-v0")]
+    listing = CliRunner().invoke(app, ["tasks"])
+    assert listing.exit_code == 0 and "pbvi/SwimmerTorso5-v0" in listing.output
+    assert "pbvi/Swimmer-v0" in listing.output and "pbvi/Humanoid-v0" in listing.output
+
+
+def test_import_works_with_a_bad_user_task_file(user_tasks):
+    import importlib
+
+    (user_tasks / "Syntax.toml").write_text(BAD_USER_FILES["Syntax.toml"][0])
+    with pytest.warns(UserWarning, match=re.escape(f"{user_tasks / 'Syntax.toml'}: not valid TOML")):
+        importlib.reload(pbvi_bench)
+    assert "pbvi/Swimmer-v0" in gym.registry and len(all_tasks()) == len(list(TASKS_DIR.glob("*.toml")))
+
+
+def test_a_packaged_spec_with_a_bad_value_still_raises(tmp_path, monkeypatch):
+    import pbvi_bench.tasks as tasks_module
+
+    folder = tmp_path / "task_specs"
+    folder.mkdir()
+    (folder / "Bad.toml").write_text(USER_SHIFT.replace("shift_value = 5.0", "shift_value = true"))
+    monkeypatch.setattr(tasks_module, "TASKS_DIR", folder)
+    all_tasks.cache_clear()
+    try:
+        with pytest.raises(PbviError, match="Bad.toml: shift_value must be a number, got True"):
+            all_tasks()
+    finally:
+        monkeypatch.undo()
+        all_tasks.cache_clear()
