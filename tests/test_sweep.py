@@ -251,10 +251,10 @@ def test_zero_or_negative_workers_are_refused_before_any_run(tmp_path, workers):
     assert result.exit_code == 2, result.output
     assert f"--workers must be an integer >= 1, got {workers}" in result.output
     assert not (tmp_path / "runs").exists() and not (tmp_path / "b").exists()
+    grid = load_grid(
+        write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "b")
+    )
     with pytest.raises(PbviError, match="workers must be an integer >= 1, got 0"):
-        grid = load_grid(
-            write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "b")
-        )
         run_sweep(grid, workers=0)
 
 
