@@ -511,3 +511,95 @@ def test_the_monte_carlo_step_is_the_protocols_and_bernstein_is_tighter_at_many_
     )
     with pytest.raises(PbviError, match="monte_carlo must be one of"):
         spec("hoeffding")
+
+
+def _saved_dnn_checkpoint(folder):
+    """A one-epoch dnn on Swimmer-shaped synthetic data, saved with its identity as a run checkpoint."""
+    from pbvi_bench import policies
+    from pbvi_bench.policies.identity import IDENTITY_FILE, learner_identity
+
+    data = Demonstrations.synthetic(num_episodes=2, steps=20, obs_dim=8, act_dim=2, seed=0)
+    policies.make("dnn", epochs=1, hidden=[4]).fit(data, progress=False).save(folder)
+    identity = learner_identity("pbvi/Swimmer-v0", "dnn", None, {"epochs": 1, "hidden": [4]}, quick=False)
+    (folder / IDENTITY_FILE).write_text(json.dumps(identity.record()))
+    return folder
+
+
+@pytest.mark.parametrize("damage", ["truncated", "random bytes"])
+def test_a_damaged_checkpoint_state_is_one_line_naming_the_file(tmp_path, damage):
+    checkpoint = _saved_dnn_checkpoint(tmp_path / "checkpoint")
+    state = checkpoint / "state.pt"
+    content = state.read_bytes()
+    state.write_bytes(
+        content[: len(content) // 2] if damage == "truncated" else np.random.default_rng(0).bytes(500)
+    )
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--checkpoint", str(checkpoint),
+                                 "--episodes", "1", "--shifts", "none", "--leaderboard", str(tmp_path / "b"),
+                                 "--out", str(tmp_path / "r")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert f"cannot read the policy state {str(state)!r}" in " ".join(result.output.split())
+    assert "Traceback" not in result.output and len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_plugin_whose_constructor_raises_is_one_line(tmp_path):
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:RaisingInit",
+                                 "--set", "width=5", "--episodes", "1", "--shifts", "none",
+                                 "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path / "r")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    assert "plug-in 'toy_policies.py:RaisingInit': __init__ raised ValueError: width must be even, got 5" in (
+        result.output
+    )
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "b").exists() and not list((tmp_path / "r").glob("*"))
+
+
+@pytest.mark.parametrize("option", ["--leaderboard", "--out"])
+@pytest.mark.parametrize("under", [False, True])
+def test_a_file_given_as_leaderboard_or_out_folder_is_refused_before_training(tmp_path, option, under):
+    taken = tmp_path / "taken.txt"
+    taken.write_text("not a folder\n")
+    folder = taken / "sub" if under else taken
+    record = tmp_path / "record.json"  # EpisodeRecorder.fit writes it: its absence says no training ran
+    paths = {"--leaderboard": str(tmp_path / "b"), "--out": str(tmp_path / "r"), option: str(folder)}
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:EpisodeRecorder",
+                                 "--set", f"record={record}", "--episodes", "1", "--shifts", "none",
+                                 *(item for pair in paths.items() for item in pair)])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    where = f"lies under the file {str(taken)!r}" if under else "is a file"
+    assert f"{option} {str(folder)!r} {where}; it must be a folder" in " ".join(result.output.split())
+    assert "Traceback" not in result.output
+    assert not record.exists() and not (tmp_path / "b").exists() and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("shift", ["pbvi/HalfCheetahLight-v0", "pbvi/dmc-swimmer6-Heavy-v0"])
+def test_a_shift_of_another_task_family_is_refused_before_training(tmp_path, shift):
+    family = "halfcheetah" if "Cheetah" in shift else "dmc-swimmer6"
+    message = f"shift {shift!r} is of the {family} family"
+    with pytest.raises(
+        PbviError, match=message + r".* not the swimmer family of 'pbvi/Swimmer-v0'; allowed: "
+    ):
+        RunSpec("pbvi/Swimmer-v0", "dnn", shifts=("pbvi/SwimmerHeavy-v0", shift))
+    record = tmp_path / "record.json"
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:EpisodeRecorder",
+                                 "--set", f"record={record}", "--episodes", "1", "--shifts", shift,
+                                 "--leaderboard", str(tmp_path / "b"), "--out", str(tmp_path / "r")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    output = " ".join(result.output.split())
+    assert message in output and "pbvi/SwimmerTorso10-v0" in output and "Traceback" not in output
+    assert not record.exists() and not (tmp_path / "b").exists()
+
+
+def test_a_perturbed_certificate_for_a_plugin_without_point_networks_is_one_line(tmp_path):
+    record = tmp_path / "record.json"
+    result = runner.invoke(app, ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{PLUGINS}:EpisodeRecorder",
+                                 "--set", f"record={record}", "--episodes", "1", "--shifts", "none",
+                                 "--perturbed-certificate", "8", "--leaderboard", str(tmp_path / "b"),
+                                 "--out", str(tmp_path / "r")])  # fmt: skip
+    assert result.exit_code == 2, result.output
+    output = " ".join(result.output.split())
+    assert (
+        "'toy_policies.py:EpisodeRecorder' has no point_networks(). Policies that have: dnn, ensemble"
+        in output
+    )
+    assert "Traceback" not in output and not record.exists() and not (tmp_path / "b").exists()

@@ -6,9 +6,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pbvi_bench import bounds, datasets, policies
-from pbvi_bench.checks import check_choice, check_seeds
+from pbvi_bench.checks import check_choice, check_folder, check_seeds
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
+from pbvi_bench.policies.base import HasPointNetworks
 from pbvi_bench.policies.identity import (
     PolicyIdentity,
     checkpoint_identity,
@@ -16,6 +17,7 @@ from pbvi_bench.policies.identity import (
     learner_identity,
     plugin_identity,
 )
+from pbvi_bench.policies.plugins import SB3_PREFIX, resolve_class
 from pbvi_bench.protocol import DEFAULT_EPISODES, INERTIA, QUICK, Protocol
 from pbvi_bench.tasks import TaskSpec, get_task, shifts_of
 
@@ -102,8 +104,12 @@ class RunSpec:
                 raise PbviError(f"{name} must be an integer >= 0, got {count!r}")
         check_choice("monte_carlo", self.monte_carlo, bounds.MONTE_CARLO_STEPS)
         check_choice("inertia", self.inertia, INERTIA)
+        check_folder("--out", self.out_dir)  # a file there fails now, not after training
+        if self.leaderboard_dir is not None:
+            check_folder("--leaderboard", self.leaderboard_dir)
         if self.demos and self.evaluates_only:
             raise PbviError(f"demos={self.demos} selects training episodes; this run trains nothing")
+        self.evaluated_envs()  # an unknown shift or one of another task family fails here
         if self.quick:
             object.__setattr__(self, "episodes", min(self.episodes, QUICK["episodes"]))
             object.__setattr__(
@@ -117,14 +123,26 @@ class RunSpec:
         return bool(self.checkpoint) or self.policy == "expert" or str(self.policy).startswith("sb3:")
 
     def evaluated_envs(self) -> list[TaskSpec]:
-        """The task itself, then its family: the nominal task's shifts (and, for a shifted task, the nominal one)."""
+        """The task itself, then its family: the nominal task's shifts (and, for a shifted task, the nominal one).
+
+        Raises:
+            PbviError: for an unknown id, or a shift of another family (another nominal task).
+        """
         task = get_task(self.task_id)
         if self.shifts == "none":
             return [task]
         if self.shifts == "default":
             family = [get_task(task.nominal), *shifts_of(task.nominal)]
             return [task, *(env for env in family if env.id != task.id)]
-        return [task, *(get_task(env_id) for env_id in self.shifts if env_id != task.id)]
+        envs = [get_task(env_id) for env_id in self.shifts if env_id != task.id]
+        for env in envs:
+            if env.nominal != task.nominal:
+                allowed = [task.nominal, *(t.id for t in shifts_of(task.nominal))]
+                raise PbviError(
+                    f"shift {env.id!r} is of the {env.family} family (nominal {env.nominal!r}), not the "
+                    f"{task.family} family of {self.task_id!r}; allowed: {', '.join(allowed)}"
+                )
+        return [task, *envs]
 
 
 def identify(spec: RunSpec) -> PolicyIdentity:
@@ -135,8 +153,15 @@ def identify(spec: RunSpec) -> PolicyIdentity:
 
     Raises:
         PbviError: an unknown policy, a bad config value, or a checkpoint that is not one, was
-            trained for another task, or contradicts the spec.
+            trained for another task, or contradicts the spec; a perturbed-network certificate
+            for a policy without `point_networks` or that is not trained.
     """
+    identity = _identity(spec)
+    _check_perturbed(spec, identity)
+    return identity
+
+
+def _identity(spec: RunSpec) -> PolicyIdentity:
     if spec.checkpoint:
         return _checkpoint_identity(spec)
     if spec.policy == "expert":
@@ -148,6 +173,36 @@ def identify(spec: RunSpec) -> PolicyIdentity:
     if spec.config is not None:
         raise PbviError(f"--config applies to built-in learners; plug-in {spec.policy!r} takes --set values")
     return plugin_identity(spec.task_id, spec.policy, spec.overrides)
+
+
+def _check_perturbed(spec: RunSpec, identity: PolicyIdentity) -> None:
+    """Refuse `perturbed_certificate` for a policy that has no `point_networks` or is not trained.
+
+    The certificate perturbs the policy's point networks and refits it on part of the training
+    episodes for its prior (`harness.perturbed`); without either, the run would score nothing
+    of it, yet its protocol would say it did.
+    """
+    if not spec.perturbed_certificate:
+        return
+    networked = [
+        name for name in policies.available() if issubclass(policies.LEARNERS[name], HasPointNetworks)
+    ]
+    allowed = f"{', '.join(networked)}, or a plug-in class with point_networks() and fit()"
+    build = identity.build
+    if build in policies.LEARNERS:
+        cls: type | None = policies.LEARNERS[build]
+    else:
+        cls = None if build.startswith(SB3_PREFIX) else resolve_class(build)
+    if cls is None or not issubclass(cls, HasPointNetworks):
+        raise PbviError(
+            f"perturbed_certificate={spec.perturbed_certificate} perturbs a policy's point networks; "
+            f"{identity.policy!r} has no point_networks(). Policies that have: {allowed}"
+        )
+    if not identity.trained:
+        raise PbviError(
+            f"perturbed_certificate={spec.perturbed_certificate} refits the policy on part of the training "
+            f"episodes for its prior; {identity.policy!r} has no fit(). Policies that have both: {allowed}"
+        )
 
 
 def _checkpoint_identity(spec: RunSpec) -> PolicyIdentity:

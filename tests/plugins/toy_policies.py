@@ -52,3 +52,17 @@ class EpisodeRecorder(ZeroPolicy):
         episodes = sorted({int(e) for e in demonstrations.episode_ids})
         with open(self.record, "w") as handle:
             json.dump({"episodes": episodes, "steps": int(demonstrations.num_steps)}, handle)
+
+
+class RaisingInit(ZeroPolicy):
+    """A constructor that refuses its argument."""
+
+    def __init__(self, width: int = 3) -> None:
+        raise ValueError(f"width must be even, got {width}")
+
+
+class PointNetworksOnly(ZeroPolicy):
+    """Has `point_networks` but no `fit`: nothing trains a prior for the perturbed certificate."""
+
+    def point_networks(self):
+        raise AssertionError("never called: the run is refused first")
