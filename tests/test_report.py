@@ -401,6 +401,15 @@ def test_claim_sentences_render_the_verdicts(built, board_rows):
     heavy_row = cells(table_row(first, "Ours beats DNN on the modified task (2)", "SwimmerHeavy-v0"))
     assert heavy_row[2].startswith("+71 (ours 133 vs DNN 62") and heavy_row[3] == "+105 [+105, +105] (3 × 10)"
     assert heavy_row[4] == "reproduced"
+    from pbvi_bench.aggregates import iqm, probability_of_improvement, score_matrix
+
+    scores = score_matrix(board_rows, over="shifts", task="pbvi/Swimmer-v0")
+    ladder = next(
+        line for line in first.splitlines() if line.startswith("- Swimmer-v0, over its 3 shifted envs")
+    )
+    assert f"bvi C3 {format_number(iqm(scores['bvi C3']))} [" in ladder
+    chance = probability_of_improvement(scores["bvi C3"], scores["dnn default"])
+    assert f"P(bvi C3 > dnn) {chance:.2f} [" in ladder and chance == 1.0  # C3 keeps 0.45, dnn 0.1
     heavy, long_torso, _ = claims.beats_dnn_everywhere(board_rows)
     table2 = section(text, "## Table 2:")
     line = next(line for line in table2.splitlines() if line.startswith("- Swimmer-v0 → SwimmerHeavy-v0"))

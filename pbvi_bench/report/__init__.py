@@ -112,7 +112,9 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
     dmc_emphasis = [claims.emphasis_learns(frame, task) for task in claims.dmc_nominal_tasks()]
     figure_lines = _figures(frame, everything, folder, traces)
     lines = [
-        *sentences.first_screen(bound, beats, emphasis, dmc_beats),
+        *sentences.first_screen(
+            bound, beats, emphasis, dmc_beats, summary.ladder_lines(frame, [row.task for row in paper.TABLE2])
+        ),
         *summary.task_tables(frame),
         *summary.deviations_section(everything),
         *tables.table1(frame, bound),

@@ -168,11 +168,13 @@ def first_screen(
     beats: Sequence[ClaimVerdict],
     emphasis: Sequence[ClaimVerdict],
     dmc_beats: Sequence[ClaimVerdict] = (),
+    ladders: Sequence[str] = (),
 ) -> list[str]:
     """The report's first screen: each claim, the paper's number, ours with its interval, the verdict, why.
 
     Table 2's rows are the headline config's (`claims.HEADLINE_CONFIG`) paired difference bvi − dnn
-    on each modified env; the retained fractions follow, then the other configs' verdicts.
+    on each modified env; the retained fractions follow, then the aggregates over each family's
+    shift ladder (`ladders`, lines of `summary.ladder_lines`), then the other configs' verdicts.
     """
     records = []
     for verdict in beats:
@@ -213,6 +215,7 @@ def first_screen(
         "",
     ]
     lines += [f"- {short(str(v.scope.env))}: {retained_line(v)}." for v in beats if v.retained]
+    lines += list(ladders)
     beside = [
         f"{short(str(v.scope.env))}: " + "; ".join(_one_config(p) for p in v.parts) for v in beats if v.parts
     ]

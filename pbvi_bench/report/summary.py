@@ -6,19 +6,29 @@ Rendering only, like `tables`: estimates from `stats.estimate`, retained fractio
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import pandas as pd
 
+from pbvi_bench.errors import PbviError
 from pbvi_bench.paired import paired_difference
 from pbvi_bench.report import claims
 from pbvi_bench.report.frames import select
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate, estimate
-from pbvi_bench.report.text import DASH, format_estimate, format_fraction, format_paired, markdown, short
+from pbvi_bench.report.text import (
+    DASH,
+    format_estimate,
+    format_fraction,
+    format_number,
+    format_paired,
+    markdown,
+    short,
+)
 from pbvi_bench.stats import natural_key
 from pbvi_bench.tasks import shifts_of
 
-__all__ = ["DEVIATIONS", "Deviation", "deviations_section", "task_tables"]
+__all__ = ["DEVIATIONS", "LADDER_METHODS", "Deviation", "deviations_section", "ladder_lines", "task_tables"]
 
 
 def _modified_env(task: str) -> str | None:
@@ -229,3 +239,48 @@ def deviations_section(everything: pd.DataFrame) -> list[str]:
         "",
         markdown(records, list(records[0])),
     ]
+
+
+LADDER_METHODS = ("bvi C3", "dnn default", "expert default")
+"""The methods whose aggregate over a family's shifts the first screen gives (the headline's pair and the expert)."""
+
+
+def ladder_lines(frame: pd.DataFrame, tasks: Sequence[str]) -> list[str]:
+    """Per task, over all its shifted envs (paper shifts and ladder levels): the IQM of the
+    expert-normalized score of bvi C3, dnn and the expert, and P(bvi C3 > dnn), each with rliable's
+    stratified-bootstrap 95% interval (`pbvi_bench.aggregates`)."""
+    from pbvi_bench.aggregates import (
+        iqm,
+        probability_of_improvement,
+        probability_of_improvement_ci,
+        score_matrix,
+        stratified_bootstrap_ci,
+    )
+
+    lines = []
+    for task in tasks:
+        try:
+            scores = score_matrix(frame, metric="normalized_score", over="shifts", task=task)
+        except PbviError:
+            continue
+        cells = []
+        for method in LADDER_METHODS:
+            if method in scores:
+                low, high = stratified_bootstrap_ci(scores[method], iqm, seed=BOOTSTRAP_SEED)
+                cells.append(
+                    f"{method} {format_number(iqm(scores[method]))} [{format_number(low)}, {format_number(high)}]"
+                )
+        if not cells:
+            continue
+        text = (
+            f"- {short(task)}, over its {len(scores.columns)} shifted envs: IQM of the normalized score "
+            + ", ".join(cells)
+        )
+        if {"bvi C3", "dnn default"} <= set(scores):
+            ours, theirs = scores["bvi C3"], scores["dnn default"]
+            low, high = probability_of_improvement_ci(ours, theirs, seed=BOOTSTRAP_SEED)
+            text += (
+                f"; P(bvi C3 > dnn) {probability_of_improvement(ours, theirs):.2f} [{low:.2f}, {high:.2f}]"
+            )
+        lines.append(text + ".")
+    return lines
