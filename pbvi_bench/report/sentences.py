@@ -148,11 +148,16 @@ def claims_section(
     return lines
 
 
+def _percent(fraction: float) -> str:
+    """`41%`; a share under 1% keeps a decimal (`-0.3%`), so it does not read as `-0%`."""
+    return f"{fraction:.1%}" if abs(fraction) < 0.01 else f"{fraction:.0%}"
+
+
 def _table2_paper(task: str) -> str:
     row = next(row for row in paper.TABLE2 if row.task == task)
     return (
         f"{row.effect:+g} (ours {row.ours_modified:g} vs DNN {row.dnn_modified:g}; retained "
-        f"{row.retained('ours'):.0%} vs {row.retained('dnn'):.0%})"
+        f"{_percent(row.retained('ours'))} vs {_percent(row.retained('dnn'))})"
     )
 
 
