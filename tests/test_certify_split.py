@@ -125,6 +125,7 @@ def certify_run(swimmer_data, tmp_path):
     return run
 
 
+@pytest.mark.slow
 def test_the_fresh_episode_certificate_fills_the_nominal_row_only(certify_run):
     from pbvi_bench import bounds
 

@@ -32,6 +32,7 @@ def kept_run(tmp_path_factory):
     return out, record
 
 
+@pytest.mark.slow
 def test_training_writes_an_expert_and_a_resumable_checkpoint(kept_run):
     out, record = kept_run
     assert [entry["timesteps"] for entry in record["eval_history"]] == [128, 256]
@@ -44,6 +45,7 @@ def test_training_writes_an_expert_and_a_resumable_checkpoint(kept_run):
     assert (std > 0).all()
 
 
+@pytest.mark.slow
 def test_resume_extends_a_kept_run_and_removes_its_checkpoint(kept_run, tmp_path):
     import shutil
 
@@ -57,6 +59,7 @@ def test_resume_extends_a_kept_run_and_removes_its_checkpoint(kept_run, tmp_path
     assert not (copy / CHECKPOINT_DIR).exists()
 
 
+@pytest.mark.slow
 def test_a_run_killed_while_saving_resumes_from_the_last_complete_checkpoint(kept_run, tmp_path):
     import shutil
 
@@ -107,6 +110,7 @@ SAC_TINY = ExpertConfig(
 )
 
 
+@pytest.mark.slow
 def test_sac_expert_is_squashed_into_the_bounds_and_resumes_with_its_replay_buffer(tmp_path):
     record = train_expert("pbvi/Swimmer-v0", SAC_TINY, tmp_path, progress=False, keep_checkpoint=True)
     assert [entry["timesteps"] for entry in record["eval_history"]] == [100, 200]
@@ -137,6 +141,7 @@ def test_ppo_only_options_and_unknown_algorithms_are_refused(tmp_path):
         )
 
 
+@pytest.mark.slow
 def test_fine_tuning_starts_from_the_committed_expert(tmp_path):
     config = dataclasses.replace(
         TINY,

@@ -254,6 +254,7 @@ def test_a_missing_dataset_is_named(tmp_path, monkeypatch):
     assert "no dataset manifest" in result.output
 
 
+@pytest.mark.slow
 def test_quick_bvi_run_end_to_end_and_checkpoint_reuse(tmp_path):
     board, out = tmp_path / "board", tmp_path / "runs"
     result = invoke("run", "--task", "pbvi/Swimmer-v0", "--policy", "bvi", "--config", "C3", "--quick",
@@ -414,6 +415,7 @@ def test_per_episode_returns_are_stored_in_the_row_and_metrics_json(tmp_path):
     assert metrics["protocol"]["episodes"] == 3 and metrics["identity"]["policy"] == "expert"
 
 
+@pytest.mark.slow
 def test_ctrl_c_after_seed_0_keeps_its_rows_and_leaves_no_stray_files(tmp_path):
     import os
     import signal
@@ -490,6 +492,7 @@ def test_run_pins_one_torch_thread_by_default(tmp_path, monkeypatch):
     assert calls == [1, 2]
 
 
+@pytest.mark.slow
 def test_the_monte_carlo_step_is_the_protocols_and_bernstein_is_tighter_at_many_samples(tmp_path):
     from pbvi_bench.harness import RunSpec, run
 

@@ -106,6 +106,7 @@ def test_concurrent_appends_lose_no_row(tmp_path):
     assert sorted(frame.groupby("run_id").size().tolist()) == [10] * 8
 
 
+@pytest.mark.slow
 def test_eight_concurrent_runs_write_every_row(tmp_path):
     board = tmp_path / "board"
     command = [sys.executable, "-m", "pbvi_bench", "run", "--task", "pbvi/Swimmer-v0", "--policy",

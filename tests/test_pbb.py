@@ -374,6 +374,7 @@ def test_predictive_draws_sigma_from_q_and_rollouts_use_the_mean_network(data):
 # -- end to end ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", ["f-quad", "f-classic"])
 def test_a_quick_run_has_a_valid_certificate_that_is_checked(tmp_path, config):
     board, out = tmp_path / "board", tmp_path / "runs"
@@ -450,6 +451,7 @@ def test_the_prior_can_train_on_another_loss_and_is_still_chosen_by_the_runs(dat
     assert float(chosen.double().mean()) == pytest.approx(best, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_a_prior_loss_scoped_to_the_weights_leaves_the_predictive_sigma_to_the_runs_loss(data):
     from pbvi_bench.bounded_loss import BoundedNLL
 

@@ -170,6 +170,7 @@ def _spec(**values) -> RunSpec:
     return RunSpec(task_id=TASK, policy="dnn", progress=False, **values)
 
 
+@pytest.mark.slow
 def test_the_certificate_is_a_valid_bound_on_the_certified_split(fitted, train, fast_search):
     policy, prior = fitted["dnn"]
     _, certified = split_episodes(train, perturbed.PRIOR_FRACTION)
@@ -216,6 +217,7 @@ def test_the_perturbed_actor_draws_one_network_per_episode(fitted, train, fast_s
         perturbed.PerturbedActor(result)(observations)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["dnn", "ensemble"])
 def test_a_run_with_the_perturbed_certificate_fills_every_env_row(tmp_path, fast_search, policy):
     from pbvi_bench.harness import run

@@ -134,6 +134,7 @@ def test_local_sweep_writes_rows_and_resumes(tmp_path):
 @pytest.mark.skipif(
     importlib.util.find_spec("ray") is None, reason="Ray is not installed (pip install 'pbvi-bench[ray]')"
 )
+@pytest.mark.slow
 def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
     local = load_grid(
         write_grid(tmp_path), out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "local")
