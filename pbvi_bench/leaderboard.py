@@ -2,10 +2,11 @@
 
 One file per task, `<folder>/<TaskName>-v<N>.csv` (e.g. `leaderboard/Swimmer-v0.csv`), one row
 per (run, seed, evaluated env). Only this module writes them. An append takes a file lock
-(`filelock`; the lock file lives in the system's temporary folder, so no lock file is left in a
-leaderboard folder), writes the old content plus the new rows to a temporary file in the same
-folder and renames it over the original, so concurrent writers lose nothing and a killed run
-leaves either all of its rows or none.
+(`filelock`; its lock files live in a per-account folder of the system's temporary folder, one
+per CSV name, reused: none is left in a leaderboard folder and their number stays bounded),
+writes the old content plus the new rows to a temporary file in the same folder and renames it
+over the original, so concurrent writers lose nothing and a killed run leaves either all of its
+rows or none.
 
 The schema is versioned (`SCHEMA_VERSION`, the `schema_version` column). A file of an older
 version is read with the newer columns empty; `migrate` (and any append) rewrites it in the
@@ -23,7 +24,7 @@ from __future__ import annotations
 import ast
 import csv
 import dataclasses
-import hashlib
+import getpass
 import io
 import math
 import os
@@ -93,12 +94,29 @@ def _check_rows(rows: Iterable[ScoreResult | Mapping[str, Any]]) -> list[list[st
     return lines
 
 
+def lock_folder() -> Path:
+    """This account's folder of leaderboard lock files: `<temp>/pbvi-bench-locks-<uid>` (created, private)."""
+    account = os.getuid() if hasattr(os, "getuid") else getpass.getuser()
+    folder = Path(tempfile.gettempdir()) / f"pbvi-bench-locks-{account}"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    return folder
+
+
 def _lock(path: Path) -> FileLock:
-    """The lock of one leaderboard file, kept in the temporary folder (keyed by the file's real path)."""
-    key = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:24]
-    folder = Path(tempfile.gettempdir()) / "pbvi-bench-locks"
-    folder.mkdir(exist_ok=True)
-    return FileLock(str(folder / f"{key}.lock"), timeout=300)
+    """The lock of leaderboard files named like `path`: one lock file per CSV name, reused for ever.
+
+    Deleting a flock file on release is unsafe on POSIX: a writer that opened it just before the
+    unlink would lock the removed inode while the next writer creates and locks a new one, and
+    both would rewrite the CSV at once. So lock files are never removed; instead their number is
+    bounded: the lock is keyed by the CSV's name (`Swimmer-v0.csv.lock`), not its full path, so
+    however many leaderboard folders (a test's temporary ones included) are written there is at
+    most one lock file per task. Two folders' files of one task share a lock and their appends
+    (milliseconds each) wait for each other, which costs little. The folder is per account: a
+    shared one was created with its first user's permissions, and another account could then
+    not create its lock files there (two accounts appending to one folder do not exclude each
+    other; give each account its own leaderboard folder).
+    """
+    return FileLock(str(lock_folder() / f"{path.name}.lock"), timeout=300)
 
 
 def _replace(path: Path, text: str) -> None:

@@ -514,3 +514,19 @@ def test_the_cli_and_the_report_print_the_same_interval_for_the_same_rows():
     cli = aggregate(frame, "return_mean").iloc[0]
     report = estimate(frame.sample(frac=1.0, random_state=1), "return_mean")
     assert (report.mean, report.low, report.high) == (cli["mean"], cli["ci_low"], cli["ci_high"])
+
+
+def test_lock_files_stay_one_per_csv_name_however_many_folders_are_written(tmp_path, monkeypatch):
+    import tempfile
+
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    for index in range(12):
+        for task in ("pbvi/Swimmer-v0", "pbvi/HalfCheetah-v0"):
+            append_rows(tmp_path / f"board{index}", task, [{**row(0, 1.0), "task": task, "env": task}])
+            append_rows(tmp_path / f"board{index}", task, [{**row(1, 2.0), "task": task, "env": task}])
+    locks = sorted(path.name for path in temp.rglob("*") if path.is_file())
+    assert locks == ["HalfCheetah-v0.csv.lock", "Swimmer-v0.csv.lock"]
+    assert all(path.parent == leaderboard.lock_folder() for path in temp.rglob("*.lock"))
+    assert len(read(tmp_path / "board11", "pbvi/HalfCheetah-v0")) == 2
