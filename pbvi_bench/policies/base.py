@@ -7,7 +7,9 @@ the paper's heuristic bound; one with `training_trace` has its objective curve r
 with `save` is checkpointed; one with `certificate_caveats` says whether its certificate is
 valid; one with `certificate_data` and `certificate_samples` is certified on the part of the
 training split its prior did not see; one with `point_networks` gets the perturbed-network
-certificate when the protocol asks for it. The harness discovers each with `isinstance(policy, Protocol)`.
+certificate when the protocol asks for it; a plug-in class with `loaded_files` (weights,
+statistics) has those files' content, not their paths, in its rows' identity. The harness
+discovers each with `isinstance(policy, Protocol)` (`loaded_files` on the class, before it is built).
 """
 
 from __future__ import annotations
@@ -181,6 +183,28 @@ class HasPointNetworks(Protocol):
 
     def point_networks(self) -> PointNetworks:
         """The trained networks, their heads and their z-scoring (`PointNetworks`)."""
+        ...
+
+
+@runtime_checkable
+class DeclaresLoadedFiles(Protocol):
+    """A plug-in class that names the files it loads, so that their content is part of its identity.
+
+    The rows' `policy_hash` is the SHA-256 of the class's source file and of these files' bytes
+    (not their names or paths): the same weights at another path pool with each other, weights
+    overwritten at the same path do not. A `--set` value that is the path of one of these files
+    enters the config and the `overrides` column as `sha256:<16 hex>` of its content; the class
+    is still built with the path (`pbvi_bench.policies.identity`). It may also be a class
+    attribute holding a list of paths.
+    """
+
+    @classmethod
+    def loaded_files(cls, **config: object) -> list[str | Path]:
+        """The files an instance built with `config` (the `--set` values) reads.
+
+        Called on the class before it is built, with the keyword arguments it will be built
+        with; relative paths are relative to the working directory. Each must exist.
+        """
         ...
 
 

@@ -2,10 +2,30 @@
 
 A plug-in class is instantiated with the config as keyword arguments and must have `act`; every
 other capability (`predictive`, `fit`, `kl_divergence`, ...) is discovered by the harness. A
-stable-baselines3 model acts deterministically (`deterministic=False`: samples its policy); the
+class that loads files (weights, statistics) names them in `loaded_files`, so that their
+content, not their path, is part of the rows' identity:
+
+    class MyPolicy:
+        def __init__(self, weights: str = "weights.pt") -> None: ...
+
+        @classmethod
+        def loaded_files(cls, weights: str = "weights.pt", **config) -> list[str]:
+            return [weights]
+
+`loaded_files` is called with the keyword arguments the class is built with (the `--set`
+values) and returns the paths of the files the instance will read (relative paths are
+relative to the working directory, as `open` takes them); it may also be a plain list or
+tuple of paths as a class attribute. Each file must exist. Their SHA-256 joins the plug-in's
+source in `policy_hash` (see `pbvi_bench.policies.identity`).
+
+A stable-baselines3 model acts deterministically (`deterministic=False`: samples its policy); the
 observation normalization beside the zip is applied first: the project's `normalization.npz`
-(`pbvi_bench.experts.Normalization`), or SB3's own `vecnormalize.pkl` as `VecNormalize.save`
-writes it.
+(`pbvi_bench.experts.Normalization`), or SB3's own VecNormalize statistics as `VecNormalize.save`
+writes them, under one of the names `VECNORMALIZE_NAMES` (`vecnormalize.pkl`,
+`vec_normalize.pkl`, `<model stem>_vecnormalize.pkl`, `<model stem>_vec_normalize.pkl`); two
+such files beside one model are refused. `--set normalization=PATH` names the statistics (a
+`.npz` of `Normalization.save`, or a VecNormalize pickle) and the files beside the zip are
+then not read.
 """
 
 from __future__ import annotations
@@ -33,7 +53,14 @@ from pbvi_bench.policies.learner import CONFIG_FILE, read_config_file
 SB3_PREFIX = "sb3:"
 NORMALIZATION_FILE = "normalization.npz"
 VECNORMALIZE_FILE = "vecnormalize.pkl"
-SB3_CONFIG_KEYS = ("algorithm", "deterministic")
+VECNORMALIZE_NAMES = (
+    VECNORMALIZE_FILE,
+    "vec_normalize.pkl",
+    "{stem}_vecnormalize.pkl",
+    "{stem}_vec_normalize.pkl",
+)
+"""The names SB3's VecNormalize statistics are looked for under, beside the model zip (`{stem}`: its stem)."""
+SB3_CONFIG_KEYS = ("algorithm", "deterministic", "normalization")
 MODEL_FILE = "model.zip"
 
 
@@ -146,18 +173,65 @@ class Sb3Config:
     """the SB3 algorithm class (PPO, A2C, SAC, TD3, DDPG, DQN); None infers it from the zip."""
     deterministic: bool = True
     """act with the policy's mode (True) or a sample of it (False; drawn from torch's global generator)."""
+    normalization: str | None = None
+    """the observation statistics (`.npz` or a VecNormalize pickle); None: those beside the zip."""
 
 
-def load_normalization(folder: Path) -> Normalization | None:
-    """The observation normalization saved beside a model: `normalization.npz` or SB3's `vecnormalize.pkl`.
+def model_file(path: str | Path) -> Path:
+    """The model zip of an `sb3:` path: the zip itself, or `model.zip` in a folder.
 
     Raises:
-        PbviError: when `vecnormalize.pkl` cannot be read as a `VecNormalize` of flat observations,
-            or both files are there and disagree.
+        PbviError: when there is no such file.
     """
-    npz, pkl = folder / NORMALIZATION_FILE, folder / VECNORMALIZE_FILE
-    ours = Normalization.load(npz) if npz.exists() else None
-    if not pkl.exists():
+    model = Path(path).expanduser()
+    if model.is_dir():
+        model = model / MODEL_FILE
+    if not model.is_file():
+        raise PbviError(f"no stable-baselines3 model at {str(model)!r} (from 'sb3:{path}')")
+    return model
+
+
+def normalization_files(model: Path, normalization: str | Path | None = None) -> list[Path]:
+    """The observation-normalization files a model is scored with: named, or found beside the zip.
+
+    Beside the zip: `normalization.npz`, then the one VecNormalize pickle under a name of
+    `VECNORMALIZE_NAMES`; empty when there is none (the model is scored on raw observations).
+
+    Raises:
+        PbviError: when the named file does not exist, or two VecNormalize pickles lie beside the zip.
+    """
+    if normalization is not None:
+        named = Path(str(normalization)).expanduser()
+        if not named.is_file():
+            raise PbviError(
+                f"normalization={str(normalization)!r}: no such file (a .npz of Normalization.save "
+                "or a VecNormalize.save pickle)"
+            )
+        return [named]
+    folder = model.parent
+    names = dict.fromkeys(name.format(stem=model.stem) for name in VECNORMALIZE_NAMES)
+    pickles = [folder / name for name in names if (folder / name).is_file()]
+    if len(pickles) > 1:
+        raise PbviError(
+            f"{len(pickles)} VecNormalize statistics beside {str(model)!r}: "
+            f"{', '.join(p.name for p in pickles)}; remove all but one, or name one with "
+            "--set normalization=PATH"
+        )
+    npz = folder / NORMALIZATION_FILE
+    return [npz, *pickles] if npz.is_file() else pickles
+
+
+def load_normalization(files: list[Path]) -> Normalization | None:
+    """The observation normalization of `normalization_files`: a `.npz`, a VecNormalize pickle, or both.
+
+    Raises:
+        PbviError: when a pickle cannot be read as a `VecNormalize` of flat observations, or a
+            `.npz` and a pickle are both given and disagree.
+    """
+    npz = next((path for path in files if path.suffix == ".npz"), None)
+    pkl = next((path for path in files if path.suffix != ".npz"), None)
+    ours = _load_npz(npz) if npz is not None else None
+    if pkl is None:
         return ours
     theirs = _from_vecnormalize(pkl)
     if ours is not None and (theirs is None or not _same_normalization(ours, theirs)):
@@ -165,6 +239,16 @@ def load_normalization(folder: Path) -> Normalization | None:
             f"{str(npz)!r} and {str(pkl)!r} disagree about the observation normalization; remove one"
         )
     return theirs
+
+
+def _load_npz(path: Path) -> Normalization:
+    try:
+        return Normalization.load(path)
+    except Exception as error:
+        raise PbviError(
+            f"cannot read {str(path)!r} as normalization statistics (a .npz with mean, var, epsilon, "
+            f"clip): {type(error).__name__}: {error}"
+        ) from None
 
 
 def _from_vecnormalize(path: Path) -> Normalization | None:
@@ -232,12 +316,18 @@ class Sb3Policy:
 
     @classmethod
     def from_path(
-        cls, path: str | Path, *, algorithm: str | None = None, deterministic: bool = True
+        cls,
+        path: str | Path,
+        *,
+        algorithm: str | None = None,
+        deterministic: bool = True,
+        normalization: str | Path | None = None,
     ) -> Sb3Policy:
-        """Load `path` (a zip, or a folder with `model.zip`) and the normalization beside it.
+        """Load `path` (a zip, or a folder with `model.zip`) and its normalization (`normalization_files`).
 
         Raises:
-            PbviError: when the file is missing or not an SB3 zip, or the algorithm is unknown.
+            PbviError: when the file is missing or not an SB3 zip, the algorithm is unknown, or the
+                normalization is missing, unreadable or ambiguous.
         """
         import stable_baselines3  # lazy: SB3 is slow to import, needed for sb3: only
         from stable_baselines3.common.distributions import (
@@ -246,11 +336,8 @@ class Sb3Policy:
         )
         from stable_baselines3.common.policies import ActorCriticPolicy
 
-        model_path = Path(path).expanduser()
-        if model_path.is_dir():
-            model_path = model_path / MODEL_FILE
-        if not model_path.is_file():
-            raise PbviError(f"no stable-baselines3 model at {str(model_path)!r} (from 'sb3:{path}')")
+        model_path = model_file(path)
+        side_files = normalization_files(model_path, normalization)
         if algorithm is None:
             algorithm = infer_algorithm(model_path)
         if algorithm not in SB3_ALGORITHMS:
@@ -262,15 +349,20 @@ class Sb3Policy:
             raise PbviError(
                 f"loading {str(model_path)!r} as {algorithm} failed: {type(error).__name__}: {error}"
             ) from error
-        normalization = load_normalization(model_path.parent)
-        config = Sb3Config(path=str(model_path), algorithm=algorithm, deterministic=deterministic)
+        statistics = load_normalization(side_files)
+        config = Sb3Config(
+            path=str(model_path),
+            algorithm=algorithm,
+            deterministic=deterministic,
+            normalization=None if normalization is None else str(normalization),
+        )
         policy = model.policy
         gaussian = (
             isinstance(policy, ActorCriticPolicy)
             and not policy.squash_output
             and isinstance(policy.action_dist, DiagGaussianDistribution | StateDependentNoiseDistribution)
         )
-        return (Sb3GaussianPolicy if gaussian else cls)(model, normalization, config)
+        return (Sb3GaussianPolicy if gaussian else cls)(model, statistics, config)
 
     def _tensor(self, observations: np.ndarray) -> torch.Tensor:
         observations = np.asarray(observations, dtype=np.float64)
@@ -309,7 +401,7 @@ class Sb3Policy:
             shutil.copyfile(source, directory / MODEL_FILE)
         if self.normalization is not None:
             self.normalization.save(directory / NORMALIZATION_FILE)
-        config = asdict(self.config) | {"path": MODEL_FILE}
+        config = asdict(self.config) | {"path": MODEL_FILE, "normalization": None}
         (directory / CONFIG_FILE).write_text(
             json.dumps({"name": self.name, "config": config}, indent=2) + "\n"
         )
