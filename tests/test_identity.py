@@ -231,7 +231,117 @@ def test_sb3_and_expert_rows_carry_the_model_hash():
     zip_path = REPO / "pbvi_bench" / "data" / "experts" / "Swimmer-v0" / "model.zip"
     sb3 = identify(RunSpec("pbvi/Swimmer-v0", f"sb3:{zip_path}"))
     assert expert.policy_hash == sb3.policy_hash and len(sb3.policy_hash) == 16
-    assert sb3.policy == "sb3:model.zip" and not sb3.trained and not expert.trained
+    assert sb3.policy == f"sb3:model.zip@{sb3.policy_hash[:8]}" and not sb3.trained and not expert.trained
+
+
+def test_two_sb3_models_of_one_file_name_are_told_apart_by_their_label(tmp_path):
+    experts = REPO / "pbvi_bench" / "data" / "experts"
+    labels = []
+    for task in ("Swimmer-v0", "HalfCheetah-v0"):
+        folder = tmp_path / task
+        folder.mkdir()
+        (folder / "model.zip").write_bytes((experts / task / "model.zip").read_bytes())
+        labels.append(identify(RunSpec("pbvi/Swimmer-v0", f"sb3:{folder / 'model.zip'}")).policy)
+    assert labels[0] != labels[1]
+    assert all(re.fullmatch(r"sb3:model\.zip@[0-9a-f]{8}", label) for label in labels)
+
+
+# --- identical runs, identical identities -----------------------------------------------------
+
+
+def _hashes(policy: str, config: str | None = None, **overrides) -> tuple[str, str, str]:
+    spec = RunSpec("pbvi/Swimmer-v0", policy, config=config, overrides=overrides, shifts="none")
+    identity = identify(spec)
+    return identity.config_hash, protocol_of(spec, identity).hash, identity.overrides
+
+
+@pytest.mark.parametrize(
+    ("policy", "config", "overrides"),
+    [
+        ("dnn", None, {"time_feature": False}),  # the config class's default; dnn.toml does not set it
+        ("dnn", None, {"keep_best": False, "epochs": 5000, "lr": 0.001, "hidden": [90, 30, 10]}),
+        ("dnn", "paper", {"time_feature": True}),  # the named config's value
+        ("bvi", "C1", {"closed_form_kl": False, "likelihood_weight": 1.0}),
+        ("expert", None, {"deterministic": True}),
+        ("expert", None, {"algorithm": "PPO", "deterministic": True}),  # the algorithm the zip records
+        (f"sb3:{REPO}/pbvi_bench/data/experts/Swimmer-v0/model.zip", None, {"deterministic": True}),
+    ],
+)
+def test_an_override_equal_to_the_value_it_replaces_is_the_same_run(policy, config, overrides):
+    assert _hashes(policy, config, **overrides) == _hashes(policy, config)
+
+
+def test_an_override_that_changes_something_still_changes_the_hashes():
+    plain = _hashes("dnn")
+    for overrides in ({"time_feature": True}, {"epochs": 300}):
+        changed = _hashes("dnn", **overrides)
+        assert changed[0] != plain[0] and changed[1] != plain[1] and changed[2]
+    assert _hashes("expert", deterministic=False)[:2] != _hashes("expert")[:2]
+    with pytest.raises(PbviError, match="epochs must be an integer >= 1, got 5000.0"):
+        _hashes("dnn", epochs=5000.0)  # equal in Python, not the same value
+
+
+def test_a_plugin_override_equal_to_its_constructor_default_is_the_same_run(tmp_path):
+    path = _plugin_file(tmp_path, "    def __init__(self, width=3, *, scale=1.0):\n        pass\n\n" + ACT)
+    plain = _hashes(f"{path}:Mine")
+    assert _hashes(f"{path}:Mine", width=3, scale=1.0) == plain
+    assert _hashes(f"{path}:Mine", width=4)[:2] != plain[:2]
+    assert _hashes(f"{path}:Mine", scale=1)[2] == "scale=1"  # 1 is not the float default 1.0
+
+
+LOADING = """
+    def __init__(self, weights="weights.npy"):
+        self.bias = float(np.load(weights)[0])
+
+    @classmethod
+    def loaded_files(cls, weights="weights.npy"):
+        return [weights]
+
+    def act(self, observations):
+        return np.full((len(observations), 2), self.bias, np.float32)
+"""
+
+
+def test_a_plugins_loaded_files_enter_its_hash_by_content_not_by_path(tmp_path, monkeypatch):
+    path = _plugin_file(tmp_path, LOADING)
+    here, there = tmp_path / "here", tmp_path / "there"
+    for folder in (here, there):
+        folder.mkdir()
+        np.save(folder / "w.npy", np.array([0.25]))
+    first = identify(RunSpec("pbvi/Swimmer-v0", f"{path}:Mine", overrides={"weights": str(here / "w.npy")}))
+    moved = identify(RunSpec("pbvi/Swimmer-v0", f"{path}:Mine", overrides={"weights": str(there / "w.npy")}))
+    token = first.config["weights"]
+    assert re.fullmatch("sha256:[0-9a-f]{16}", token) and first.overrides == f"weights={token}"
+    assert str(tmp_path) not in json.dumps(first.config)
+    assert (moved.config_hash, moved.policy_hash, moved.overrides) == (
+        first.config_hash, first.policy_hash, first.overrides,
+    )  # fmt: skip
+    assert first.build_arguments == {"weights": str(here / "w.npy")}  # built with the path
+    np.save(here / "w.npy", np.array([0.5]))  # overwritten in place
+    edited = identify(RunSpec("pbvi/Swimmer-v0", f"{path}:Mine", overrides={"weights": str(here / "w.npy")}))
+    assert edited.policy_hash != first.policy_hash and edited.config_hash != first.config_hash
+
+    monkeypatch.chdir(here)  # the default, weights.npy, relative to the working directory
+    with pytest.raises(PbviError, match="declares loaded file 'weights.npy', which is not a file"):
+        identify(RunSpec("pbvi/Swimmer-v0", f"{path}:Mine"))
+    np.save(here / "weights.npy", np.array([0.5]))
+    spelled = identify(
+        RunSpec("pbvi/Swimmer-v0", f"{path}:Mine", overrides={"weights": str(here / "weights.npy")})
+    )
+    default = identify(RunSpec("pbvi/Swimmer-v0", f"{path}:Mine"))
+    assert spelled.config == default.config == {} and spelled.config_hash == default.config_hash
+    assert default.policy_hash == edited.policy_hash  # the same source and the same bytes
+
+
+def test_a_plugin_with_loaded_files_is_built_with_the_path(tmp_path):
+    path = _plugin_file(tmp_path, LOADING)
+    np.save(tmp_path / "w.npy", np.array([0.25]))
+    spec = RunSpec("pbvi/Swimmer-v0", f"{path}:Mine", overrides={"weights": str(tmp_path / "w.npy")},
+                   episodes=1, shifts="none", leaderboard_dir=str(tmp_path / "b"), out_dir=str(tmp_path / "r"),
+                   progress=False)  # fmt: skip
+    [row] = harness.run(spec)
+    assert row.failed_episodes == 0 and row.overrides.startswith("weights=sha256:")
+    assert row.policy_hash == identify(spec).policy_hash
 
 
 # --- checkpoints carry their identity ---------------------------------------------------------

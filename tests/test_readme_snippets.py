@@ -61,7 +61,8 @@ def test_the_sb3_snippets_train_save_and_score_a_shifted_task_model(tmp_path, mo
     assert (tmp_path / "heavy" / "vecnormalize.pkl").exists()
     run_snippet("sb3-score", tmp_path)
     rows = read(tmp_path / "runs" / "leaderboard", "pbvi/SwimmerHeavy-v0")
-    assert rows["policy"].tolist() == ["sb3:model.zip"] * 2
+    [label] = rows["policy"].unique()  # one model, one label with its content hash
+    assert re.fullmatch(r"sb3:model\.zip@[0-9a-f]{8}", label)
     assert rows["protocol"].str.contains("actions=deterministic;", regex=False).tolist() == [True, False]
     assert rows["nll_gibbs"].notna().all()  # a PPO model has a Gaussian: scored on NLL too
 

@@ -97,3 +97,83 @@ def test_loading_an_sb3_model_leaves_the_global_generators_as_they_were():
         random.seed(seed), np.random.seed(seed), torch.manual_seed(seed)
         make(f"sb3:{zip_path}")
         assert draws() == expected
+
+
+def _model_folder(tmp_path, vecnormalized_model, name: str, statistics: str | None):
+    """A copy of the fixture's model zip, its VecNormalize statistics saved as `statistics` (None: none)."""
+    import shutil
+
+    folder, *_ = vecnormalized_model
+    target = tmp_path / name
+    target.mkdir()
+    shutil.copy(folder / "model.zip", target / "model.zip")
+    if statistics is not None:
+        shutil.copy(folder / "vecnormalize.pkl", target / statistics)
+    return target / "model.zip"
+
+
+def _scored(model, tmp_path, **overrides):
+    from pbvi_bench.harness import identify
+
+    spec = RunSpec("pbvi/Swimmer-v0", f"sb3:{model}", overrides=overrides, episodes=1, shifts="none",
+                   out_dir=str(tmp_path / "runs"), leaderboard_dir=None, progress=False)  # fmt: skip
+    [row] = harness.run(spec)
+    return row, identify(spec)
+
+
+@pytest.mark.parametrize("name", ["vec_normalize.pkl", "model_vecnormalize.pkl"])
+def test_statistics_under_a_common_name_are_applied_as_under_the_canonical_one(
+    vecnormalized_model, tmp_path, name
+):
+    canonical = _model_folder(tmp_path, vecnormalized_model, "canonical", "vecnormalize.pkl")
+    common = _model_folder(tmp_path, vecnormalized_model, "common", name)
+    found, known = make(f"sb3:{common}").normalization, make(f"sb3:{canonical}").normalization
+    assert found is not None and found.clip == known.clip == 5.0
+    np.testing.assert_array_equal(found.mean, known.mean), np.testing.assert_array_equal(found.var, known.var)
+    (expected, known), (row, identity) = _scored(canonical, tmp_path), _scored(common, tmp_path)
+    assert row.returns == expected.returns and row.return_mean == expected.return_mean
+    assert identity.policy_hash == known.policy_hash and row.config_hash == expected.config_hash
+    assert identity.warnings == ()
+    bare = _model_folder(tmp_path, vecnormalized_model, "bare", None)
+    assert _scored(bare, tmp_path)[0].returns != expected.returns  # the statistics matter
+
+
+def test_two_candidate_statistics_are_refused_and_one_can_be_named(vecnormalized_model, tmp_path):
+    import shutil
+
+    model = _model_folder(tmp_path, vecnormalized_model, "two", "vecnormalize.pkl")
+    shutil.copy(model.parent / "vecnormalize.pkl", model.parent / "vec_normalize.pkl")
+    with pytest.raises(
+        PbviError, match="2 VecNormalize statistics beside .*vecnormalize.pkl, vec_normalize.pkl"
+    ):
+        make(f"sb3:{model}")
+    bare = _model_folder(tmp_path, vecnormalized_model, "bare", None)
+    elsewhere = tmp_path / "stats" / "running.pkl"
+    elsewhere.parent.mkdir()
+    shutil.copy(model.parent / "vecnormalize.pkl", elsewhere)
+    named, identity = _scored(bare, tmp_path, normalization=str(elsewhere))
+    beside, known = _scored(_model_folder(tmp_path, vecnormalized_model, "one", "vecnormalize.pkl"), tmp_path)
+    assert named.returns == beside.returns and named.config_hash == beside.config_hash
+    assert identity.policy_hash == known.policy_hash and named.overrides == ""  # the path is not identity
+    with pytest.raises(PbviError, match="normalization='missing.pkl': no such file"):
+        make(f"sb3:{bare}", normalization="missing.pkl")
+
+
+def test_a_model_scored_without_statistics_says_so(vecnormalized_model, tmp_path):
+    from typer.testing import CliRunner
+
+    from pbvi_bench.cli import app
+    from pbvi_bench.harness import identify
+
+    bare = _model_folder(tmp_path, vecnormalized_model, "bare", None)
+    args = ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"sb3:{bare}", "--episodes", "1", "--shifts", "none",
+            "--out", str(tmp_path / "runs"), "--leaderboard", str(tmp_path / "b")]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "was scored on raw observations" in result.output and "--set normalization=PATH" in result.output
+    with_statistics = _model_folder(tmp_path, vecnormalized_model, "kept", "vec_normalize.pkl")
+    result = CliRunner().invoke(app, [*args[:4], f"sb3:{with_statistics}", *args[5:]])
+    assert result.exit_code == 0 and "raw observations" not in result.output
+    # the committed experts trained on raw observations (expert.json says so) are not warned about
+    assert identify(RunSpec("pbvi/Hopper-v0", "expert")).warnings == ()
+    assert identify(RunSpec("pbvi/Swimmer-v0", "expert")).warnings == ()

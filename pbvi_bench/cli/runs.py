@@ -68,8 +68,10 @@ def _run_errors(leaderboard: Path) -> Iterator[None]:
         raise fail(error) from None
 
 
-def _print_run_summary(results: Sequence[object], task: str, out: Path, leaderboard: Path) -> None:
-    """The scored rows of a run, where they went, what its bounds assume, and its failed episodes."""
+def _print_run_summary(
+    results: Sequence[object], task: str, out: Path, leaderboard: Path, warnings: Sequence[str] = ()
+) -> None:
+    """The scored rows of a run, where they went, what its bounds assume, its failed episodes and `warnings`."""
     from pbvi_bench.harness import failures_of
 
     rows = [[_cell(getattr(r, column)) for _, column in SUMMARY_COLUMNS] for r in results]
@@ -93,7 +95,7 @@ def _print_run_summary(results: Sequence[object], task: str, out: Path, leaderbo
             highlight=False,
             markup=False,
         )
-    for line in failures_of(results):
+    for line in [*warnings, *failures_of(results)]:
         Console(stderr=True).print(
             f"[bold yellow]warning:[/] {escape(line)}", highlight=False, soft_wrap=True
         )
@@ -176,7 +178,7 @@ def run(
 ) -> None:
     """Train a policy on a task's demonstrations, score it on the task and its shifts, record rows."""
     from pbvi_bench.bounded_loss import loss_by_name
-    from pbvi_bench.harness import RunSpec
+    from pbvi_bench.harness import RunSpec, identify
     from pbvi_bench.harness import run as run_harness
 
     with _run_errors(leaderboard):
@@ -202,7 +204,7 @@ def run(
             inertia=inertia,
         )
         results = run_harness(spec)
-    _print_run_summary(results, task, out, leaderboard)
+    _print_run_summary(results, task, out, leaderboard, identify(spec).warnings)
 
 
 def _advance(progress: Progress, bar: TaskID, spec: RunSpec) -> None:

@@ -86,7 +86,10 @@ def build_policy(
         policy.save(checkpoint)
         if not (checkpoint / "config.json").exists():
             (checkpoint / "config.json").write_text(
-                json.dumps({"name": identity.build, "config": identity.config}, indent=2, default=str) + "\n"
+                json.dumps(
+                    {"name": identity.build, "config": identity.build_arguments}, indent=2, default=str
+                )
+                + "\n"
             )
         (checkpoint / IDENTITY_FILE).write_text(json.dumps(identity.record(), indent=2, default=str) + "\n")
     return policy
@@ -98,7 +101,7 @@ def _make(identity: PolicyIdentity, seed: int) -> Any:
     Raises:
         PbviError: also when a plug-in's constructor raises (named with the plug-in and the error).
     """
-    config = dict(identity.config)
+    config = identity.build_arguments
     if identity.build in policies.available():
         config["seed"] = seed
         return policies.make(identity.build, **config)

@@ -220,7 +220,8 @@ def _checkpoint_identity(spec: RunSpec) -> PolicyIdentity:
             f"--config {spec.config!r} contradicts checkpoint {folder!r}, trained with config "
             f"{identity.config_name!r} (leave --config out)"
         )
-    contradicting = {k: v for k, v in spec.overrides.items() if identity.config.get(k, object()) != v}
+    built = identity.build_arguments
+    contradicting = {k: v for k, v in spec.overrides.items() if built.get(k, object()) != v}
     if contradicting:
         raise PbviError(
             f"--set {contradicting!r} contradicts checkpoint {folder!r}, trained with config "
