@@ -509,7 +509,7 @@ def aggregate(frame: pd.DataFrame, metric: str, *, seed: int = 0) -> pd.DataFram
     Returns:
         One row per group, as `stats.aggregate` gives it: `seeds`, `n`, `mean`, `ci_low`,
         `ci_high` (exact 95% percentile bootstrap for n <= 6), `iqm` (n >= 5) and `rank` within
-        (task, env), sorted by task, env (numbers in names by value) and rank.
+        (task, env, protocol_hash), sorted by task, env (numbers in names by value), protocol and rank.
 
     Raises:
         PbviError: a text or unknown metric.

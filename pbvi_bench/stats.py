@@ -30,6 +30,7 @@ from pbvi_bench.errors import PbviError, unknown_name
 __all__ = [
     "GROUP_KEYS",
     "HIGHER_IS_BETTER",
+    "RANK_KEYS",
     "LOWER_IS_BETTER",
     "aggregate",
     "bootstrap_ci",
@@ -286,9 +287,13 @@ def natural_key(text: str) -> tuple:
 
 
 def untrained_deterministic(rows: pd.DataFrame) -> bool:
-    """Whether rows come from a policy that is not trained and acts deterministically (the expert).
+    """Whether rows come from a policy the harness does not train and that acts deterministically.
 
-    Such a policy gives the same numbers for every seed, so its seeds are not independent runs.
+    That is every row's `trained` is false (the committed expert, an `sb3:` model, a plug-in
+    without `fit`) and its protocol says `actions=deterministic`. Such a policy gives the same
+    numbers for every seed, so its seeds are not independent runs. A trained policy (`trained`
+    true, or unknown for old rows) is never one: identical seeds of a fitted learner are a
+    coincidence worth its n seeds.
     """
     return bool(
         {"trained", "protocol"} <= set(rows.columns)
@@ -300,9 +305,10 @@ def untrained_deterministic(rows: pd.DataFrame) -> bool:
 def seed_values(group: pd.DataFrame, metric: str) -> tuple[np.ndarray, int]:
     """One value per seed (the mean of that seed's rows), sorted by seed, and the number of seeds.
 
-    A policy that is not trained and acts deterministically (`untrained_deterministic`, the
-    committed expert) gives the same numbers for every seed: its identical per-seed values count
-    as one.
+    A policy that is not trained and acts deterministically (`untrained_deterministic`: the
+    committed expert, a deterministic plug-in without `fit`) gives the same numbers for every
+    seed: its identical per-seed values count as one. A trained policy's identical values stay
+    one per seed.
 
     Args:
         group: leaderboard rows of one group (`GROUP_KEYS`), with `seed` and `metric` columns.
@@ -345,8 +351,16 @@ def _group_summary(
     }
 
 
+RANK_KEYS = ["task", "env", "protocol_hash"]
+"""What groups share to be ranked in one list: one env of one task under one protocol."""
+
+
 def _ranks(result: pd.DataFrame, metric: str) -> pd.Series:
-    """Rank (1 = best) of each group with n >= 2 within its (task, env); the direction follows the metric."""
+    """Rank (1 = best) of each group with n >= 2 within its (task, env, protocol); the direction follows the metric.
+
+    Rows of different protocols (a reduced `epochs=300` grid, a two-episode run) are never
+    ranked in one list: each protocol's groups get their own ranks 1, 2, ...
+    """
     if metric == "coverage90":
         score = -(result["mean"] - 0.9).abs()
     else:
@@ -354,19 +368,26 @@ def _ranks(result: pd.DataFrame, metric: str) -> pd.Series:
     rankable = result["n"] >= 2
     ranks = (
         score[rankable]
-        .groupby([result["task"][rankable], result["env"][rankable]])
+        .groupby([result[key][rankable].astype(str) for key in RANK_KEYS])
         .rank(ascending=False, method="min")
     )
     return ranks.astype(int)
 
 
 def _display_order(result: pd.DataFrame) -> list[Hashable]:
-    """The index of `aggregate`'s rows by task, env (numbers in names by value), then rank (empty last)."""
+    """The index of `aggregate`'s rows by task, env (numbers in names by value), protocol, then rank (empty last).
+
+    Within a (task, env), the protocol with the most groups comes first (ties by hash), so each
+    protocol's ranked list reads as one block.
+    """
+    size = result["n"].groupby([result[key].astype(str) for key in RANK_KEYS]).transform("size")
     return sorted(
         result.index,
         key=lambda i: (
             natural_key(result.at[i, "task"]),
             natural_key(result.at[i, "env"]),
+            -int(size.at[i]),
+            str(result.at[i, "protocol_hash"]),
             pd.isna(result.at[i, "rank"]),
             0 if pd.isna(result.at[i, "rank"]) else int(result.at[i, "rank"]),
         ),
@@ -392,9 +413,10 @@ def aggregate(frame: pd.DataFrame, metric: str, *, seed: int = 0) -> pd.DataFram
         One row per group: `seeds`, `n` (independent values: seeds, or 1 for an untrained
         deterministic policy), `mean`, `ci_low`, `ci_high` (95% percentile bootstrap of the mean,
         `bootstrap_ci`: exact for n <= 6; empty for n < 2), `iqm` (interquartile mean,
-        n >= 5) and `rank` within (task, env) among groups with n >= 2 (1 = best; the direction
-        depends on the metric, coverage ranks by distance to 0.9; empty for n < 2). Sorted by
-        task, env (numbers in names by value), rank.
+        n >= 5) and `rank` within (task, env, protocol_hash) among groups with n >= 2 (1 = best;
+        rows of different protocols are never ranked in one list; the direction depends on the
+        metric, coverage ranks by distance to 0.9; empty for n < 2). Sorted by task, env
+        (numbers in names by value), protocol (the one with most groups first), rank.
 
     Raises:
         PbviError: a metric that is not a column of `frame`.

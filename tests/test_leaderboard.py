@@ -245,6 +245,34 @@ def test_an_untrained_deterministic_policy_counts_as_one_value():
     assert summary.loc["dnn", "n"] == 5 and summary.loc["dnn", "rank"] == 1
 
 
+def test_rows_of_different_protocols_are_ranked_apart():
+    quick = [
+        {**row(s, 500.0 + s, "bvi"), "protocol_hash": "p300", "protocol": "train[epochs=300]"}
+        for s in range(3)
+    ]
+    full = [row(s, 300.0 + s, "dnn") for s in range(3)] + [row(s, 200.0 + s, "mcdropout") for s in range(3)]
+    summary = aggregate(read_rows(quick + full), "return_mean")
+    ranks = dict(zip(summary["policy"], summary["rank"], strict=True))
+    # the epochs=300 rows rank first among their own protocol only, never above the full protocol's
+    assert ranks == {"bvi": 1, "dnn": 1, "mcdropout": 2}
+    # each protocol's list reads as one block: the protocol with more groups first
+    assert summary["protocol_hash"].tolist() == ["p1", "p1", "p300"]
+
+
+def test_a_deterministic_plugin_counts_once_and_a_trained_policy_does_not():
+    deterministic = "train[config];episodes=2;envs=1;actions=deterministic"
+    plugin = [{**row(s, 20.27, "mine"), "trained": False, "protocol": deterministic} for s in range(3)]
+    fitted = [{**row(s, 20.27, "ridge"), "trained": True, "protocol": deterministic} for s in range(3)]
+    sampled = [
+        {**row(s, 20.27, "noisy"), "trained": False, "protocol": "actions=stochastic"} for s in range(3)
+    ]
+    summary = aggregate(read_rows(plugin + fitted + sampled), "return_mean").set_index("policy")
+    assert (summary.loc["mine", "seeds"], summary.loc["mine", "n"]) == (3, 1)
+    assert np.isnan(summary.loc["mine", "ci_low"]) and pd.isna(summary.loc["mine", "rank"])
+    assert (summary.loc["ridge", "seeds"], summary.loc["ridge", "n"]) == (3, 3)
+    assert (summary.loc["noisy", "seeds"], summary.loc["noisy", "n"]) == (3, 3)
+
+
 def test_envs_sort_by_the_numbers_in_their_names():
     envs = [
         "pbvi/SwimmerTorso10-v0",
