@@ -355,6 +355,11 @@ RANK_KEYS = ["task", "env", "protocol_hash"]
 """What groups share to be ranked in one list: one env of one task under one protocol."""
 
 
+def _key_text(column: pd.Series) -> pd.Series:
+    """A grouping column as text, an empty cell as `""` (rows without a protocol form one group)."""
+    return column.astype(object).where(column.notna(), "").astype(str)
+
+
 def _ranks(result: pd.DataFrame, metric: str) -> pd.Series:
     """Rank (1 = best) of each group with n >= 2 within its (task, env, protocol); the direction follows the metric.
 
@@ -368,7 +373,7 @@ def _ranks(result: pd.DataFrame, metric: str) -> pd.Series:
     rankable = result["n"] >= 2
     ranks = (
         score[rankable]
-        .groupby([result[key][rankable].astype(str) for key in RANK_KEYS])
+        .groupby([_key_text(result[key][rankable]) for key in RANK_KEYS])
         .rank(ascending=False, method="min")
     )
     return ranks.astype(int)
@@ -380,14 +385,14 @@ def _display_order(result: pd.DataFrame) -> list[Hashable]:
     Within a (task, env), the protocol with the most groups comes first (ties by hash), so each
     protocol's ranked list reads as one block.
     """
-    size = result["n"].groupby([result[key].astype(str) for key in RANK_KEYS]).transform("size")
+    size = result["n"].groupby([_key_text(result[key]) for key in RANK_KEYS]).transform("size")
     return sorted(
         result.index,
         key=lambda i: (
             natural_key(result.at[i, "task"]),
             natural_key(result.at[i, "env"]),
             -int(size.at[i]),
-            str(result.at[i, "protocol_hash"]),
+            "" if pd.isna(result.at[i, "protocol_hash"]) else str(result.at[i, "protocol_hash"]),
             pd.isna(result.at[i, "rank"]),
             0 if pd.isna(result.at[i, "rank"]) else int(result.at[i, "rank"]),
         ),
