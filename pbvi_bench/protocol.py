@@ -230,3 +230,31 @@ def legacy_protocol(overrides: str, episodes: int, envs: Sequence[str], *, learn
         posterior_samples=QUICK["posterior_samples"] if quick else DEFAULT_POSTERIOR_SAMPLES,
         trace_points=QUICK["trace_points"] if quick else DEFAULT_TRACE_POINTS,
     )
+
+
+def _parts(description: str) -> dict[str, str]:
+    """`train[epochs=2];quick;episodes=2;...` -> {"train": "train[epochs=2]", "quick": "quick", "episodes": ...}.
+
+    A description written before the resets were stated gets the shared resets every row used.
+    """
+    parts = {re.split(r"[=\[]", part, maxsplit=1)[0]: part for part in description.split(";") if part}
+    parts.setdefault("resets", f"resets=paired:{EVAL_SEED}+i")
+    return parts
+
+
+def differences(description: str, other: str) -> list[tuple[str, str, str]]:
+    """What two protocol descriptions (`Protocol.describe()`) set differently, part by part.
+
+    Args:
+        description: one protocol's `protocol` text, e.g. `train[epochs=2];episodes=2;envs=1;...`.
+        other: the protocol it is compared with.
+
+    Returns:
+        (name, its part, the other's part) for each part that differs, in the order of
+        `description` then `other`; a part one side lacks is `""` there (`quick`, `demos=3`).
+        Empty when the texts agree (the hashes may still differ: another set of as many envs).
+        A text without the `resets` part (written before it was stated) has the shared resets.
+    """
+    ours, theirs = _parts(description), _parts(other)
+    names = [*ours, *(name for name in theirs if name not in ours)]
+    return [(n, ours.get(n, ""), theirs.get(n, "")) for n in names if ours.get(n, "") != theirs.get(n, "")]

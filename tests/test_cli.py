@@ -161,3 +161,77 @@ def test_help_shows_conventional_metavars():
     assert " TEXT " in lines["--set"]
     for flag in ("--quick", "--help"):
         assert not {"TEXT", "INTEGER", "BOOLEAN"} & set(lines[flag].split()), lines[flag]
+
+
+def _protocol_rows(policy: str, protocol_hash: str, protocol: str, values: list[float]) -> list[dict]:
+    return [{**row, "protocol_hash": protocol_hash, "protocol": protocol, "config": "f-quad-prior-30-refit-qlr4"}
+            for row in _rows(policy, "pbvi/SwimmerLongTorso-v0", values)]  # fmt: skip
+
+
+def _table_lines(output: str) -> list[str]:
+    return [line for line in output.splitlines() if not line.startswith(("protocol ", "source: "))]
+
+
+def test_leaderboard_tables_rank_each_protocol_apart_and_fit_80_columns(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    append_rows("runs/leaderboard", "pbvi/Swimmer-v0", _protocol_rows("mine", "p2", "train[config];episodes=2", [-123.456789, -98.7654321]))  # fmt: skip
+    append_rows("ref", "pbvi/Swimmer-v0", _protocol_rows("dnn", "pfull", "train[config];episodes=100", [359.123456, 358.98765]))  # fmt: skip
+    append_rows("ref", "pbvi/Swimmer-v0", _protocol_rows("bvi", "p300", "train[epochs=300];episodes=10", [1000.5, 1001.5]))  # fmt: skip
+    result = runner.invoke(app, ["leaderboard", "--against", "ref"], env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    assert all(len(line) <= 80 for line in _table_lines(result.output)), result.output
+    # one table per protocol, each naming it, each ranked from 1: the epochs=300 rows rank 1 in their own
+    for protocol in (
+        "p2: train[config];episodes=2",
+        "pfull: train[config];episodes=100",
+        "p300: train[epochs=300]",
+    ):
+        assert f"protocol {protocol}" in result.output
+    assert "source: reference = ref, yours = runs/leaderboard" in result.output
+    ranked = [line.split() for line in result.output.splitlines() if line.startswith((" yours", " reference"))]
+    assert [(cells[2], cells[-1]) for cells in ranked] == [("mine", "1"), ("bvi", "1"), ("dnn", "1")]
+    # numbers are never folded across lines: each mean and interval stands whole on its row
+    assert (
+        "-111.1" in result.output
+        and "[-123.5, -98.8]" in result.output
+        and "[1000.5, 1001.5]" in result.output
+    )
+    wide = runner.invoke(app, ["leaderboard", "--against", "ref", "--wide"], env={"COLUMNS": "200"})
+    assert wide.exit_code == 0 and "config_hash" in wide.output and "ci_high" in wide.output
+    assert "config_hash" not in result.output
+
+
+def test_run_summary_fits_80_columns_and_names_what_leaves_the_reference_protocol(tmp_path):
+    plugin = tmp_path / "gain_policy.py"
+    plugin.write_text(
+        "import numpy as np\n\n\nclass GainPolicy:\n    def __init__(self, gain=0.0):\n        self.gain = gain\n\n"
+        "    def act(self, observations):\n        return np.full((len(observations), 2), self.gain, dtype=np.float32)\n"
+    )
+    command = ["run", "--task", "pbvi/Swimmer-v0", "--policy", f"{plugin}:GainPolicy", "--episodes", "1",
+               "--shifts", "none", "--out", str(tmp_path / "runs"), "--leaderboard", str(tmp_path / "board")]  # fmt: skip
+    result = runner.invoke(app, [*command, "--set", "gain=0.5"], env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    table = result.stdout[: result.stdout.index("protocol ")]
+    assert all(len(line) <= 80 for line in table.splitlines()), table
+    assert "NLL gibbs" in table and "paper bound" not in table
+    assert (
+        "note: not the reference protocol (" in result.output
+        and "train[gain=0.5] (reference: train[config]), episodes=1 (reference: episodes=100), envs=1 "
+        "(reference: envs=8)"
+        in result.output
+    )
+    wide = runner.invoke(app, [*command, "--wide"], env={"COLUMNS": "200"})
+    assert (
+        wide.exit_code == 0 and "paper bound" in wide.output and "train[" not in wide.output.split("note:")[1]
+    )
+
+
+def test_the_reference_protocol_gets_no_note():
+    from pbvi_bench.cli.runs import protocol_note, reference_protocol
+
+    reference = reference_protocol("pbvi/Swimmer-v0")
+    assert reference.episodes == 100 and len(reference.envs) == 8 and reference.training == ""
+    assert protocol_note("pbvi/Swimmer-v0", reference.describe(), reference.hash) is None
+    assert "quick (reference: no quick)" in protocol_note(
+        "pbvi/Swimmer-v0", reference.describe().replace(";episodes", ";quick;episodes"), "other"
+    )

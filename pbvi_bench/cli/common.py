@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
+from collections.abc import Sequence
 
 import typer
+from rich import box
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
@@ -67,13 +70,27 @@ def _pin_threads(threads: int) -> None:
     pin_threads(threads)
 
 
-def _print_table(title: str, columns: list[str], rows: list[list[str]]) -> None:
-    table = Table(title=title)
+def terminal_width() -> int | None:
+    """The width tables are drawn at: `COLUMNS` when set, else the terminal's (None), else 200 when piped."""
+    columns = os.environ.get("COLUMNS", "")
+    if columns.isdigit() and int(columns) > 0:
+        return int(columns)
+    return None if sys.stdout.isatty() else 200
+
+
+def _print_table(
+    title: str, columns: list[str], rows: list[list[str]], *, numeric: Sequence[str] = ()
+) -> None:
+    """A table on stdout at `terminal_width()`; the `numeric` columns never wrap (text columns fold instead)."""
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True)
     for column in columns:
-        table.add_column(column, overflow="fold")
+        if column in numeric:
+            table.add_column(column, no_wrap=True, justify="right")
+        else:
+            table.add_column(column, overflow="fold")
     for row in rows:
         table.add_row(*row)
-    console.print(table)
+    Console(width=terminal_width()).print(table)
 
 
 def _print_lines(lines: list[str], *, stderr: bool) -> None:

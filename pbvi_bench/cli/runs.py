@@ -33,7 +33,7 @@ from pbvi_bench.cli.common import (
 )
 from pbvi_bench.errors import PbviError
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
-from pbvi_bench.protocol import DEFAULT_EPISODES
+from pbvi_bench.protocol import DEFAULT_EPISODES, Protocol, differences
 
 if TYPE_CHECKING:
     from pbvi_bench.harness.spec import RunSpec
@@ -44,6 +44,39 @@ SUMMARY_COLUMNS = (
     ("cov90", "coverage90"), ("paper bound", "paper_bound"), ("holds", "paper_bound_holds"),
     ("cert bound", "cert_bound"), ("val risk", "cert_risk_val"), ("holds", "cert_bound_holds"),
 )  # fmt: skip
+"""Every column of the run summary (`run --wide`): (title, `ScoreResult` field)."""
+NARROW_SUMMARY_COLUMNS = ("env", "seed", "return", "failed", "score", "NLL gibbs", "cert bound")
+"""The titles of the columns `run` shows by default: they fit an 80-column terminal."""
+
+
+def reference_protocol(task: str) -> Protocol:
+    """The reference protocol of a run on `task`: what its rows must have been made under to rank with the reference.
+
+    That is every `Protocol` default: `protocol.DEFAULT_EPISODES` episodes per env, the task's
+    default shifts (its nominal env and every shift of its family, as `--shifts default`), no
+    `--quick`, no `--set` training values (a built-in learner's named config as committed; a
+    plug-in built without keyword arguments), the default bounded loss, δ and posterior samples,
+    deterministic actions, no `--demos`, recomputed inertias, and no extra certificate.
+    """
+    from pbvi_bench.harness.spec import default_envs
+
+    return Protocol(envs=tuple(env.id for env in default_envs(task)))
+
+
+def protocol_note(task: str, description: str, protocol_hash: str) -> str | None:
+    """One line naming how a run's protocol differs from `reference_protocol(task)`; None when it does not."""
+    reference = reference_protocol(task)
+    if protocol_hash == reference.hash:
+        return None
+    parts = [
+        f"{ours or 'no ' + name} (reference: {theirs or 'no ' + name})"
+        for name, ours, theirs in differences(description, reference.describe())
+    ]
+    what = ", ".join(parts) or f"the evaluated envs (reference: {len(reference.envs)} of the task's family)"
+    return (
+        f"note: not the reference protocol ({reference.hash}): {what}; these rows pool and rank only "
+        "with rows of the same protocol"
+    )
 
 
 @contextmanager
@@ -68,18 +101,35 @@ def _run_errors(leaderboard: Path) -> Iterator[None]:
         raise fail(error) from None
 
 
-def _print_run_summary(results: Sequence[object], task: str, out: Path, leaderboard: Path) -> None:
-    """The scored rows of a run, where they went, what its bounds assume, and its failed episodes."""
+def _summary_cell(title: str, value: object) -> str:
+    if title == "env" and isinstance(value, str):
+        return value.split("/", 1)[-1]  # the title names the task; `pbvi/` would only take room
+    return _cell(value)
+
+
+def _print_run_summary(
+    results: Sequence[object], task: str, out: Path, leaderboard: Path, *, wide: bool = False
+) -> None:
+    """The scored rows of a run, where they went, its protocol (and how it differs from the reference
+    protocol, `reference_protocol`), what its bounds assume, and its failed episodes.
+
+    The table shows `NARROW_SUMMARY_COLUMNS` (80 columns wide), every column with `wide`.
+    """
     from pbvi_bench.harness import failures_of
 
-    rows = [[_cell(getattr(r, column)) for _, column in SUMMARY_COLUMNS] for r in results]
+    shown = [(t, c) for t, c in SUMMARY_COLUMNS if wide or t in NARROW_SUMMARY_COLUMNS]
+    rows = [[_summary_cell(title, getattr(r, column)) for title, column in shown] for r in results]
     first = results[0]
     _print_table(
         f"{first.policy} ({first.config}) on {task} (run {first.run_id})",
-        [title for title, _ in SUMMARY_COLUMNS],
+        [title for title, _ in shown],
         rows,
+        numeric=[title for title, _ in shown if title != "env"],
     )
     console.print(f"protocol {first.protocol_hash}: {first.protocol}", highlight=False, markup=False)
+    note = protocol_note(task, str(first.protocol), str(first.protocol_hash))
+    if note is not None:
+        console.print(note, highlight=False, markup=False, soft_wrap=True)
     console.print(f"rows appended to {leaderboard}; artefacts in {out / first.run_id}")
     if first.paper_bound is not None:
         console.print(
@@ -173,6 +223,9 @@ def run(
         ),
     ] = "recomputed",
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
+    wide: Annotated[
+        bool, typer.Option(help="Show every column of the summary (default: those that fit 80 columns).")
+    ] = False,
 ) -> None:
     """Train a policy on a task's demonstrations, score it on the task and its shifts, record rows."""
     from pbvi_bench.bounded_loss import loss_by_name
@@ -202,7 +255,7 @@ def run(
             inertia=inertia,
         )
         results = run_harness(spec)
-    _print_run_summary(results, task, out, leaderboard)
+    _print_run_summary(results, task, out, leaderboard, wide=wide)
 
 
 def _advance(progress: Progress, bar: TaskID, spec: RunSpec) -> None:

@@ -132,8 +132,7 @@ class RunSpec:
         if self.shifts == "none":
             return [task]
         if self.shifts == "default":
-            family = [get_task(task.nominal), *shifts_of(task.nominal)]
-            return [task, *(env for env in family if env.id != task.id)]
+            return default_envs(self.task_id)
         envs = [get_task(env_id) for env_id in self.shifts if env_id != task.id]
         for env in envs:
             if env.nominal != task.nominal:
@@ -143,6 +142,13 @@ class RunSpec:
                     f"{task.family} family of {self.task_id!r}; allowed: {', '.join(allowed)}"
                 )
         return [task, *envs]
+
+
+def default_envs(task_id: str) -> list[TaskSpec]:
+    """The envs `--shifts default` evaluates: the task, then its family (the nominal task and its shifts)."""
+    task = get_task(task_id)
+    family = [get_task(task.nominal), *shifts_of(task.nominal)]
+    return [task, *(env for env in family if env.id != task.id)]
 
 
 def identify(spec: RunSpec) -> PolicyIdentity:
