@@ -239,7 +239,9 @@ def summary(
 
     Returns:
         One row per method, in the mapping's order: `method`, `runs`, `tasks`, then per
-        aggregate `<name>`, `<name>_low`, `<name>_high`.
+        aggregate `<name>`, `<name>_low`, `<name>_high`. A method with a single run (e.g. the
+        identical seeds of a deterministic, untrained policy, counted once) has no interval
+        (NaN bounds): resampling its one run would only give it back.
 
     Raises:
         PbviError: a bad matrix (naming its method), `gamma`, `reps`, `confidence` or `seed`.
@@ -254,7 +256,11 @@ def summary(
         matrix = check_matrix(f"scores[{label!r}]", value)
         record: dict[str, Any] = {"method": label, "runs": matrix.shape[0], "tasks": matrix.shape[1]}
         for name, fn in aggregates.items():
-            low, high = stratified_bootstrap_ci(matrix, fn, reps=reps, confidence=confidence, seed=seed)
+            low, high = (
+                stratified_bootstrap_ci(matrix, fn, reps=reps, confidence=confidence, seed=seed)
+                if matrix.shape[0] > 1
+                else (np.nan, np.nan)  # resampling one run gives it back: no interval, not a zero-width one
+            )
             record.update({name: fn(matrix), f"{name}_low": low, f"{name}_high": high})
         records.append(record)
     columns = ["method", "runs", "tasks", *(f"{n}{s}" for n in aggregates for s in ("", "_low", "_high"))]
