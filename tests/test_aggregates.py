@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import functools
 import json
 import math
@@ -528,7 +529,7 @@ def test_compare_reads_an_interval_containing_one_half_as_no_difference(tmp_path
     result = runner.invoke(app, ["compare", "dnn default", "mcdropout default", "--task", TASK,
                                  "--leaderboard", str(tmp_path), "--reps", "1000"])  # fmt: skip
     assert result.exit_code == 0, result.output
-    assert "= 0.50 [" in result.output and "contains 0.5, so neither is reliably better" in result.output
+    assert "= 0.500 [" in result.output and "contains 0.5, so neither is reliably better" in result.output
 
 
 def test_report_embeds_a_performance_profile_per_task(board):
@@ -552,3 +553,58 @@ def test_frames_with_object_columns_work():
         frame[column] = np.nan
     scores = ag.score_matrix(frame, task=TASK)
     assert scores["dnn default"].shape == (2, 3)
+
+
+def test_compare_against_a_reference_folder_resolves_names_and_writes_csv(board, tmp_path_factory):
+    mine, out = tmp_path_factory.mktemp("mine"), tmp_path_factory.mktemp("out")
+    append_rows(mine, TASK, rows("mcdropout", "default", range(4), protocol="p2"))
+    append_rows(mine, TASK, rows("dnn", "default", range(2)))
+    common = ["--task", TASK, "--leaderboard", str(mine), "--against", str(board), "--reps", "1000"]
+    result = runner.invoke(app, ["compare", "mcdropout", "bvi C3", *common, "--csv", str(out / "p.csv")])
+    assert result.exit_code == 0, result.output
+    a, b = f"mcdropout default ({mine})", f"bvi C3 (reference:{board})"
+    assert f"P({a} > {b}) = 1.00 [1.00, 1.00]" in result.output  # three significant digits
+    assert f"warning: on Swimmer-v0 {a} is scored under protocol p2 and {b} under p1" in result.output
+    with open(out / "p.csv", encoding="utf-8") as handle:
+        record = next(csv.DictReader(handle))
+    assert (record["a"], record["b"], float(record["p"]), record["a_runs"]) == (a, b, 1.0, "4")
+    assert (record["a_protocols"], record["b_protocols"]) == ("p2", "p1")
+    ambiguous = runner.invoke(app, ["compare", "dnn default", "bvi C3", *common])
+    assert ambiguous.exit_code == 2
+    assert (
+        f"method 'dnn default' is ambiguous: it names 'dnn default ({mine})', 'dnn default (reference:{board})'"
+        in ambiguous.output
+    )
+    exact = runner.invoke(app, ["compare", f"dnn default (reference:{board})", "bvi C3", *common])
+    assert exact.exit_code == 0 and "protocol on Swimmer-v0: p1 for both" in exact.output
+
+
+def test_one_run_has_no_interval_in_the_aggregates(board):
+    scores = ag.score_matrix(read(board), task=TASK)
+    assert (
+        scores["expert default"].shape[0] == 1
+    )  # three identical seeds of an untrained deterministic policy
+    table = ag.summary(scores, reps=REPS).set_index("method")
+    assert np.isnan(table.loc["expert default", "iqm_low"]) and np.isnan(
+        table.loc["expert default", "mean_high"]
+    )
+    assert not np.isnan(table.loc["dnn default", "iqm_low"])
+    result = runner.invoke(
+        app, ["leaderboard", "--leaderboard", str(board), "--aggregate", "shifts", "--task", TASK]
+    )
+    assert result.exit_code == 0, result.output
+    expert = next(line for line in result.output.splitlines() if "expert default" in line)
+    assert "(1 run)" in expert and "[" not in expert
+
+
+def test_report_against_puts_your_rows_beside_the_reference(board, tmp_path_factory):
+    mine = tmp_path_factory.mktemp("mine")
+    append_rows(mine, TASK, rows("mcdropout", "default", range(3), protocol="p2"))
+    result = runner.invoke(app, ["report", "--leaderboard", str(mine), "--against", str(board)])
+    assert result.exit_code == 0, result.output
+    text = (mine / "REPORT.md").read_text(encoding="utf-8")
+    assert f"| mcdropout ({mine}) |" in text and "| dnn |" in text
+    assert not (board / "REPORT.md").exists()  # the reference folder is left as it is
+    assert (mine / "site" / "index.html").exists()
+    same = runner.invoke(app, ["report", "--leaderboard", str(board), "--against", str(board)])
+    assert same.exit_code == 2 and "is the folder reported on" in same.output

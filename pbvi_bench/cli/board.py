@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated
@@ -24,6 +25,9 @@ def _number(value: float) -> str:
 
 
 def _interval_cell(value: float, low: float, high: float) -> str:
+    """`value [low, high]`; `value (1 run)` without an interval."""
+    if math.isnan(low) or math.isnan(high):
+        return f"{_number(value)} (1 run)"
     return f"{_number(value)} [{_number(low)}, {_number(high)}]"
 
 
@@ -102,15 +106,68 @@ def _improvement_reading(a: str, b: str, p: float, low: float, high: float, *, u
     return f"reading: {said}; the 95% interval lies {side} 0.5, so {better} is reliably better{why}"
 
 
-def _method_scores(scores: object, label: str) -> object:
+def resolve_method(scores: object, name: str) -> str:
+    """The score matrix's label that `name` means: itself, or the one label it names without its folder suffix.
+
+    With rows of several folders the labels carry the folder (`"dnn default (reference:leaderboard)"`);
+    `"dnn default"` (or `"dnn"` for its `default` config) resolves to that label when exactly one
+    folder has such a method.
+
+    Raises:
+        PbviError: a name that several labels share (the error lists them exactly), one that was
+            left out of the matrix (saying why), or an unknown one (with close names).
+    """
     from pbvi_bench.errors import unknown_name
 
-    if label in scores:
-        return scores[label]
-    left_out = [note for note in scores.notes if note.startswith(f"{label}: left out")]
+    if name in scores:
+        return name
+    bare = {label: label.split(" (", 1)[0] for label in scores}
+    matches = [label for label, short in bare.items() if short == name or short == f"{name} default"]
+    if len(matches) == 1:
+        return matches[0]
+    if matches:
+        listed = ", ".join(repr(label) for label in matches)
+        raise PbviError(f"method {name!r} is ambiguous: it names {listed}; pass one of them exactly")
+    left_out = [note for note in scores.notes if note.split(": left out", 1)[0].split(" (", 1)[0] == name]
+    left_out = [note for note in left_out if ": left out" in note]
     if left_out:
-        raise PbviError(f"method {label!r} is {left_out[0].split(': ', 1)[1]}")
-    raise unknown_name("method", label, scores)
+        raise PbviError(f"method {name!r} is {left_out[0].split(': ', 1)[1]}")
+    raise unknown_name("method", name, [*scores, *sorted(set(bare.values()))])
+
+
+def _protocol_text(frame: object, protocol_hash: str) -> str:
+    rows = frame[frame["protocol_hash"].astype(str) == protocol_hash]
+    return str(rows["protocol"].iloc[0]) if len(rows) else protocol_hash
+
+
+def _protocol_lines(frame: object, scores: object, a: str, b: str) -> list[str]:
+    """Each method's protocol per task, and a warning naming what differs where A's and B's differ."""
+    from pbvi_bench.protocol import differences
+
+    lines = []
+    for task in sorted(scores.protocols[a]):
+        ours, theirs = scores.protocols[a][task][1], scores.protocols[b].get(task, ("", ""))[1]
+        short = task.split("/", 1)[-1]
+        if ours == theirs:
+            lines.append(f"protocol on {short}: {ours} for both ({_protocol_text(frame, ours)})")
+            continue
+        parts = differences(_protocol_text(frame, ours), _protocol_text(frame, theirs))
+        what = ", ".join(f"{x or 'no ' + n} vs {y or 'no ' + n}" for n, x, y in parts) or "the evaluated envs"
+        lines.append(
+            f"warning: on {short} {a} is scored under protocol {ours} and {b} under {theirs} ({what}); "
+            "P compares rows of different protocols"
+        )
+    return lines
+
+
+def _write_compare_csv(path: Path, record: dict[str, object]) -> None:
+    import csv
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", encoding="utf-8", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(record), lineterminator="\n")
+        writer.writeheader()
+        writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in record.items()})
 
 
 def _check_folders(folders: Sequence[Path]) -> None:
@@ -147,19 +204,92 @@ def _default_folders(against: list[Path] | None) -> list[Path]:
     return [default] if default.is_dir() or not against else []
 
 
-def _print_ranking(summary: object, metric: str, format_: str) -> None:
-    """`leaderboard` without --aggregate: each method's across-seed aggregate as a table, markdown or CSV."""
+NARROW_RANKING_COLUMNS = ("source", "env", "policy", "config", "n", "mean", "95% CI", "rank")
+"""The columns of the `leaderboard` table by default (they fit 80 columns); `--wide` shows every one."""
+
+
+def short_sources(sources: Sequence[str]) -> dict[str, str]:
+    """Each `source` as the narrow table shows it: `yours` and `reference` when there is one of each kind."""
+    mine = [s for s in sources if not s.startswith("reference:")]
+    references = [s for s in sources if s.startswith("reference:")]
+    names = {s: s for s in sources}
+    if len(mine) == 1:
+        names[mine[0]] = "yours"
+    if len(references) == 1:
+        names[references[0]] = "reference"
+    return names
+
+
+def _ranking_rows(group: object, wide: bool, sources: dict[str, str]) -> tuple[list[str], list[list[str]]]:
+    """The columns and cells of one protocol's table: the narrow set, or every column of `aggregate`."""
+    if wide:
+        table = group.drop(columns=["protocol"])
+        return list(table.columns), [[_cell(v) for v in record] for record in table.itertuples(index=False)]
+    columns = [c for c in NARROW_RANKING_COLUMNS if c != "source" or "source" in group]
+    rows = []
+    for record in group.to_dict("records"):
+        interval = (
+            "-"
+            if pd_isna(record["ci_low"])
+            else f"[{_number(record['ci_low'])}, {_number(record['ci_high'])}]"
+        )
+        cells = {
+            "source": sources.get(str(record.get("source", "")), str(record.get("source", ""))),
+            "env": str(record["env"]).split("/", 1)[-1],
+            "policy": str(record["policy"]),
+            "config": str(record["config"]),
+            "n": str(record["n"]) if record["n"] == record["seeds"] else f"{record['n']}/{record['seeds']}",
+            "mean": _number(record["mean"]),
+            "95% CI": interval,
+            "rank": "-" if pd_isna(record["rank"]) else str(record["rank"]),
+        }
+        rows.append([cells[c] for c in columns])
+    return columns, rows
+
+
+def pd_isna(value: object) -> bool:
+    """pandas' `isna` of one cell (imported lazily)."""
+    import pandas as pd
+
+    return bool(pd.isna(value))
+
+
+def _print_ranking(summary: object, metric: str, format_: str, *, wide: bool = False) -> None:
+    """`leaderboard` without --aggregate: each method's across-seed aggregate as tables, markdown or CSV.
+
+    The terminal shows one table per (task, protocol): ranks never span protocols
+    (`stats.aggregate`), and the protocol is named above its table. `n` is the number of
+    independent values (`n/seeds` where identical seeds of a deterministic, untrained policy count once).
+    """
     from pbvi_bench import leaderboard as board
+    from pbvi_bench.stats import natural_key
 
     if format_ == "csv":
         typer.echo(summary.to_csv(index=False), nl=False)
-    elif format_ == "markdown":
+        return
+    if format_ == "markdown":
         typer.echo(board.markdown_table(summary))
-    else:
-        # the readable protocol is long: the terminal table names it by its hash (csv and markdown keep both)
-        table = summary.drop(columns=["protocol"])
-        rows = [[_cell(v) for v in record] for record in table.itertuples(index=False)]
-        _print_table(f"leaderboard: {metric}", list(table.columns), rows)
+        return
+    summary = summary.assign(protocol_hash=summary["protocol_hash"].astype(object).fillna("-").astype(str))
+    order: list[tuple[str, str]] = []
+    for key in zip(summary["task"].astype(str), summary["protocol_hash"], strict=True):
+        if key not in order:
+            order.append(key)
+    order.sort(key=lambda key: natural_key(key[0]))
+    numeric = ("n", "mean", "95% CI", "rank", "seeds", "ci_low", "ci_high", "iqm")
+    sources = short_sources(sorted(set(summary["source"].astype(str)))) if "source" in summary else {}
+    if not wide and any(short != source for source, short in sources.items()):
+        named = ", ".join(
+            f"{short} = {source.removeprefix('reference:')}"
+            for source, short in sources.items()
+            if short != source
+        )
+        _print_lines([f"source: {named}"], stderr=False)
+    for task, protocol_hash in order:
+        group = summary[(summary["task"].astype(str) == task) & (summary["protocol_hash"] == protocol_hash)]
+        columns, rows = _ranking_rows(group, wide, sources)
+        _print_table(f"{metric} on {task}, protocol {protocol_hash}", columns, rows, numeric=numeric)
+        _print_lines([f"protocol {protocol_hash}: {group['protocol'].iloc[0]}"], stderr=False)
 
 
 def leaderboard_command(
@@ -190,10 +320,15 @@ def leaderboard_command(
             "mean, median and optimality gap across seeds x envs with 95% stratified-bootstrap CIs (rliable)."
         ),
     ] = None,
+    wide: Annotated[
+        bool, typer.Option(help="Show every column of the table (default: those that fit 80 columns).")
+    ] = False,
 ) -> None:
     """Aggregate a metric across seeds: mean, 95% bootstrap CI and rank (n >= 2), IQM (n >= 5).
 
-    With --aggregate, across seeds and envs at once instead: rliable's aggregates of each method.
+    Ranks are per protocol: rows of different protocols are ranked in separate tables, each
+    naming its protocol. With --aggregate, across seeds and envs at once instead: rliable's
+    aggregates of each method.
     """
     from pbvi_bench import leaderboard as board
 
@@ -214,11 +349,14 @@ def leaderboard_command(
         summary = board.aggregate(frame, metric)
     except PbviError as error:
         raise fail(error) from None
-    _print_ranking(summary, metric, format_)
+    _print_ranking(summary, metric, format_, wide=wide)
 
 
 def compare(
-    a: Annotated[str, typer.Argument(help='A method, "policy config" (e.g. "bvi C3").')],
+    a: Annotated[
+        str,
+        typer.Argument(help='A method, "policy config" (e.g. "bvi C3"); its folder suffix may be left out.'),
+    ],
     b: Annotated[str, typer.Argument(help='The method it is compared with (e.g. "dnn default").')],
     task: Annotated[
         list[str] | None,
@@ -233,25 +371,51 @@ def compare(
         list[Path] | None,
         typer.Option(help=f"Leaderboard folder(s) (repeatable; default {DEFAULT_LEADERBOARD})."),
     ] = None,
+    against: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="Reference folder(s) read beside them, methods marked reference (e.g. leaderboard)."
+        ),
+    ] = None,
     reps: Annotated[int, typer.Option(help="Bootstrap resamples of the interval.")] = AGGREGATE_REPS,
     seed: Annotated[int, typer.Option(help="Seed of the bootstrap.")] = 0,
+    csv: Annotated[
+        Path | None, typer.Option("--csv", help="Also write the result as a one-row CSV here.")
+    ] = None,
 ) -> None:
-    """Probability of improvement P(A > B) across seeds and envs, with its 95% stratified-bootstrap CI (rliable)."""
+    """Probability of improvement P(A > B) across seeds and envs, with its 95% stratified-bootstrap CI (rliable).
+
+    With --against, your folders' methods and the reference's are read together; a method name
+    resolves without its folder suffix when only one folder has it. Each method's protocol is
+    named, with a warning where A's and B's differ.
+    """
     from pbvi_bench import leaderboard as board
     from pbvi_bench.aggregates import probability_of_improvement, probability_of_improvement_ci
 
-    folders = leaderboard or [Path(DEFAULT_LEADERBOARD)]
+    folders = leaderboard or (_default_folders(against) if against else [Path(DEFAULT_LEADERBOARD)])
     try:
-        _check_folders(folders)
-        if a == b:
-            raise PbviError(f"A and B must be two different methods, got {a!r} twice")
-        frame = board.read_many(folders)
+        _check_folders([*folders, *(against or [])])
+        frame = board.fill_legacy(board.read_many(folders, references=against or []))
         if over == "tasks":
             frame = _keep_rows(frame, "task", task)
         scores = _score_matrix_for(frame, over, task or [], metric)
-        x, y = _method_scores(scores, a), _method_scores(scores, b)
+        a, b = resolve_method(scores, a), resolve_method(scores, b)
+        if a == b:
+            raise PbviError(f"A and B must be two different methods, got {a!r} twice")
+        x, y = scores[a], scores[b]
         p = probability_of_improvement(x, y)
         low, high = probability_of_improvement_ci(x, y, reps=reps, seed=seed)
+        if csv is not None:
+            _write_compare_csv(
+                csv,
+                {
+                    "a": a, "b": b, "metric": metric, "over": over, "columns": ";".join(scores.columns),
+                    "p": p, "p_low": low, "p_high": high, "a_runs": x.shape[0], "b_runs": y.shape[0],
+                    "a_protocols": ";".join(h for _, h in scores.protocols[a].values()),
+                    "b_protocols": ";".join(h for _, h in scores.protocols[b].values()),
+                    "reps": reps, "seed": seed,
+                },
+            )  # fmt: skip
     except PbviError as error:
         raise fail(error) from None
     unit = "shift" if over == "shifts" else "task"
@@ -260,28 +424,99 @@ def compare(
     ]
     _print_lines(
         [
-            f"P({a} > {b}) = {p:.2f} [{low:.2f}, {high:.2f}]",
+            f"P({a} > {b}) = {p:#.3g} [{low:#.3g}, {high:#.3g}]",
             f"{metric} over {_columns_text(scores)}; {a}: {x.shape[0]} runs, {b}: {y.shape[0]} runs; 95% "
             f"stratified-bootstrap interval ({reps} resamples, seed {seed}) as rliable computes it",
             _improvement_reading(a, b, p, low, high, unit=unit, metric=metric),
+            *_protocol_lines(frame, scores, a, b),
             *(f"note: {note}" for note in notes),
+            *([f"wrote {csv}"] if csv is not None else []),
         ],
         stderr=False,
     )
 
 
+def _combined_folder(reference: Path, mine: Path, combined: Path) -> None:
+    """The reference's CSVs, copied as they are, with your rows appended under `<policy> (<your folder>)`.
+
+    Your rows keep every cell but the policy label, so the report's claims (judged on the
+    reference's `bvi`, `dnn` and `expert` rows) never take them in, and its tables show them beside
+    the reference's.
+    """
+    import shutil
+
+    from pbvi_bench import leaderboard as board
+
+    for path in sorted(reference.glob("*.csv")):
+        shutil.copyfile(path, combined / path.name)
+    rows = board.fill_legacy(board.read(mine))
+    if rows.empty:
+        raise PbviError(f"leaderboard folder {str(mine)!r} has no rows: expected <Task>-v<N>.csv files")
+    label = str(mine).replace(",", " ")
+    rows = rows.assign(policy=rows["policy"].astype(str) + f" ({label})")
+    for task_id, task_rows in rows.groupby("task", sort=True):
+        board.append_rows(combined, str(task_id), task_rows.to_dict("records"))
+
+
+def _report_against(reference: Path, mine: Path) -> Path:
+    """`report --against`: the reference's report with your rows beside it, written into your folder."""
+    import shutil
+    import tempfile
+
+    from pbvi_bench.report import FIGURE_FILES, REPORT_FILE, write_report
+
+    if reference.resolve() == mine.resolve():
+        raise PbviError(
+            f"--against {str(reference)!r} is the folder reported on; name your folder with --leaderboard"
+        )
+    with tempfile.TemporaryDirectory(prefix="pbvi-report-") as tmp:
+        combined = Path(tmp)
+        _combined_folder(reference, mine, combined)
+        write_report(combined, traces_dir=reference / "traces")
+        for name in FIGURE_FILES.values():
+            if (combined / name).exists():
+                shutil.copyfile(combined / name, mine / name)
+            else:
+                (mine / name).unlink(missing_ok=True)  # no stale figure from an earlier report
+        shutil.copyfile(combined / REPORT_FILE, mine / REPORT_FILE)
+    return mine / REPORT_FILE
+
+
 def report(
     leaderboard: Annotated[
-        Path, typer.Option(help="Leaderboard folder to read and write REPORT.md into.")
-    ] = Path("leaderboard"),
+        Path | None,
+        typer.Option(
+            help="Leaderboard folder to read and write REPORT.md into (default leaderboard; with --against, "
+            f"your folder, default {DEFAULT_LEADERBOARD})."
+        ),
+    ] = None,
+    against: Annotated[
+        Path | None,
+        typer.Option(
+            help="Reference folder (e.g. leaderboard): its report, with your folder's rows beside it, "
+            "written into your folder."
+        ),
+    ] = None,
 ) -> None:
-    """Write REPORT.md (the paper's tables checked, certified bounds, figures) and the site/ from the CSVs."""
+    """Write REPORT.md (the paper's tables checked, certified bounds, figures) and the site/ from the CSVs.
+
+    With --against, the reference folder's report with your rows beside it (labelled
+    `<policy> (<your folder>)`): the claims stay the reference's; REPORT.md, its figures and the
+    site go into your folder, the reference folder is left as it is.
+    """
     from pbvi_bench.report import write_report
     from pbvi_bench.site import build_site
 
     try:
-        path = write_report(leaderboard)
-        site = build_site(leaderboard, leaderboard / "site")
+        if against is None:
+            folder = leaderboard or Path("leaderboard")
+            path = write_report(folder)
+            site = build_site(folder, folder / "site")
+        else:
+            folder = leaderboard or Path(DEFAULT_LEADERBOARD)
+            _check_folders([folder, against])
+            path = _report_against(against, folder)
+            site = build_site(against, folder / "site", against=folder)
     except PbviError as error:
         raise fail(error) from None
     typer.echo(f"wrote {path} and {len(site.pages)} pages in {site.folder}")
