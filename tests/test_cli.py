@@ -188,7 +188,9 @@ def test_leaderboard_tables_rank_each_protocol_apart_and_fit_80_columns(tmp_path
     ):
         assert f"protocol {protocol}" in result.output
     assert "source: reference = ref, yours = runs/leaderboard" in result.output
-    ranked = [line.split() for line in result.output.splitlines() if line.startswith((" yours", " reference"))]
+    ranked = [
+        line.split() for line in result.output.splitlines() if line.startswith((" yours", " reference"))
+    ]
     assert [(cells[2], cells[-1]) for cells in ranked] == [("mine", "1"), ("bvi", "1"), ("dnn", "1")]
     # numbers are never folded across lines: each mean and interval stands whole on its row
     assert (
