@@ -237,3 +237,44 @@ def test_the_reference_protocol_gets_no_note():
     assert "quick (reference: no quick)" in protocol_note(
         "pbvi/Swimmer-v0", reference.describe().replace(";episodes", ";quick;episodes"), "other"
     )
+
+
+def _help_text(command: list[str]) -> str:
+    """A command's `--help` as one line of words: the panels' borders dropped, the wrapping undone."""
+    result = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    return " ".join(re.sub(r"[│╭╮╰╯─]", " ", result.output).split())
+
+
+def _commands() -> list[tuple[list[str], object]]:
+    """Every command of the app, as (its words, its click command)."""
+    import typer
+
+    found, todo = [], [([], typer.main.get_command(app))]
+    while todo:
+        words, command = todo.pop()
+        found.append((words, command))
+        todo.extend(([*words, name], sub) for name, sub in getattr(command, "commands", {}).items())
+    return found
+
+
+def test_help_texts_keep_their_brackets():
+    assert "pip install 'pbvi-bench[minari]'" in _help_text(["datasets", "export-minari"])
+    assert "pip install 'pbvi-bench[minari]'" in _help_text(["datasets"])
+    for words, command in _commands():
+        texts = [command.help or "", *(getattr(param, "help", None) or "" for param in command.params)]
+        bracketed = {m for text in texts for m in re.findall(r"\S*\[[^\]\s]*\]\S*", text.replace("\\[", "["))}
+        shown = _help_text(words)
+        for word in bracketed:
+            assert word in shown, (words, word)
+
+
+def test_the_minari_install_hint_prints_its_brackets(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "minari", None)  # as if minari were not installed
+    result = runner.invoke(
+        app, ["datasets", "export-minari", "--task", "pbvi/Swimmer-v0", "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 2
+    assert "pip install 'pbvi-bench[minari]'" in " ".join(result.output.split())

@@ -7,9 +7,13 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from pbvi_bench.cli.common import THREADS_HELP, _pin_threads, _print_table, fail
 from pbvi_bench.errors import PbviError
+
+MINARI_INSTALL = "pip install 'pbvi-bench[minari]'"
+"""The install hint of the Minari export; help texts are rich markup, so it is shown through `escape`."""
 
 datasets_app = typer.Typer(help="Shipped expert demonstrations: list, verify, re-collect.")
 experts_app = typer.Typer(help="Expert demonstrators: train and list.")
@@ -106,7 +110,9 @@ def datasets_collect(
         typer.echo(f"{name}: {file['num_steps']} steps, sha256 {file['sha256']}")
 
 
-@datasets_app.command("export-minari")
+@datasets_app.command(
+    "export-minari", help=f"Write a shipped split as a Minari dataset (needs {escape(MINARI_INSTALL)})."
+)
 def datasets_export_minari(
     task: Annotated[str, typer.Option(help="Task id, e.g. pbvi/Swimmer-v0.")],
     out: Annotated[Path, typer.Option(help="Minari datasets folder (MINARI_DATASETS_PATH) to write to.")],
@@ -119,7 +125,7 @@ def datasets_export_minari(
         ),
     ] = "sampled",
 ) -> None:
-    """Write a shipped split as a Minari dataset (needs pip install 'pbvi-bench[minari]')."""
+    """Write a shipped split as a Minari dataset (needs `MINARI_INSTALL`; the help escapes its brackets)."""
     from pbvi_bench import datasets
 
     try:
