@@ -183,7 +183,8 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
     expert_dir = expert_dir or EXPERTS_DIR / expert_name(task_id)
     if not (expert_dir / "expert.json").exists():
         raise PbviError(
-            f"no trained expert for {task_id!r} at {str(expert_dir)!r}; run `pbvi-bench experts train`"
+            f"no trained expert for {task_id!r} at {str(expert_dir)!r}; train one there with "
+            f"`pbvi-bench experts train --task {task_id} --out {expert_dir}`"
         )
     expert = json.loads((expert_dir / "expert.json").read_text())
     policy = Expert.load(expert_dir)

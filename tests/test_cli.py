@@ -258,6 +258,33 @@ def _commands() -> list[tuple[list[str], object]]:
     return found
 
 
+def test_experts_train_writes_under_runs_unless_out_names_another_folder(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    import pbvi_bench.expert_training
+    from pbvi_bench.experts import EXPERTS_DIR
+
+    monkeypatch.chdir(tmp_path)
+    outs = []
+
+    def train_expert(task, recipe, out, **_):
+        outs.append(Path(out))
+        return {"return_stochastic_mean": 1.0}
+
+    monkeypatch.setattr(pbvi_bench.expert_training, "train_expert", train_expert)
+    result = runner.invoke(app, ["experts", "train", "--task", "pbvi/Swimmer-v0"])
+    assert result.exit_code == 0, result.output
+    assert outs == [Path("runs/experts/Swimmer-v0")]
+    assert "wrote the expert to runs/experts/Swimmer-v0" in result.stderr
+    shipped = EXPERTS_DIR / "Swimmer-v0"
+    assert (
+        runner.invoke(app, ["experts", "train", "--task", "pbvi/Swimmer-v0", "--out", str(shipped)]).exit_code
+        == 0
+    )
+    assert outs[1] == shipped
+    assert "runs/experts/<task name>" in _help_text(["experts", "train"])
+
+
 def test_help_texts_keep_their_brackets():
     assert "pip install 'pbvi-bench[minari]'" in _help_text(["datasets", "export-minari"])
     assert "pip install 'pbvi-bench[minari]'" in _help_text(["datasets"])

@@ -169,6 +169,14 @@ def test_an_unreadable_manifest_is_named(tmp_path):
         read_manifest(tmp_path)
 
 
+def test_collecting_without_an_expert_says_how_to_train_one_into_that_folder(tmp_path):
+    missing = tmp_path / "no-expert"
+    with pytest.raises(PbviError) as caught:
+        datasets.collect("pbvi/Swimmer-v0", expert_dir=missing, folder=tmp_path / "data")
+    # `experts train` writes under runs/experts/ unless told: the hint names the folder looked in
+    assert f"pbvi-bench experts train --task pbvi/Swimmer-v0 --out {missing}" in str(caught.value)
+
+
 def test_collection_is_deterministic_on_a_short_episode():
     kwargs = {"first_seed": 5, "num_episodes": 2, "max_steps": 20}
     first = collect_episodes("pbvi/Swimmer-v0", EXPERTS_DIR / "Swimmer-v0", **kwargs)

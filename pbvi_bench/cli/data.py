@@ -15,6 +15,10 @@ from pbvi_bench.errors import PbviError
 MINARI_INSTALL = "pip install 'pbvi-bench[minari]'"
 """The install hint of the Minari export; help texts are rich markup, so it is shown through `escape`."""
 
+TRAINED_EXPERTS = Path("runs/experts")
+"""Where `experts train` writes, one folder per task, unless `--out` names another: the shipped experts'
+folder (`pbvi_bench/data/experts/`) is written only when `--out` names it."""
+
 datasets_app = typer.Typer(help="Shipped expert demonstrations: list, verify, re-collect.")
 experts_app = typer.Typer(help="Expert demonstrators: train and list.")
 
@@ -141,7 +145,12 @@ def datasets_export_minari(
 def experts_train(
     task: Annotated[str, typer.Option(help="Task id, e.g. pbvi/SwimmerHeavy-v0.")],
     out: Annotated[
-        Path | None, typer.Option(help="Output folder (default: the shipped experts folder).")
+        Path | None,
+        typer.Option(
+            help=f"Output folder (default {TRAINED_EXPERTS}/<task name>, e.g. {TRAINED_EXPERTS}/Swimmer-v0). "
+            "The shipped experts are in pbvi_bench/data/experts/<task name>; only an --out naming one "
+            "replaces it."
+        ),
     ] = None,
     config: Annotated[
         Path | None, typer.Option(help="Expert TOML (default: baselines/experts/<family>.toml).")
@@ -157,11 +166,15 @@ def experts_train(
     ] = False,
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
 ) -> None:
-    """Train a task's expert (PPO or SAC) from its committed config, with a progress bar."""
+    """Train a task's expert (PPO or SAC) from its committed config, with a progress bar.
+
+    It writes to runs/experts/<task name> unless --out names another folder; the shipped experts
+    (pbvi_bench/data/experts/) change only when --out names one of their folders.
+    """
     import dataclasses
 
     from pbvi_bench.expert_training import ExpertConfig, config_path_for, train_expert
-    from pbvi_bench.experts import EXPERTS_DIR, expert_name
+    from pbvi_bench.experts import expert_name
 
     try:
         _pin_threads(threads)
@@ -170,16 +183,12 @@ def experts_train(
             recipe = dataclasses.replace(
                 recipe, total_timesteps=timesteps, eval_every=min(recipe.eval_every, timesteps)
             )
-        record = train_expert(
-            task,
-            recipe,
-            out or EXPERTS_DIR / expert_name(task),
-            resume=resume,
-            keep_checkpoint=keep_checkpoint,
-        )
+        out = out or TRAINED_EXPERTS / expert_name(task)
+        record = train_expert(task, recipe, out, resume=resume, keep_checkpoint=keep_checkpoint)
     except PbviError as error:
         raise fail(error) from None
     typer.echo(json.dumps({k: v for k, v in record.items() if k.startswith("return_")}, indent=2))
+    typer.echo(f"wrote the expert to {out}", err=True)
 
 
 @experts_app.command("list")
