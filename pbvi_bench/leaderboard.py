@@ -58,7 +58,12 @@ from pbvi_bench.stats import natural_key as natural_key
 from pbvi_bench.stats import seed_values as seed_values
 
 DEFAULT_LEADERBOARD = "runs/leaderboard"
-"""Where `run` and `sweep` append rows unless told otherwise (the committed `leaderboard/` only when named)."""
+"""Every command's leaderboard folder unless told otherwise: where `run` and `sweep` append rows and what
+`leaderboard`, `compare`, `report`, `site` and `verify` read (the committed `leaderboard/` only when named)."""
+
+REFERENCE_LEADERBOARD = "leaderboard"
+"""The committed reference rows (and their REPORT.md), relative to the repository root: named with
+`--leaderboard leaderboard` or `--against leaderboard`, never a default."""
 
 
 def csv_path(folder: str | Path, task_id: str) -> Path:

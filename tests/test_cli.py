@@ -258,6 +258,66 @@ def _commands() -> list[tuple[list[str], object]]:
     return found
 
 
+def test_every_leaderboard_option_defaults_to_runs_leaderboard_and_names_the_reference_rows():
+    from pathlib import Path
+
+    from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
+
+    with_option = {
+        " ".join(words): command
+        for words, command in _commands()
+        if any(param.name == "leaderboard" for param in command.params)
+    }
+    assert set(with_option) == {"run", "sweep", "leaderboard", "compare", "report", "site", "verify"}
+    for name, command in with_option.items():
+        [param] = [param for param in command.params if param.name == "leaderboard"]
+        # None: the command picks runs/leaderboard itself (tested below for report)
+        assert param.default in (None, Path(DEFAULT_LEADERBOARD), [Path(DEFAULT_LEADERBOARD)]), name
+        text = _help_text(name.split())
+        assert "default runs/leaderboard; the committed reference rows are in leaderboard/" in text, name
+
+
+def test_report_writes_into_runs_leaderboard_unless_told(tmp_path, monkeypatch):
+    import pbvi_bench.report
+    import pbvi_bench.site
+
+    monkeypatch.chdir(tmp_path)
+    written = []
+    monkeypatch.setattr(pbvi_bench.report, "write_report", lambda folder: written.append(folder) or folder)
+    monkeypatch.setattr(
+        pbvi_bench.site, "build_site", lambda folder, out, **_: type("Site", (), {"pages": [], "folder": out})
+    )
+    missing = runner.invoke(app, ["report"])
+    assert missing.exit_code == 2
+    message = " ".join(missing.output.split())
+    assert "'runs/leaderboard' does not exist" in message and "--leaderboard leaderboard" in message
+    (tmp_path / "runs" / "leaderboard").mkdir(parents=True)
+    (tmp_path / "leaderboard").mkdir()
+    assert runner.invoke(app, ["report"]).exit_code == 0
+    assert runner.invoke(app, ["report", "--leaderboard", "leaderboard"]).exit_code == 0
+    assert [str(folder) for folder in written] == ["runs/leaderboard", "leaderboard"]
+
+
+def test_site_shows_runs_leaderboard_unless_told_and_refuses_it_as_its_own_reference(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    import pbvi_bench.site
+
+    monkeypatch.chdir(tmp_path)
+    built = []
+
+    def build_site(leaderboard, out, *, against=None):
+        built.append((leaderboard, against))
+        return type("Site", (), {"pages": [], "figures": [], "folder": Path(out)})
+
+    monkeypatch.setattr(pbvi_bench.site, "build_site", build_site)
+    assert runner.invoke(app, ["site"]).exit_code == 0
+    assert built == [(Path("runs/leaderboard"), None)]
+    same = runner.invoke(app, ["site", "--against", "runs/leaderboard"])
+    assert same.exit_code == 2 and "is the folder the site shows" in same.output
+    assert len(built) == 1
+
+
 def test_experts_train_writes_under_runs_unless_out_names_another_folder(tmp_path, monkeypatch):
     from pathlib import Path
 

@@ -9,9 +9,9 @@ from typing import Annotated
 
 import typer
 
-from pbvi_bench.cli.common import _cell, _print_lines, _print_table, fail
+from pbvi_bench.cli.common import _cell, _print_lines, _print_table, fail, leaderboard_help
 from pbvi_bench.errors import PbviError
-from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
+from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD, REFERENCE_LEADERBOARD
 
 FORMATS = ("table", "markdown", "csv")
 
@@ -302,7 +302,7 @@ def leaderboard_command(
     format_: Annotated[str, typer.Option("--format", help="table | markdown | csv")] = "table",
     leaderboard: Annotated[
         list[Path] | None,
-        typer.Option(help=f"Leaderboard folder(s) to rank (repeatable; default {DEFAULT_LEADERBOARD})."),
+        typer.Option(help=leaderboard_help("Leaderboard folder(s) to rank, repeatable")),
     ] = None,
     against: Annotated[
         list[Path] | None,
@@ -369,7 +369,7 @@ def compare(
     metric: Annotated[str, typer.Option(help="Leaderboard column compared.")] = "normalized_score",
     leaderboard: Annotated[
         list[Path] | None,
-        typer.Option(help=f"Leaderboard folder(s) (repeatable; default {DEFAULT_LEADERBOARD})."),
+        typer.Option(help=leaderboard_help("Leaderboard folder(s), repeatable")),
     ] = None,
     against: Annotated[
         list[Path] | None,
@@ -486,8 +486,10 @@ def report(
     leaderboard: Annotated[
         Path | None,
         typer.Option(
-            help="Leaderboard folder to read and write REPORT.md into (default leaderboard; with --against, "
-            f"your folder, default {DEFAULT_LEADERBOARD})."
+            help=leaderboard_help(
+                "Leaderboard folder to read and write REPORT.md into, with --against your folder",
+                f"--leaderboard {REFERENCE_LEADERBOARD} regenerates the committed report.",
+            )
         ),
     ] = None,
     against: Annotated[
@@ -500,6 +502,8 @@ def report(
 ) -> None:
     """Write REPORT.md (the paper's tables checked, certified bounds, figures) and the site/ from the CSVs.
 
+    The folder is runs/leaderboard unless --leaderboard names another, as for every command; the
+    committed report is regenerated with `pbvi-bench report --leaderboard leaderboard`.
     With --against, the reference folder's report with your rows beside it (labelled
     `<policy> (<your folder>)`): the claims stay the reference's; REPORT.md, its figures and the
     site go into your folder, the reference folder is left as it is.
@@ -508,12 +512,12 @@ def report(
     from pbvi_bench.site import build_site
 
     try:
+        folder = leaderboard or Path(DEFAULT_LEADERBOARD)
         if against is None:
-            folder = leaderboard or Path("leaderboard")
+            _check_folders([folder])
             path = write_report(folder)
             site = build_site(folder, folder / "site")
         else:
-            folder = leaderboard or Path(DEFAULT_LEADERBOARD)
             _check_folders([folder, against])
             path = _report_against(against, folder)
             site = build_site(against, folder / "site", against=folder)

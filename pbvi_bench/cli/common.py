@@ -16,10 +16,17 @@ from rich.table import Table
 from typer.core import TyperArgument, TyperOption
 
 from pbvi_bench.errors import PbviError
+from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD, REFERENCE_LEADERBOARD
 
 console = Console(width=None if sys.stdout.isatty() else 200)  # no wrapping when piped
 
 THREADS_HELP = "Torch intra-op threads of this process (1: fastest when other work shares the cores)."
+
+
+def leaderboard_help(what: str, then: str = "") -> str:
+    """A `--leaderboard` help: `what`, the default folder and where the committed reference rows are, `then`."""
+    default = f"default {DEFAULT_LEADERBOARD}; the committed reference rows are in {REFERENCE_LEADERBOARD}/"
+    return f"{what} ({default}).{' ' + then if then else ''}"
 
 
 TYPE_NAMES = {"str": "TEXT", "int": "INTEGER", "float": "FLOAT", "bool": "BOOLEAN", "path": "PATH"}

@@ -30,6 +30,7 @@ from pbvi_bench.cli.common import (
     _print_table,
     console,
     fail,
+    leaderboard_help,
 )
 from pbvi_bench.errors import PbviError
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
@@ -183,7 +184,7 @@ def run(
     ] = None,
     out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
     leaderboard: Annotated[
-        Path, typer.Option(help="Leaderboard folder the rows are appended to (the reference: leaderboard).")
+        Path, typer.Option(help=leaderboard_help("Leaderboard folder the rows are appended to"))
     ] = Path(DEFAULT_LEADERBOARD),
     quick: Annotated[bool, typer.Option(help="A small real run: few epochs, few rollouts.")] = False,
     strict: Annotated[
@@ -321,7 +322,12 @@ def sweep(
     ] = None,
     out: Annotated[Path, typer.Option(help="Folder for run artefacts.")] = Path("runs"),
     leaderboard: Annotated[
-        Path, typer.Option(help="Leaderboard folder (the reference: leaderboard).")
+        Path,
+        typer.Option(
+            help=leaderboard_help(
+                "Leaderboard folder the rows are appended to; runs it already has are skipped"
+            )
+        ),
     ] = Path(DEFAULT_LEADERBOARD),
 ) -> None:
     """Run a grid of (task × policy × config × seed); runs already in the leaderboard are skipped."""

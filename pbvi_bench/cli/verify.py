@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from pbvi_bench.cli.common import THREADS_HELP, _pin_threads, console, fail
+from pbvi_bench.cli.common import THREADS_HELP, _pin_threads, console, fail, leaderboard_help
 from pbvi_bench.errors import PbviError
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD
 
@@ -17,7 +17,7 @@ def verify(
     run_id: Annotated[str, typer.Option(help="The rows' run_id column.")],
     seed: Annotated[int, typer.Option(help="The rows' seed.")] = 0,
     leaderboard: Annotated[
-        Path, typer.Option(help="Leaderboard folder holding the rows (the reference: leaderboard).")
+        Path, typer.Option(help=leaderboard_help("Leaderboard folder holding the rows"))
     ] = Path(DEFAULT_LEADERBOARD),
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
 ) -> None:
