@@ -99,13 +99,19 @@ def transitions(
     within an episode next_observations[t] == observations[t + 1], and at an episode's last step it
     is the final observation, recovered by replaying the episode (see `export_minari`). Episodes are
     never shifted against each other (d3rlpy's `get_minari` shifts episode k by k steps, because
-    Minari stores T + 1 observations per episode). d3rlpy 2.x pins gymnasium 1.0.0, so it is not a
-    dependency; in an environment that has it::
+    Minari stores T + 1 observations per episode). d3rlpy 2.8.1 is not a dependency (it pins
+    gymnasium 1.0.0, which pbvi-bench allows, so pip installs the two together; see the README)::
 
         t = transitions("pbvi/Swimmer-v0", "train")
         dataset = d3rlpy.dataset.MDPDataset(
             t["observations"], t["actions"], t["rewards"], t["terminals"], t["timeouts"]
         )
+
+    `MDPDataset` takes no `next_observations`: d3rlpy reads step t's next observation from row
+    t + 1 of its episode, so of an episode that ends by truncation (`timeouts`) it samples T - 1
+    transitions, never the last step (observation, action, reward), which has no row after it;
+    an episode that ends by termination (`terminals`) keeps all T, the last with a zero next
+    observation. On Swimmer's train split (10 truncated episodes) that is 9,990 of 10,000 steps.
 
     Args:
         task_id: a pbvi task id with shipped data, e.g. `pbvi/Swimmer-v0`.

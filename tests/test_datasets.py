@@ -398,6 +398,22 @@ def test_transitions_build_a_d3rlpy_dataset_with_the_right_episodes(swimmer_tran
         np.testing.assert_array_equal(episode.actions, t["actions"][rows])
 
 
+def test_d3rlpy_samples_all_but_the_last_step_of_each_truncated_episode(swimmer_transitions):
+    d3rlpy = pytest.importorskip("d3rlpy", reason="d3rlpy is not installed (it pins gymnasium 1.0.0)")
+    t = swimmer_transitions["sampled"]
+    dataset = d3rlpy.dataset.MDPDataset(
+        t["observations"], t["actions"], t["rewards"], t["terminals"], t["timeouts"]
+    )
+    assert not t["terminals"].any() and t["timeouts"].sum() == 10  # Swimmer never terminates
+    assert dataset.transition_count == len(t["actions"]) - 10  # 9,990 of 10,000, as on the train split
+    picker = d3rlpy.dataset.BasicTransitionPicker()
+    for k, episode in enumerate(dataset.episodes):
+        rows = np.flatnonzero(t["episode_ids"] == k)
+        assert episode.transition_count == len(rows) - 1
+        before_last = picker(episode, episode.transition_count - 1)
+        np.testing.assert_array_equal(before_last.next_observation, t["next_observations"][rows[-2]])
+
+
 def test_squash_bounds_and_expert_actions_follow_the_expert_distribution():
     gaussian = datasets.Demonstrations.synthetic()
     assert gaussian.squash_bounds is None
