@@ -169,11 +169,18 @@ def export_minari(
     `expert_mean` and `expert_std`; infos have T + 1 rows, the action ones NaN at the final
     observation (no action was taken there) and the expert ones computed there with the committed
     expert. The variant is named in the dataset's `description`, its `algorithm_name` and the
-    extra metadata field `pbvi_actions`. The recorded `action_space` holds every stored action: the
-    task's Box, except for the sampled actions of a Gaussian (PPO) expert, which are unbounded
-    (`Box(-inf, inf)`); the task's bounds stay in the environment (`recover_environment()`).
-    Minari's `create_dataset_from_buffers` does not check actions against the space, but its
-    `DataCollector` warns on actions outside it, and `action_space.contains` would be False.
+    extra metadata field `pbvi_actions`.
+
+    The recorded `observation_space` is the environment's, `Box(-inf, inf, (obs_dim,), float64)` as
+    in v5, while the stored observations are the demonstrations' float32 casts: `contains` holds
+    for those and for the environment's float64 observations alike (a float32 space would refuse
+    the environment's), so Minari's `contains` checks pass on either. The recorded `action_space`
+    holds every stored action: the task's Box, except for the sampled actions of a Gaussian (PPO)
+    expert, which lie outside it (on Swimmer, 950 of the first validation episode's 1000 steps)
+    and get an unbounded `Box(-inf, inf, (act_dim,), float32)`; the task's bounds stay in the
+    environment (`recover_environment().action_space`). Minari's `create_dataset_from_buffers`
+    does not check actions against the space, but its `DataCollector` warns on actions outside it,
+    and `action_space.contains` would be False.
 
     Raises:
         PbviError: an unknown `actions` value, minari is not installed, the dataset already exists

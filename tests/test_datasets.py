@@ -298,6 +298,22 @@ def test_minari_executed_actions_differ_from_sampled_exactly_where_clipping_appl
     assert executed.action_space == gym.spaces.Box(low, high)
 
 
+def test_minari_declares_the_envs_float64_observation_space_over_float32_rows(minari_exports, monkeypatch):
+    out, ids, _ = minari_exports
+    env = gym.make(MINARI_TASK[0])
+    observation, _ = env.reset(seed=0)
+    for minari_id in ids.values():
+        exported = _load_minari(out, minari_id, monkeypatch)
+        space = exported.observation_space
+        assert space == env.observation_space and space.dtype == np.float64
+        episode = next(exported.iterate_episodes())
+        assert episode.observations.dtype == np.float32
+        assert all(space.contains(row) for row in episode.observations) and space.contains(observation)
+        # a float32 space would hold the rows but refuse the env's own observations
+        as_stored = gym.spaces.Box(-np.inf, np.inf, shape=space.shape, dtype=np.float32)
+        assert as_stored.contains(episode.observations[0]) and not as_stored.contains(observation)
+
+
 def test_minari_export_refuses_a_bad_actions_value_and_an_existing_dataset(minari_exports):
     out, ids, _ = minari_exports
     with pytest.raises(PbviError, match=r"actions must be one of \['sampled', 'executed'\], got 'clipped'"):
