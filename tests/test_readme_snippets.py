@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import re
 import runpy
 import shlex
@@ -51,7 +52,16 @@ def run_snippet(name: str, folder: Path) -> str:
 
 def test_every_snippet_in_the_readme_is_tested():
     names = re.findall(r"<!-- snippet: ([\w-]+) -->", README.read_text())
-    tested = {"sb3", "sb3-score", "torch-bc", "minari-export", "minari-load", "rliable", "rliable-compare"}
+    tested = {
+        "sb3",
+        "sb3-score",
+        "torch-bc",
+        "minari-export",
+        "minari-load",
+        "rliable",
+        "rliable-compare",
+        "rliable-itself",
+    }
     assert set(names) <= tested, set(names) - tested
 
 
@@ -97,3 +107,31 @@ def test_the_rliable_snippets_aggregate_and_compare_the_reference_rows(tmp_path,
     assert exported["dnn default"].shape == (5, 7)  # 5 seeds x the 7 shifts
     compared = run_snippet("rliable-compare", tmp_path)
     assert re.search(r"P\(bvi C3 > dnn default\) = 0\.\d+ \[0\.\d+, 0\.\d+\]", compared)
+
+
+def test_the_rliable_itself_snippet_gives_our_seed_0_interval(tmp_path, monkeypatch):
+    # rliable does not install beside pandas 3; .ci/run runs this in its rliable environment with
+    # PBVI_REQUIRE_RLIABLE=1, where a missing rliable is a failure, not a skip
+    if os.environ.get("PBVI_REQUIRE_RLIABLE"):
+        import rliable  # noqa: F401
+    else:
+        pytest.importorskip("rliable")
+    import numpy as np
+
+    from pbvi_bench import aggregates
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "leaderboard").symlink_to(README.parent / "leaderboard")
+    ours = run_snippet("rliable", tmp_path)
+    _, code = snippet("rliable-itself")
+    path = tmp_path / "rliable-itself.py"
+    path.write_text(code)
+    np.random.seed(12345)  # the snippet's own np.random.seed(0) must be what makes the interval ours
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):
+        namespace = runpy.run_path(str(path), run_name="__main__")
+    line = re.compile(r"dnn IQM over Swimmer's shifts [\d.]+ \[[\d.]+, [\d.]+\]")
+    assert line.search(buffer.getvalue()).group() == line.search(ours).group()
+    scores = dict(np.load(tmp_path / "swimmer_shifts.npz"))["dnn default"]
+    interval = aggregates.stratified_bootstrap_ci(scores, aggregates.iqm, seed=0)
+    assert (namespace["low"], namespace["high"]) == interval  # exactly, not only to one decimal

@@ -25,7 +25,10 @@ The definitions are those of rliable 1.2.0 (`rliable/metrics.py`, `rliable/libra
 Random draws come from `np.random.RandomState(seed)`, in the order in which rliable draws them
 from NumPy's global generator, so `seed=s` gives exactly the interval rliable gives right after
 `np.random.seed(s)` (NumPy keeps the `RandomState` stream fixed across versions). Every interval
-starts from its own generator: adding a method never changes another method's interval. The
+starts from its own generator: adding a method never changes another method's interval. rliable's
+`get_interval_estimates` takes no seed, and the methods of one call share the global stream, so
+seed it right before each call, one method per call; a function returning several aggregates
+gives all of that method's intervals, drawn on the same resamples as each of ours. The
 defaults follow rliable: `REPS` resamples for intervals, `PROFILE_REPS` for profiles.
 
 Modules: `matrix` (score matrices of leaderboard rows, the export), `estimators` (the aggregates
