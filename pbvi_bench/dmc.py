@@ -19,6 +19,11 @@ Linux machine `make_dmc_env` sets `MUJOCO_GL` before that import, by the same ru
 Gymnasium family's offscreen render modes (`pbvi_bench.rendering.default_mujoco_gl`), so
 `render_mode="rgb_array"` works without a display.
 
+dm-control and Shimmy are the optional `dmc` extra (`pip install 'pbvi-bench[dmc]'`): this module
+imports them only when a DMC env or model is built, so `import pbvi_bench` registers every id
+without them, and building a DMC task without them raises a `PbviError` naming the extra
+(`MISSING_DMC`).
+
 The table of bases (`DmcBase`, `DMC_BASES`, `OBSERVATION_KEYS`, `is_dmc`) lives in
 `pbvi_bench.dmc_bases`, which imports nothing of the package, so that `pbvi_bench.tasks` can
 validate a spec without importing this module; the names are importable from here too.
@@ -27,6 +32,8 @@ validate a spec without importing this module; the names are importable from her
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from functools import cache
 from typing import TYPE_CHECKING, Any
 
@@ -43,6 +50,23 @@ if TYPE_CHECKING:
 
 RENDER_MODES = ("rgb_array", "depth_array")
 ENV_KWARGS = ("render_mode", "render_kwargs")
+# The top-level modules of the `dmc` extra's distributions (dm-control brings dm-env).
+DMC_MODULES = ("dm_control", "dm_env", "shimmy")
+MISSING_DMC = "the DeepMind Control Suite tasks need dm-control and Shimmy: pip install 'pbvi-bench[dmc]'"
+
+
+@contextmanager
+def _dmc_extra() -> Iterator[None]:
+    """Turn a missing module of the `dmc` extra, imported inside the block, into `PbviError(MISSING_DMC)`.
+
+    Any other import error (a dependency of dm-control that is broken, not absent) propagates.
+    """
+    try:
+        yield
+    except ModuleNotFoundError as error:
+        if (error.name or "").partition(".")[0] not in DMC_MODULES:
+            raise
+        raise PbviError(MISSING_DMC) from None
 
 
 def _set_headless_gl() -> None:
@@ -53,14 +77,19 @@ def _set_headless_gl() -> None:
 
 def _domain(base: DmcBase) -> Any:
     _set_headless_gl()
-    from dm_control import suite
+    with _dmc_extra():
+        from dm_control import suite
 
     return getattr(suite, base.domain)
 
 
 @cache
 def suite_model(base_env: str) -> tuple[str, dict[str, bytes]]:
-    """The suite's XML text of a base and the files it includes (keys as the XML names them)."""
+    """The suite's XML text of a base and the files it includes (keys as the XML names them).
+
+    Raises:
+        PbviError: dm-control is not installed (`MISSING_DMC`).
+    """
     base = DMC_BASES[base_env]
     xml, assets = _domain(base).get_model_and_assets(*base.model_args)
     return xml.decode() if isinstance(xml, bytes) else xml, dict(assets)
@@ -76,7 +105,7 @@ def make_dmc_env(base_env: str, xml: str | None, **env_kwargs: Any) -> FlatDmCon
             `height`, `camera_id`, passed to `physics.render`).
 
     Raises:
-        PbviError: an unknown keyword or render mode.
+        PbviError: an unknown keyword or render mode, or dm-control or Shimmy is not installed.
     """
     unknown = sorted(set(env_kwargs) - set(ENV_KWARGS))
     if unknown:
@@ -91,9 +120,10 @@ def make_dmc_env(base_env: str, xml: str | None, **env_kwargs: Any) -> FlatDmCon
         )
     base = DMC_BASES[base_env]
     domain = _domain(base)  # sets MUJOCO_GL first: dm_control picks its backend when imported
-    from dm_control.rl import control
+    with _dmc_extra():
+        from dm_control.rl import control
 
-    from pbvi_bench.dmc_wrapper import FlatDmControlEnv
+        from pbvi_bench.dmc_wrapper import FlatDmControlEnv
 
     suite_xml, assets = suite_model(base_env)
     physics = domain.Physics.from_xml_string(suite_xml if xml is None else xml, assets=assets)

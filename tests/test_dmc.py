@@ -264,3 +264,56 @@ def test_a_dmc_split_exports_to_minari(tmp_path, monkeypatch):
     assert exported.total_episodes == 10 and exported.total_steps == shipped.num_steps
     first = next(exported.iterate_episodes())
     np.testing.assert_array_equal(first.actions, shipped.actions[shipped.episode_ids == 0])
+
+
+WITHOUT_DMC_SCRIPT = """
+import json, sys
+for name in sys.argv[1].split(","):
+    sys.modules[name] = None  # an import of it raises ModuleNotFoundError, as when it is not installed
+import gymnasium as gym
+import pbvi_bench
+from pbvi_bench.errors import PbviError
+from pbvi_bench.tasks import all_tasks
+registered = sorted(i for i in gym.registry if i.startswith("pbvi/"))
+env = gym.make("pbvi/SwimmerHeavy-v0")
+env.reset(seed=0)
+env.close()
+errors = {}
+for task_id in ("pbvi/dmc-cheetah-run-v0", "pbvi/dmc-swimmer6-Heavy-v0"):
+    try:
+        gym.make(task_id)
+    except PbviError as error:
+        errors[task_id] = str(error)
+print(json.dumps({"registered": registered, "tasks": sorted(all_tasks()), "errors": errors}))
+"""
+
+
+def without_modules(names: str, tmp_path: Path) -> subprocess.CompletedProcess[str]:
+    """`WITHOUT_DMC_SCRIPT` in a fresh interpreter in which the modules `names` cannot be imported."""
+    env = dict(os.environ, PBVI_CACHE_DIR=str(tmp_path / "cache"))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))
+    return subprocess.run(
+        [sys.executable, "-c", WITHOUT_DMC_SCRIPT, names],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+@pytest.mark.parametrize("missing", ["dm_control,dm_env,shimmy", "shimmy"])
+def test_without_the_dmc_extra_every_id_registers_and_a_dmc_task_names_the_extra(missing, tmp_path):
+    from pbvi_bench.dmc import MISSING_DMC
+
+    result = without_modules(missing, tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads(result.stdout.splitlines()[-1])
+    assert report["registered"] == report["tasks"] and set(DMC_IDS) <= set(report["registered"])
+    assert report["errors"] == {
+        "pbvi/dmc-cheetah-run-v0": MISSING_DMC,
+        "pbvi/dmc-swimmer6-Heavy-v0": MISSING_DMC,
+    }
+    assert MISSING_DMC == (
+        "the DeepMind Control Suite tasks need dm-control and Shimmy: pip install 'pbvi-bench[dmc]'"
+    )

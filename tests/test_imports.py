@@ -255,3 +255,108 @@ def test_the_moved_names_are_importable_where_they_were():
     assert envs.OFFSCREEN_RENDER_MODES is rendering.OFFSCREEN_RENDER_MODES
     for name in ("DmcBase", "DMC_BASES", "OBSERVATION_KEYS", "is_dmc"):
         assert getattr(dmc, name) is getattr(dmc_bases, name)
+
+
+# The modules of the optional `dmc` extra (dm-control, which brings dm-env, and Shimmy) and the
+# package's module that imports them at its top.
+DMC_EXTRA_MODULES = {"dm_control", "dm_env", "shimmy"}
+DMC_TOP_LEVEL_IMPORTERS = {"pbvi_bench.dmc_wrapper"}
+
+
+def top_level_imports(source: str, module: str, is_package: bool = False) -> set[str]:
+    """The absolute names of the modules `source` imports when it is executed: the module's top,
+    its class bodies and its `try`, `if` (not `if TYPE_CHECKING:`), `with` and loop blocks, but not
+    function bodies (those run only when called). `from a import b` names both `a` and `a.b`."""
+    package = module if is_package else module.rpartition(".")[0]
+    found: set[str] = set()
+
+    class Visitor(ast.NodeVisitor):
+        def visit_FunctionDef(self, node: ast.FunctionDef) -> None:
+            return
+
+        def visit_AsyncFunctionDef(self, node: ast.AsyncFunctionDef) -> None:
+            return
+
+        def visit_Lambda(self, node: ast.Lambda) -> None:
+            return
+
+        def visit_If(self, node: ast.If) -> None:
+            if _is_type_checking(node.test):
+                for child in node.orelse:
+                    self.visit(child)
+                return
+            self.generic_visit(node)
+
+        def visit_Import(self, node: ast.Import) -> None:
+            found.update(alias.name for alias in node.names)
+
+        def visit_ImportFrom(self, node: ast.ImportFrom) -> None:
+            if node.level:
+                base_parts = package.split(".")
+                base_parts = base_parts[: len(base_parts) - (node.level - 1)]
+                base = ".".join(base_parts + ([node.module] if node.module else []))
+            else:
+                base = node.module or ""
+            found.add(base)
+            found.update(f"{base}.{alias.name}" for alias in node.names)
+
+    Visitor().visit(ast.parse(source))
+    return found
+
+
+def test_top_level_imports_skip_function_bodies_and_type_checking_blocks():
+    source = """
+from typing import TYPE_CHECKING
+import os
+try:
+    import shimmy
+except ImportError:
+    pass
+if TYPE_CHECKING:
+    import dm_control
+else:
+    from dm_env import StepType
+
+class K:
+    import lxml
+
+def lazy():
+    from dm_control import suite
+
+async def alazy():
+    import labmaze
+
+f = lambda: __import__("x")
+"""
+    assert top_level_imports(source, "p.m") == {
+        "typing",
+        "typing.TYPE_CHECKING",
+        "os",
+        "shimmy",
+        "dm_env",
+        "dm_env.StepType",
+        "lxml",
+    }
+    assert top_level_imports("from . import a\nfrom ..b import c\n", "p.q.m") == {
+        "p.q",
+        "p.q.a",
+        "p.b",
+        "p.b.c",
+    }
+
+
+def test_the_dmc_extra_is_imported_only_inside_functions_or_by_the_dmc_wrapper():
+    """`import pbvi_bench` (and every module) works without dm-control and Shimmy: only
+    `dmc_wrapper` imports them at its top, and no module imports `dmc_wrapper` at its top."""
+    offenders = []
+    for name, path in package_modules().items():
+        imported = top_level_imports(path.read_text(), name, is_package=path.name == "__init__.py")
+        extra = sorted(m for m in imported if m.partition(".")[0] in DMC_EXTRA_MODULES)
+        if extra and name not in DMC_TOP_LEVEL_IMPORTERS:
+            offenders.append(f"{name} imports {', '.join(extra)} at its top")
+        wrapper = sorted(imported & DMC_TOP_LEVEL_IMPORTERS)
+        if wrapper:
+            offenders.append(f"{name} imports {', '.join(wrapper)} at its top")
+    assert not offenders, "modules that need the dmc extra to import:\n" + "\n".join(offenders)
+    wrapper_source = (PACKAGE_DIR / "dmc_wrapper.py").read_text()
+    assert "shimmy.dm_control_compatibility" in top_level_imports(wrapper_source, "pbvi_bench.dmc_wrapper")
