@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pbvi_bench.report import claims, figures, frames, paper, sentences, summary, tables
+from pbvi_bench.report import claims, figures, frames, paper, sentences, summary, tables, variants
 from pbvi_bench.report.figures import FIGURE_FILES, plot_trace
 from pbvi_bench.report.paper import NLL_CONSTANT_PER_DIM
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate
@@ -81,7 +81,7 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
     """Write `REPORT.md` and its PNG figures into a leaderboard folder.
 
     Sections: the first screen (each claim, the paper's number, ours with its interval, the
-    verdict and why); a compact table per task; the deviations from the paper; the paper's Tables 1-3 beside ours; the claims of Tables 2 and 3
+    verdict and why); a compact table per task; Table 2 under the original code's ways; the deviations from the paper; the paper's Tables 1-3 beside ours; the claims of Tables 2 and 3
     on the DeepMind Control Suite family; the certified bound beside the
     paper's heuristic bound; a leaderboard per task; figures (ELBO against the bound over training,
     reward against the shift (per family), performance profiles over the shifts, certified bound against held-out
@@ -110,12 +110,19 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
     emphasis = claims.emphasis_learns_everywhere(frame)
     dmc_beats = [claims.beats_dnn(frame, task, env) for task, env in claims.dmc_modified_envs()]
     dmc_emphasis = [claims.emphasis_learns(frame, task) for task in claims.dmc_nominal_tasks()]
+    judged_ways = variants.judge_ways(everything)
     figure_lines = _figures(frame, everything, folder, traces)
     lines = [
         *sentences.first_screen(
-            bound, beats, emphasis, dmc_beats, summary.ladder_lines(frame, [row.task for row in paper.TABLE2])
+            bound,
+            beats,
+            emphasis,
+            dmc_beats,
+            summary.ladder_lines(frame, [row.task for row in paper.TABLE2]),
+            variants.variants_line(judged_ways),
         ),
         *summary.task_tables(frame),
+        *variants.variants_section(judged_ways),
         *summary.deviations_section(everything),
         *tables.table1(frame, bound),
         *tables.table2(frame, beats),

@@ -53,6 +53,8 @@ __all__ = [
     "dmc_nominal_tasks",
     "emphasis_learns",
     "effect_verdict",
+    "judged",
+    "on_common_seeds",
     "emphasis_learns_everywhere",
     "returns_matrix",
 ]
@@ -229,16 +231,29 @@ def returns_matrix(rows: pd.DataFrame) -> tuple[list[int], np.ndarray] | None:
     return seeds, matrix
 
 
+def on_common_seeds(
+    ours: tuple[list[int], np.ndarray] | None, theirs: tuple[list[int], np.ndarray] | None
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Two `returns_matrix` results cut to their common seeds, seed s beside seed s; None when
+    either is None, they share no seed, or their episode counts differ."""
+    if ours is None or theirs is None or ours[1].shape[1] != theirs[1].shape[1]:
+        return None
+    common = sorted(set(ours[0]) & set(theirs[0]))
+    if not common:
+        return None
+    a, b = (found[1][[found[0].index(s) for s in common]] for found in (ours, theirs))
+    return a, b
+
+
 def _paired(ours: pd.DataFrame, theirs: pd.DataFrame) -> tuple[np.ndarray, np.ndarray] | None:
     """The two groups' returns on their common seeds under a common protocol (the first such, by hash)."""
     for protocol in sorted(set(ours["protocol_hash"]) & set(theirs["protocol_hash"])):
-        a = returns_matrix(ours[ours["protocol_hash"] == protocol])
-        b = returns_matrix(theirs[theirs["protocol_hash"] == protocol])
-        if a is None or b is None or a[1].shape[1] != b[1].shape[1]:
-            continue
-        common = sorted(set(a[0]) & set(b[0]))
-        if common:
-            return tuple(found[1][[found[0].index(s) for s in common]] for found in (a, b))
+        pair = on_common_seeds(
+            returns_matrix(ours[ours["protocol_hash"] == protocol]),
+            returns_matrix(theirs[theirs["protocol_hash"] == protocol]),
+        )
+        if pair is not None:
+            return pair
     return None
 
 
@@ -251,28 +266,44 @@ def retained(frame: pd.DataFrame, task: str, env: str, policy: str, config: str)
     return retained_fraction(pair[0], pair[1], seed=BOOTSTRAP_SEED)
 
 
-def _judged(
-    frame: pd.DataFrame, task: str, env: str, config: str, paper_effect: float | None
+def judged(
+    frame: pd.DataFrame,
+    task: str,
+    env: str,
+    config: str,
+    paper_effect: float | None,
+    against: tuple[str, str] = COMPARED_WITH,
 ) -> ClaimVerdict:
-    """bvi `config` against dnn on `env`: the paired difference of returns and its verdict."""
+    """bvi `config` against `against` (a (policy, config), dnn by default) on `env`: the paired
+    difference of returns, its verdict, and the retained fractions of both and of the expert.
+
+    Args:
+        frame: the rows to judge from (one protocol per (task, policy, config), or filtered to one
+            variant of the experiment, `report.variants`).
+        task: the nominal task.
+        env: the modified env.
+        config: the bvi config.
+        paper_effect: the paper's difference on `env` (None: the paper has none).
+        against: the (policy, config) bvi is set beside.
+    """
     on_env = select(frame, task=task, env=env)
     ours, theirs = (
         select(on_env, policy="bvi", config=config),
-        select(on_env, policy=COMPARED_WITH[0], config=COMPARED_WITH[1]),
+        select(on_env, policy=against[0], config=against[1]),
     )
     scope = Scope(task, env, (config,))
     evidence = tuple(
         Evidence(policy, name, "return_mean", value)
-        for policy, name, rows in (("bvi", config, ours), (*COMPARED_WITH, theirs))
+        for policy, name, rows in (("bvi", config, ours), (*against, theirs))
         if (value := estimate(rows, "return_mean")) is not None
     )
     retained_fractions = tuple(
         (policy, name, retained(frame, task, env, policy, name))
-        for policy, name in (("bvi", config), COMPARED_WITH, ("expert", "default"))
+        for policy, name in (("bvi", config), against, ("expert", "default"))
     )
     pair = _paired(ours, theirs)
     if pair is None:
-        reason = "no per-episode returns of bvi and dnn under one protocol on this env"
+        reason = f"no per-episode returns of bvi and {against[0]} under one protocol on this env"
         return ClaimVerdict(
             BEATS_DNN, 2, scope, "not tested", evidence, reason=reason, paper_effect=paper_effect
         )
@@ -299,9 +330,9 @@ def beats_dnn(frame: pd.DataFrame, task: str, env: str) -> ClaimVerdict:
         config that has rows on `env`, judged the same way.
     """
     effect = paper.table2_effect(task)
-    headline = _judged(frame, task, env, HEADLINE_CONFIG, effect)
+    headline = judged(frame, task, env, HEADLINE_CONFIG, effect)
     others = [c for c in configs(select(frame, task=task, env=env), "bvi") if c != HEADLINE_CONFIG]
-    parts = tuple(_judged(frame, task, env, config, effect) for config in others)
+    parts = tuple(judged(frame, task, env, config, effect) for config in others)
     return dataclasses.replace(headline, parts=parts)
 
 

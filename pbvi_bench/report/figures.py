@@ -16,8 +16,9 @@ import numpy as np
 import pandas as pd
 
 from pbvi_bench.errors import PbviError
+from pbvi_bench.protocol import DEFAULT_EPISODES
 from pbvi_bench.report import paper
-from pbvi_bench.report.frames import select, shift_axis, shift_value
+from pbvi_bench.report.frames import select, shift_axis, shift_value, variant_columns
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate
 from pbvi_bench.report.text import count, short
 from pbvi_bench.report.traces import MONITOR_COLUMN, read_traces, trace_r, with_monitor
@@ -304,8 +305,8 @@ DEMOS_SERIES = (("dnn", "default"), ("bvi", "C3"), ("ensemble", "default"))
 
 def _demos_of(rows: pd.DataFrame) -> pd.Series:
     """Each row's training episodes: its protocol's `demos=k`, else every episode of the split (10)."""
-    found = rows["protocol"].astype(str).str.extract(r";demos=(\d+)", expand=False)
-    return pd.to_numeric(found, errors="coerce").fillna(10).astype(int)
+    demos = variant_columns(rows)["demos"]
+    return demos.where(demos > 0, 10)
 
 
 def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
@@ -316,8 +317,8 @@ def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
 
     heading = ["", "### Retained fraction against the number of demonstrations", ""]
     rows = everything[
-        (pd.to_numeric(everything["episodes"], errors="coerce") == 100)
-        & ~everything["protocol"].astype(str).str.contains(";inertia=", regex=False)
+        (pd.to_numeric(everything["episodes"], errors="coerce") == DEFAULT_EPISODES)
+        & (variant_columns(everything)["inertia"] == "recomputed")
     ]
     rows = rows.assign(demos=_demos_of(rows))
     panels = []

@@ -37,6 +37,7 @@ __all__ = [
     "select",
     "shift_axis",
     "shift_value",
+    "variant_columns",
 ]
 
 
@@ -85,10 +86,21 @@ class LeftOut:
     same_overrides: bool
 
 
+def variant_columns(rows: pd.DataFrame) -> pd.DataFrame:
+    """Each row's variant of the experiment, read from its protocol: `demos` (the first k training
+    episodes; 0: all of them) and `inertia` (`recomputed`, the default, or `kept`)."""
+    text = rows["protocol"].astype(str)
+    demos = pd.to_numeric(text.str.extract(r";demos=(\d+)", expand=False), errors="coerce")
+    inertia = text.str.extract(r";inertia=(\w+)", expand=False)
+    return pd.DataFrame(
+        {"demos": demos.fillna(0).astype(int), "inertia": inertia.fillna("recomputed")}, index=rows.index
+    )
+
+
 def is_variant(rows: pd.DataFrame) -> pd.Series:
     """Rows of a variant of the experiment (`demos=k` training, `inertia=kept` physics): never a default cell."""
-    text = rows["protocol"].astype(str)
-    return text.str.contains(";demos=", regex=False) | text.str.contains(";inertia=", regex=False)
+    variant = variant_columns(rows)
+    return (variant["demos"] > 0) | (variant["inertia"] != "recomputed")
 
 
 def _preference(item: tuple[object, pd.DataFrame]) -> tuple[bool, bool, int, bool, str, str]:

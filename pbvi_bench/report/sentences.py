@@ -174,12 +174,14 @@ def first_screen(
     emphasis: Sequence[ClaimVerdict],
     dmc_beats: Sequence[ClaimVerdict] = (),
     ladders: Sequence[str] = (),
+    ways: str = "",
 ) -> list[str]:
     """The report's first screen: each claim, the paper's number, ours with its interval, the verdict, why.
 
     Table 2's rows are the headline config's (`claims.HEADLINE_CONFIG`) paired difference bvi − dnn
     on each modified env; the retained fractions follow, then the aggregates over each family's
-    shift ladder (`ladders`, lines of `summary.ladder_lines`), then the other configs' verdicts.
+    shift ladder (`ladders`, lines of `summary.ladder_lines`), the line saying which of the original
+    code's ways bring Table 2 back (`ways`, `variants.variants_line`), then the other configs' verdicts.
     """
     records = []
     for verdict in beats:
@@ -221,6 +223,8 @@ def first_screen(
     ]
     lines += [f"- {short(str(v.scope.env))}: {retained_line(v)}." for v in beats if v.retained]
     lines += list(ladders)
+    if ways:
+        lines.append(ways)
     beside = [
         f"{short(str(v.scope.env))}: " + "; ".join(_one_config(p) for p in v.parts) for v in beats if v.parts
     ]

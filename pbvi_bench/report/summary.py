@@ -14,7 +14,7 @@ import pandas as pd
 from pbvi_bench.errors import PbviError
 from pbvi_bench.paired import paired_difference
 from pbvi_bench.report import claims
-from pbvi_bench.report.frames import select
+from pbvi_bench.report.frames import select, variant_columns
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate, estimate
 from pbvi_bench.report.text import (
     DASH,
@@ -28,7 +28,15 @@ from pbvi_bench.report.text import (
 from pbvi_bench.stats import natural_key
 from pbvi_bench.tasks import shifts_of
 
-__all__ = ["DEVIATIONS", "LADDER_METHODS", "Deviation", "deviations_section", "ladder_lines", "task_tables"]
+__all__ = [
+    "DEVIATIONS",
+    "LADDER_METHODS",
+    "Deviation",
+    "Measure",
+    "deviations_section",
+    "ladder_lines",
+    "task_tables",
+]
 
 
 def _modified_env(task: str) -> str | None:
@@ -105,6 +113,29 @@ def task_tables(frame: pd.DataFrame) -> list[str]:
 
 
 @dataclass(frozen=True)
+class Measure:
+    """A variant's rows against the reference's: the same policy on `env`, seeds and episodes paired.
+
+    Attributes:
+        task: the nominal task.
+        env: the modified env the effect is measured on.
+        policy: the policy of both.
+        config: the variant's config.
+        reference_config: the reference's config.
+        demos: the variant's `demos` (0: every training episode), as in `frames.variant_columns`.
+        inertia: the variant's `inertia`.
+    """
+
+    task: str
+    env: str
+    policy: str
+    config: str
+    reference_config: str
+    demos: int = 0
+    inertia: str = "recomputed"
+
+
+@dataclass(frozen=True)
 class Deviation:
     """One way this benchmark's experiment differs from the paper's (or from its original code).
 
@@ -114,9 +145,8 @@ class Deviation:
         here: what the reference protocol does.
         disclosed: where the project says so.
         variant: how the paper's way is run here (a config, an option), or None.
-        measure: (task, env, policy, config of the variant, protocol marker of the variant) whose
-            paired difference against the reference (same policy, the reference config) is the
-            measured effect; None where nothing here measures it.
+        measure: the rows whose paired difference is the measured effect; None where nothing
+            here measures it.
     """
 
     name: str
@@ -124,7 +154,7 @@ class Deviation:
     here: str
     disclosed: str
     variant: str | None = None
-    measure: tuple[str, str, str, str, str, str] | None = None
+    measure: Measure | None = None
 
 
 DEVIATIONS = (
@@ -141,7 +171,7 @@ DEVIATIONS = (
         "M samples of one posterior, as the paper's equations",
         "baseline_configs/policies/bvi.toml",
         "bvi config `original`",
-        ("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "bvi", "original", "C3", ""),
+        Measure("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "bvi", "original", "C3"),
     ),
     Deviation(
         "Validation NLL",
@@ -154,12 +184,16 @@ DEVIATIONS = (
         "the code appends t·1e-3 to the state of both learners",
         "no time feature",
         "baseline_configs/policies/bvi.toml",
+        "dnn config `paper` (with the checkpoint below)",
+        Measure("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "dnn", "paper", "default"),
     ),
     Deviation(
         "Checkpoint",
         "the code restores the lowest-minibatch-MSE checkpoint",
         "the last epoch's weights",
         "this table",
+        "dnn config `paper` (with the time feature above)",
+        Measure("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "dnn", "paper", "default"),
     ),
     Deviation(
         "Shifted bodies' inertia",
@@ -167,7 +201,9 @@ DEVIATIONS = (
         "MuJoCo recomputes the inertia of an edited body",
         "pbvi_bench/envs.py",
         "`--inertia kept`",
-        ("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "dnn", "default", "default", ";inertia=kept"),
+        Measure(
+            "pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "dnn", "default", "default", inertia="kept"
+        ),
     ),
     Deviation(
         "Demonstrations",
@@ -175,7 +211,7 @@ DEVIATIONS = (
         "10 training episodes",
         "README (Demonstrations)",
         "`--demos 1`",
-        ("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "dnn", "default", "default", ";demos=1"),
+        Measure("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "dnn", "default", "default", demos=1),
     ),
     Deviation(
         "Evaluation episodes",
@@ -187,30 +223,22 @@ DEVIATIONS = (
 """The deviations a reader must know of, in the order of the experiment."""
 
 
-def _variant_effect(everything: pd.DataFrame, measure: tuple[str, str, str, str, str, str]) -> str:
-    """The paired difference on the modified env: the variant's rows minus the reference's, or `–`."""
-    task, env, policy, config, reference_config, marker = measure
-    rows = select(everything, task=task, env=env, policy=policy)
-    text = rows["protocol"].astype(str)
-    plain = ~text.str.contains(";demos=", regex=False) & ~text.str.contains(";inertia=", regex=False)
-    variant = rows[text.str.contains(marker, regex=False)] if marker else rows[plain]
-    variant = variant[variant["config"] == config]
-    reference = rows[plain & (rows["config"] == reference_config)]
-    references = reference.assign(episodes_key=reference["episodes"]).groupby("episodes_key")
-    for episodes, group in variant.groupby("episodes"):
-        if episodes not in references.groups:
+def _variant_effect(everything: pd.DataFrame, measure: Measure) -> str:
+    """The paired difference on the modified env: the variant's rows minus the reference's, or `no rows yet`."""
+    rows = select(everything, task=measure.task, env=measure.env, policy=measure.policy)
+    variant = variant_columns(rows)
+    plain = (variant["demos"] == 0) & (variant["inertia"] == "recomputed")
+    ours = rows[(variant["demos"] == measure.demos) & (variant["inertia"] == measure.inertia)]
+    ours = ours[ours["config"] == measure.config]
+    reference = rows[plain & (rows["config"] == measure.reference_config)]
+    for episodes, group in ours.groupby("episodes"):
+        pair = claims.on_common_seeds(
+            claims.returns_matrix(group), claims.returns_matrix(reference[reference["episodes"] == episodes])
+        )
+        if pair is None:
             continue
-        ours = claims.returns_matrix(group)
-        theirs = claims.returns_matrix(references.get_group(episodes))
-        if ours is None or theirs is None:
-            continue
-        common = sorted(set(ours[0]) & set(theirs[0]))
-        if not common:
-            continue
-        a = ours[1][[ours[0].index(s) for s in common]]
-        b = theirs[1][[theirs[0].index(s) for s in common]]
-        effect = paired_difference(a, b, seed=BOOTSTRAP_SEED)
-        return f"{format_paired(effect)} on {short(env)} ({effect.seeds} × {effect.episodes})"
+        effect = paired_difference(*pair, seed=BOOTSTRAP_SEED)
+        return f"{format_paired(effect)} on {short(measure.env)} ({effect.seeds} × {effect.episodes})"
     return "no rows yet"
 
 
