@@ -9,6 +9,7 @@ leaderboard groups, and the sweep resumes, on (task, env, policy, config_hash, p
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import re
@@ -37,6 +38,33 @@ QUICK = {"epochs": 30, "episodes": 2, "posterior_samples": 20, "trace_points": 1
 def format_overrides(values: Mapping[str, Any]) -> str:
     """`{"epochs": 300, "lr": 0.01}` -> `epochs=300;lr=0.01` (sorted keys; the `overrides` column)."""
     return ";".join(f"{key}={values[key]}" for key in sorted(values))
+
+
+def parse_value(raw: str) -> Any:
+    """A `--set` or `overrides` value as typed: JSON where it parses (`300`, `2.5`, `[90, 30]`,
+    `true`), a Python literal as `format_overrides` writes one (`True`, `None`), else the string.
+
+    Integers stay integers and `2.5` a float, so a config check refuses `epochs=2.5` instead of
+    truncating it.
+    """
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError:
+        pass
+    try:
+        return ast.literal_eval(raw)
+    except (ValueError, SyntaxError, MemoryError, RecursionError):
+        return raw
+
+
+def parse_overrides(text: str) -> dict[str, Any]:
+    """The inverse of `format_overrides`: `epochs=300;lr=0.01` -> `{"epochs": 300, "lr": 0.01}`."""
+    values: dict[str, Any] = {}
+    for item in text.split(";") if text else ():
+        key, sep, raw = item.partition("=")
+        if sep and key:
+            values[key] = parse_value(raw)
+    return values
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,6 @@ reasons.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import tempfile
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ from pbvi_bench.errors import PbviError
 from pbvi_bench.harness import RunSpec, identify, protocol_of
 from pbvi_bench.harness import run as run_harness
 from pbvi_bench.leaderboard import read
-from pbvi_bench.protocol import Protocol
+from pbvi_bench.protocol import Protocol, parse_overrides
 from pbvi_bench.provenance import git_commit, package_versions
 
 __all__ = ["COMPARED", "Difference", "Verification", "spec_of", "verify_run"]
@@ -86,15 +85,9 @@ class Verification:
 
 
 def _overrides(text: object) -> dict[str, Any]:
-    """The row's `overrides` (`k=v;k=v`) as typed values (JSON where it parses)."""
-    values: dict[str, Any] = {}
-    for item in str(text or "").split(";"):
-        key, sep, raw = item.partition("=")
-        if sep and key and key != "quick":
-            try:
-                values[key] = json.loads(raw)
-            except json.JSONDecodeError:
-                values[key] = raw
+    """The row's `overrides` (`k=v;k=v`) as typed values, `quick` left out (the protocol says it)."""
+    values = parse_overrides(str(text or ""))
+    values.pop("quick", None)
     return values
 
 

@@ -483,3 +483,25 @@ def test_the_readme_plugin_example_runs_as_written(tmp_path, monkeypatch):
     assert not (tmp_path / "leaderboard").exists()
     assert frame["failed_episodes"].eq(0).all()
     assert frame["nll_gibbs"].notna().all() and frame["policy_hash"].notna().all()
+
+
+def test_overrides_text_parses_back_to_the_values_that_wrote_it():
+    from pbvi_bench.protocol import format_overrides, parse_overrides, parse_value
+
+    values = {"epochs": 300, "lr": 0.01, "hidden": [90, 30], "deterministic": False, "weights": "sha256:ab12",
+              "config": "C3", "prior_loss": None}  # fmt: skip
+    text = format_overrides(values)
+    assert (
+        text
+        == "config=C3;deterministic=False;epochs=300;hidden=[90, 30];lr=0.01;prior_loss=None;weights=sha256:ab12"
+    )
+    assert parse_overrides(text) == values
+    assert parse_overrides("") == {}
+    # JSON spellings from the command line, and a float that must stay a float
+    assert (parse_value("true"), parse_value("2.5"), parse_value("2"), parse_value("[1,2]")) == (
+        True,
+        2.5,
+        2,
+        [1, 2],
+    )
+    assert isinstance(parse_value("2"), int) and isinstance(parse_value("2.5"), float)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -17,6 +16,7 @@ from typer.core import TyperArgument, TyperOption
 
 from pbvi_bench.errors import PbviError
 from pbvi_bench.leaderboard import DEFAULT_LEADERBOARD, REFERENCE_LEADERBOARD
+from pbvi_bench.protocol import parse_value
 
 console = Console(width=None if sys.stdout.isatty() else 200)  # no wrapping when piped
 
@@ -122,11 +122,7 @@ def pd_na() -> object:
 
 
 def _parse_sets(values: list[str]) -> dict[str, object]:
-    """`key=value` pairs; a value is JSON where it parses (numbers, booleans, lists), else a string.
-
-    Integers stay integers and `2.5` stays a float, so a config check refuses `epochs=2.5`
-    instead of truncating it; a repeated key is an error.
-    """
+    """`key=value` pairs, each value typed by `protocol.parse_value`; a repeated key is an error."""
     parsed: dict[str, object] = {}
     for item in values:
         key, sep, raw = item.partition("=")
@@ -135,10 +131,7 @@ def _parse_sets(values: list[str]) -> dict[str, object]:
             raise PbviError(f"--set expects key=value, got {item!r}")
         if key in parsed:
             raise PbviError(f"--set {key} is given twice ({parsed[key]!r} and {raw!r})")
-        try:
-            parsed[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            parsed[key] = raw
+        parsed[key] = parse_value(raw)
     return parsed
 
 
