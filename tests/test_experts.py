@@ -84,6 +84,7 @@ def test_a_run_killed_while_saving_resumes_from_the_last_complete_checkpoint(kep
     assert [entry["timesteps"] for entry in record["eval_history"]] == [128, 256, 384, 512]
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_checkpoint_of_another_recipe(kept_run):
     out, _ = kept_run
     other = dataclasses.replace(

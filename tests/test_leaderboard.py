@@ -98,6 +98,7 @@ def _append_many(args: tuple[str, int]) -> None:
         append_rows(folder, "pbvi/Swimmer-v0", [row(i, float(worker), run_id=f"w{worker}")])
 
 
+@pytest.mark.slow
 def test_concurrent_appends_lose_no_row(tmp_path):
     with multiprocessing.get_context("spawn").Pool(8) as pool:
         pool.map(_append_many, [(str(tmp_path), w) for w in range(8)])
@@ -124,6 +125,7 @@ def test_eight_concurrent_runs_write_every_row(tmp_path):
     assert frame["run_id"].nunique() == 8
 
 
+@pytest.mark.slow
 def test_a_killed_run_leaves_no_partial_row(tmp_path):
     board = tmp_path / "board"
     append_rows(board, "pbvi/Swimmer-v0", [row(0, 1.0)])
