@@ -74,6 +74,9 @@ class Protocol:
         inertia: the shifted envs' physics (`INERTIA`): "recomputed" (the default), or "kept",
             the original code's (masses set at run time, inertias of the body before its mass
             changes); in the hash only when "kept".
+        candidates: the first 12 hex digits of the SHA-256 of the pbb candidate file the run's
+            certificate was chosen from and pays ln K for (`policies.pbb_candidates`; empty for
+            other policies and for pbb rows made before candidate files); in the hash only when set.
     """
 
     training: str = ""
@@ -92,6 +95,7 @@ class Protocol:
     eval_seed: int = EVAL_SEED
     demos: int = 0
     inertia: str = "recomputed"
+    candidates: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "envs", tuple(self.envs))
@@ -99,6 +103,10 @@ class Protocol:
         object.__setattr__(self, "delta", float(self.delta))
         if self.inertia not in INERTIA:
             raise PbviError(f"inertia must be one of {', '.join(INERTIA)}, got {self.inertia!r}")
+        if self.candidates and not _SHORT_SHA256.fullmatch(self.candidates):
+            raise PbviError(
+                f"candidates must be 12 lowercase hex digits of a SHA-256, got {self.candidates!r}"
+            )
         for name in ("demos", "eval_seed"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
@@ -146,6 +154,8 @@ class Protocol:
             parts.append(f"demos={self.demos}")
         if self.inertia != "recomputed":
             parts.append(f"inertia={self.inertia}")
+        if self.candidates:
+            parts.append(f"candidates={self.candidates}")
         if self.certify_sha256:
             parts.append(f"certify_sha256={self.certify_sha256[:12]}")
         return ";".join(parts)
@@ -184,6 +194,7 @@ class Protocol:
             demos=int(fields["demos"] or 0),
             inertia=fields["inertia"] or "recomputed",
             eval_seed=int(fields["eval_seed"] or EVAL_SEED),
+            candidates=fields["candidates"] or "",
         )
 
 
@@ -195,6 +206,7 @@ OPTIONAL_FIELDS = {
     "eval_seed": EVAL_SEED,
     "demos": 0,
     "inertia": "recomputed",
+    "candidates": "",
 }
 """Fields added after the first protocols, with their unset values: each enters the hash only when set."""
 _NUMBER = r"[-+0-9.eE]+"
@@ -206,7 +218,9 @@ _DESCRIPTION = re.compile(
     r"(?:;resets=paired:(?P<eval_seed>\d+)\+i)?"
     rf"(?:;certify_episodes=(?P<certify_episodes>\d+))?(?:;perturbed_certificate=(?P<perturbed_certificate>\d+))?"
     r"(?:;monte_carlo=(?P<monte_carlo>[a-z]+))?(?:;demos=(?P<demos>\d+))?(?:;inertia=(?P<inertia>[a-z]+))?"
+    r"(?:;candidates=(?P<candidates>[0-9a-f]{12}))?"
 )
+_SHORT_SHA256 = re.compile(r"[0-9a-f]{12}")
 
 
 def legacy_protocol(overrides: str, episodes: int, envs: Sequence[str], *, learner: bool) -> Protocol:

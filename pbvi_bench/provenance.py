@@ -48,3 +48,31 @@ def git_commit(root: Path | None = None) -> str:
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return commit + ("+dirty" if dirty else "")
+
+
+def committed_bytes(path: Path, root: Path | None = None) -> bytes | None:
+    """The bytes of `path` as the checkout's HEAD holds them; None when HEAD has no such file.
+
+    Args:
+        path: a file inside the checkout (a symlinked folder is resolved).
+        root: a folder of the checkout (default: the package's).
+
+    Returns:
+        The committed bytes, or None (also outside a git checkout: `git_commit` is then `unknown`).
+    """
+    root = root or Path(__file__).resolve().parent.parent
+    try:
+        top = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        ).stdout.strip()
+        relative = Path(path).resolve().relative_to(Path(top).resolve()).as_posix()
+        return subprocess.run(
+            ["git", "show", f"HEAD:{relative}"], cwd=root, capture_output=True, check=True, timeout=10
+        ).stdout
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return None

@@ -48,6 +48,8 @@ def test_every_protocol_field_changes_the_hash():
         Protocol(perturbed_certificate=1000, envs=base.envs),
         Protocol(monte_carlo="bernstein", envs=base.envs),
         Protocol(certify_episodes=1000, certify_sha256="ab" * 32, envs=base.envs),
+        Protocol(candidates="75cf4f1f1bf6", envs=base.envs),
+        Protocol(candidates="75cf4f1f1bf7", envs=base.envs),
     ]
     hashes = {p.hash for p in changed}
     assert base.hash not in hashes and len(hashes) == len(changed)
@@ -72,6 +74,8 @@ def test_the_protocol_says_which_resets_every_policy_shares_and_what_training_da
     assert len(hashes) == 4  # each field tells protocols apart
     with pytest.raises(PbviError, match="inertia must be one of recomputed, kept, got 'frozen'"):
         Protocol(envs=("a",), inertia="frozen")
+    with pytest.raises(PbviError, match="candidates must be 12 lowercase hex digits of a SHA-256, got 'ABC'"):
+        Protocol(envs=("a",), candidates="ABC")
 
 
 def test_a_protocol_field_added_later_keeps_the_old_hashes_when_unset():
@@ -94,6 +98,7 @@ def test_a_protocol_field_added_later_keeps_the_old_hashes_when_unset():
         Protocol(envs=("a",), perturbed_certificate=500, monte_carlo="bernstein"),
         Protocol(envs=("a", "b"), demos=2, inertia="kept"),
         Protocol(envs=("a",), eval_seed=123, monte_carlo="bernstein", demos=5),
+        Protocol(envs=("a", "b"), monte_carlo="bernstein", inertia="kept", candidates="0123456789ab"),
     ],
 )
 def test_a_described_protocol_parses_back_to_itself(protocol):

@@ -48,3 +48,14 @@ def test_changed_code_makes_the_checkout_dirty(checkout: Path) -> None:
 
 def test_outside_a_checkout_the_commit_is_unknown(tmp_path: Path) -> None:
     assert git_commit(tmp_path) == "unknown"
+
+
+def test_committed_bytes_are_heads_not_the_working_trees(checkout: Path) -> None:
+    from pbvi_bench.provenance import committed_bytes
+
+    source = checkout / "pbvi_bench" / "metrics.py"
+    source.write_text("SCALE = 2\n")
+    assert committed_bytes(source, checkout) == b"SCALE = 1\n"
+    (checkout / "new.toml").write_text("k = 1\n")
+    assert committed_bytes(checkout / "new.toml", checkout) is None  # never committed
+    assert committed_bytes(source, checkout.parent / "elsewhere") is None  # outside a checkout
