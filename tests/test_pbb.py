@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import tomllib
 
 import numpy as np
 import pandas as pd
@@ -23,6 +24,7 @@ from pbvi_bench.leaderboard import read
 from pbvi_bench.policies import PbbConfig, PbbPolicy, caveats
 from pbvi_bench.policies.base import HasCertificateSplit, HasPosterior, Policy, Trainable
 from pbvi_bench.policies.pbb import TorchBoundedNLL, pac_bayes_objective, split_episodes
+from pbvi_bench.policies.pbb_candidates import candidates_path, read_candidates
 
 
 @pytest.fixture
@@ -58,7 +60,11 @@ def _with_garbage_in(data: Demonstrations, episodes: list[int]) -> Demonstration
         ({"certificate_samples": 0}, "certificate_samples must be an integer >= 1, got 0"),
         ({"delta": 1.5}, "delta must be in (0, 1), got 1.5"),
         ({"prior_holdout": 1.0}, "prior_holdout must be in [0, 1), got 1.0"),
-        ({"prior_std_grid_size": 0}, "prior_std_grid_size must be an integer >= 1, got 0"),
+        (
+            {"prior_std_grid_size": 12},
+            "prior_std_grid_size = 12 is not a pbb config key: K is the number of candidates in the run's "
+            "candidate file (baselines/candidates/<task>.toml)",
+        ),
         ({"prior_loss": "wide"}, "prior_loss must be one of ['default', 'expert-calibrated'], got 'wide'"),
         ({"prior_loss_scope": "sigma"}, "prior_loss_scope must be one of ['all', 'weights'], got 'sigma'"),
         ({"prior_refit": "yes"}, "prior_refit must be true or false, got 'yes'"),
@@ -145,16 +151,16 @@ def test_the_prior_and_the_z_scoring_never_see_the_certificate_split(data):
 
 
 def test_the_posterior_starts_at_the_prior(data):
-    policy = small(lr=1e-12, epochs=1).fit(data, progress=False)
-    mixture = math.log(3)  # the default prior_std_grid_size
-    assert policy.kl_divergence() - mixture < 1e-3
+    policy = small(lr=1e-12, epochs=1).fit(data, progress=False, num_candidates=3)
+    union = math.log(3)
+    assert policy.kl_divergence() - union < 1e-3
     torch_kl = float(policy.model.kl_divergence(policy.config.prior_std).detach())
-    assert policy.kl_divergence() == pytest.approx(torch_kl + mixture, abs=1e-3)
+    assert policy.kl_divergence() == pytest.approx(torch_kl + union, abs=1e-3)
     np.testing.assert_allclose(policy.model.stds().detach().numpy(), 0.003, rtol=1e-4)
 
 
-def test_the_kl_carries_ln_k_of_the_prior_std_grid(data):
-    one, three = small(prior_std_grid_size=1).fit(data, progress=False), small().fit(data, progress=False)
+def test_the_kl_carries_ln_k_of_the_candidates(data):
+    one, three = small().fit(data, progress=False), small().fit(data, progress=False, num_candidates=3)
     torch.testing.assert_close(one.model.prior_weights, three.model.prior_weights, rtol=0, atol=0)
     model = three.model
     arrays = [
@@ -489,18 +495,49 @@ def test_a_prior_loss_scoped_to_the_weights_leaves_the_predictive_sigma_to_the_r
     torch.testing.assert_close(scoped.model.stds(), own.model.stds(), rtol=0, atol=0)
 
 
-@pytest.mark.parametrize("grid", [12, 39])  # the K of the reference configs lie in 12-39
-def test_ln_k_of_a_reference_configs_grid_enters_the_certificate_in_full(data, grid):
-    policy = small(prior_std_grid_size=grid).fit(data, progress=False)
+def _committed_k(task: str) -> int:
+    """K of a committed candidate file, counted here from its TOML, not by the code under test."""
+    return len(tomllib.loads(candidates_path(task).read_text())["candidates"])
+
+
+REFERENCE_K = sorted(
+    {_committed_k(f"pbvi/{name}-v0") for name in ("Swimmer", "HalfCheetah", "Hopper", "Ant")}
+)
+"""The K of committed candidate files that are 12 or more (15, 18, 24): a ln K capped at ln 3 or ln 12 fails them."""
+
+
+def test_the_reference_files_k_are_those_the_tests_use():
+    assert min(REFERENCE_K) >= 12 and len(REFERENCE_K) >= 2
+    for task in ("pbvi/Swimmer-v0", "pbvi/HalfCheetah-v0"):
+        assert read_candidates(candidates_path(task), task).num_candidates == _committed_k(task)
+
+
+@pytest.mark.parametrize("num_candidates", REFERENCE_K)
+def test_ln_k_of_a_reference_candidate_file_enters_the_certificate_in_full(data, num_candidates):
+    policy = small().fit(data, progress=False, num_candidates=num_candidates)
     arrays = [values.detach().double().numpy() for values in (policy.model.means(), policy.model.stds(),
                                                               policy.model.prior_means())]  # fmt: skip
     closed_form = bounds.gaussian_kl(*arrays, policy.config.prior_std)
-    assert policy.kl_divergence() == pytest.approx(closed_form + math.log(grid), rel=1e-12)
+    assert policy.kl_divergence() == pytest.approx(closed_form + math.log(num_candidates), rel=1e-12)
+    spec = RunSpec("pbvi/Swimmer-v0", "pbb", posterior_samples=20)
+    per_step, per_episode = certificate(policy, data, spec)
+    assert per_step.kl == per_episode.kl == pytest.approx(closed_form + math.log(num_candidates), rel=1e-12)
 
 
-def test_ln_k_of_a_reference_configs_grid_enters_the_training_objective_in_full(data):
-    # K changes nothing but the objective's KL term: a ln K capped below ln 12 would train both alike
-    twelve = small(prior_std_grid_size=12, epochs=6).fit(data, progress=False)
-    thirty_nine = small(prior_std_grid_size=39, epochs=6).fit(data, progress=False)
-    torch.testing.assert_close(twelve.model.prior_weights, thirty_nine.model.prior_weights, rtol=0, atol=0)
-    assert not torch.equal(twelve.model.network.mean, thirty_nine.model.network.mean)
+def test_ln_k_of_a_reference_candidate_file_enters_the_training_objective_in_full(data):
+    # K changes nothing but the objective's KL term: a ln K capped below the smaller ln K would train both alike
+    smaller, larger = (
+        small(epochs=6).fit(data, progress=False, num_candidates=k) for k in (REFERENCE_K[0], REFERENCE_K[-1])
+    )
+    torch.testing.assert_close(smaller.model.prior_weights, larger.model.prior_weights, rtol=0, atol=0)
+    assert not torch.equal(smaller.model.network.mean, larger.model.network.mean)
+    gap = [b["kl"] - a["kl"] for a, b in zip(smaller.training_trace, larger.training_trace, strict=True)]
+    assert gap[0] != pytest.approx(0.0)
+
+
+def test_a_saved_policy_keeps_its_k(data, tmp_path):
+    policy = small().fit(data, progress=False, num_candidates=REFERENCE_K[-1])
+    loaded = policies.load(policy.save(tmp_path / "pbb"))
+    assert loaded.num_candidates == REFERENCE_K[-1] and loaded.kl_divergence() == policy.kl_divergence()
+    with pytest.raises(PbviError, match="num_candidates must be an integer >= 1, got 0"):
+        small().fit(data, progress=False, num_candidates=0)

@@ -148,13 +148,14 @@ def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
 
 
 BASELINES = Path(__file__).resolve().parents[1] / "baselines"
-FINISHED_GRIDS = [
-    "paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml", "pbb.toml", "certify.toml",
-]  # fmt: skip
+FINISHED_GRIDS = ["paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml"]
 """The committed grids whose every run has its row in the committed leaderboard."""
+PREREGISTERED_GRIDS = ["pbb.toml", "certify.toml"]
+"""The grids whose pbb runs wait for new rows: the committed pbb rows were made before candidate files,
+under their own config hashes and protocol; the others have theirs."""
 COMMITTED_GRIDS = [
-    *FINISHED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml", "power-halfcheetah.toml", "variants.toml",
-    "variants-kept.toml",
+    *FINISHED_GRIDS, *PREREGISTERED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml",
+    "power-halfcheetah.toml", "variants.toml", "variants-kept.toml",
 ]  # fmt: skip
 """Every committed grid: the finished ones, then those in progress."""
 
@@ -198,6 +199,13 @@ def test_committed_grids_find_their_committed_rows(name):
     """A change of the protocol value or of a hash would orphan the reference rows: migrate them then."""
     specs = load_grid(BASELINES / name, leaderboard_dir=str(BASELINES.parent / "leaderboard"))
     assert pending(specs) == []
+
+
+@pytest.mark.parametrize("name", PREREGISTERED_GRIDS)
+def test_the_pbb_runs_of_the_preregistered_grids_wait_for_rows_under_their_candidate_files(name):
+    specs = load_grid(BASELINES / name, leaderboard_dir=str(BASELINES.parent / "leaderboard"))
+    assert pending(specs) == [spec for spec in specs if spec.policy == "pbb"]
+    assert any(spec.policy == "pbb" for spec in specs)
 
 
 def test_sweep_logs_a_line_per_finished_run_off_a_terminal(tmp_path):

@@ -11,9 +11,10 @@ certificate split only through the posterior Q, which is what the certificate pa
    mean bounded loss on the prior split (Adam, `prior_epochs` epochs), stopped early: the
    epoch with the lowest bounded loss on the prior split's last `prior_holdout` of episodes,
    which it does not train on (with `prior_refit`, θ_P is then trained again on all the prior
-   split's episodes for that many epochs). Where `prior_std` was chosen among K values
-   (`prior_std_grid_size`), the certified prior is their uniform mixture, and
-   KL(Q ‖ mixture) ≤ KL(Q ‖ P) + ln K is the KL that the objective and the certificate use.
+   split's episodes for that many epochs). K is the number of candidates in the run's
+   candidate file (`pbb_candidates`: every config, σ_P and variant a certificate on the task
+   may be chosen from, `num_candidates` of `fit`); the objective and the certificate use
+   KL(Q ‖ P) + ln K, the union bound over all K.
 3. The posterior Q = N(μ, diag(softplus(ρ)²)) over the same θ (the predictive σ is in Q and pays
    its share of the KL) starts at P (μ = θ_P, σ = prior_std) and is trained on the certificate
    split by minimizing, per minibatch (Pérez-Ortiz et al., equations of f_quad and f_classic),
@@ -29,15 +30,16 @@ certificate split only through the posterior Q, which is what the certificate pa
 Rollouts act with the posterior mean network (θ = μ); `predictive` gives `prediction_samples`
 networks drawn once from Q (seed + 2^32).
 
-The splits and P's training (2.) are in `pbb_prior`, Q's model, loss, objective and training
-(3.) in `pbb_posterior`, the certificate's split and KL (4.) in `pbb_certificate`.
+`PbbConfig` is in `pbb_config`, the splits and P's training (2.) in `pbb_prior`, Q's model,
+loss, objective and training (3.) in `pbb_posterior`, the certificate's split and KL (4.) in
+`pbb_certificate`; the candidate files K comes from in `pbb_candidates`, and the pre-registered
+choice among their candidates in `pbb_select`.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import ClassVar, Self
@@ -46,9 +48,8 @@ import numpy as np
 import torch
 
 from pbvi_bench.bounded_loss import LOSSES, BoundedNLL
-from pbvi_bench.checks import check_choice, check_flag, check_integer, check_number, check_probability
+from pbvi_bench.checks import check_integer
 from pbvi_bench.demonstrations import Demonstrations
-from pbvi_bench.errors import PbviError
 from pbvi_bench.policies.base import EpochCallback
 from pbvi_bench.policies.learner import (
     PREDICTION_SEED_OFFSET,
@@ -59,6 +60,7 @@ from pbvi_bench.policies.learner import (
 )
 from pbvi_bench.policies.networks import Standardizer, layer_sizes
 from pbvi_bench.policies.pbb_certificate import certificate_split, certified_kl
+from pbvi_bench.policies.pbb_config import PbbConfig
 from pbvi_bench.policies.pbb_posterior import (
     OBJECTIVES,
     PbbModel,
@@ -66,7 +68,13 @@ from pbvi_bench.policies.pbb_posterior import (
     fit_posterior,
     pac_bayes_objective,
 )
-from pbvi_bench.policies.pbb_prior import PRIOR_LOSS_SCOPES, _holdout_episodes, fit_prior, split_episodes
+from pbvi_bench.policies.pbb_prior import (
+    PRIOR_LOSS_SCOPES,
+    _holdout_episodes,
+    fit_prior,
+    prior_split,
+    split_episodes,
+)
 from pbvi_bench.protocol import DEFAULT_LOSS
 
 __all__ = [
@@ -83,92 +91,8 @@ __all__ = [
 POSTERIOR_CHUNK = 64
 """Networks drawn and evaluated at once by `posterior_predictive` (bounds its memory)."""
 PRIOR_TRACE_FILE = "prior_trace.json"
-
-
-@dataclass(frozen=True)
-class PbbConfig(LearnerConfig):
-    """Config of `pbb`; the defaults are in `baselines/policies/pbb.toml`."""
-
-    objective: str = "f-quad"
-    """the posterior's training objective: "f-quad" or "f-classic" (Pérez-Ortiz et al. 2021)."""
-    prior_fraction: float = 0.5
-    """share of the training episodes (the first, by id) the prior and the z-scoring are fitted on."""
-    prior_std: float = 0.003
-    """σ_P, the standard deviation of the prior N(θ_P, σ_P² I) and the posterior's initial σ."""
-    prior_std_grid_size: int = 3
-    """K, the candidate priors the config was chosen among (the σ_P values 0.003, 0.03, 0.1, times the
-    prior fractions where the fraction was chosen too); the KL carries + ln K (a union bound)."""
-    prior_epochs: int | None = None
-    """epochs of the prior's training on the prior split; None: `epochs`."""
-    prior_loss: str | None = None
-    """the bounded loss (a name in `bounded_loss.LOSSES`) θ_P is trained on; None: the run's loss.
-    The prior's epoch is still chosen by the run's loss, and Q is trained and certified on it. A
-    loss with a wider z clamp gives the prior's mean a gradient from every step, where the
-    expert-calibrated loss (z_max = 1) gives none to errors beyond one σ."""
-    prior_loss_scope: str = "all"
-    """what of θ_P trains on `prior_loss`: "all" (the weights and the predictive log σ s) or
-    "weights" (the weights only; s trains on the run's loss, at the weights' means). With "all" a
-    wider loss can leave s outside the run's σ clamps, where neither the prior nor Q gets a
-    gradient in s (Swimmer: held-out risk 0.48 against 0.25). No effect without `prior_loss`."""
-    prior_holdout: float = 0.2
-    """share of the prior split's episodes (the last, at least one) held out to choose the prior's
-    epoch, the one with the lowest held-out bounded loss; 0: the last epoch, all prior episodes."""
-    prior_refit: bool = False
-    """after the held-out episodes chose the epoch e, train θ_P again from the same initial
-    parameters on all the prior split's episodes for e epochs (the held-out ones included), the
-    point estimate the prior is centred at. Needs `prior_holdout` > 0."""
-    posterior_lr: float | None = None
-    """Adam's learning rate for Q on the certificate split; None: `lr`. It shapes Q only, so the
-    bound (uniform over Q for a fixed prior) needs no union bound over it. Q starts at P, and
-    where the objective's risk gains little from moving, the minibatch noise alone moves μ and
-    ρ: the KL it costs grows with the step size."""
-    num_samples: int = 1
-    """M, networks drawn from Q per training step (Pérez-Ortiz et al.: 1)."""
-    prediction_samples: int = 10
-    """networks drawn once from Q for `predictive` (NLL and calibration); rollouts use Q's mean."""
-    certificate_samples: int = 4000
-    """m, networks drawn from Q for the certificate's Monte-Carlo step (at least the protocol's)."""
-    delta: float = 0.025
-    """δ of the training objective's ln(2√n/δ): the PAC-Bayes share of the protocol's δ = 0.05."""
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_choice("objective", self.objective, OBJECTIVES)
-        check_number("prior_fraction", self.prior_fraction, above=0.0, below=1.0)
-        check_number("prior_std", self.prior_std, above=0.0)
-        check_integer("prior_std_grid_size", self.prior_std_grid_size, minimum=1)
-        if self.prior_epochs is not None:
-            check_integer("prior_epochs", self.prior_epochs, minimum=1)
-        if self.prior_loss is not None:
-            check_choice("prior_loss", self.prior_loss, LOSSES)
-        check_choice("prior_loss_scope", self.prior_loss_scope, PRIOR_LOSS_SCOPES)
-        check_number("prior_holdout", self.prior_holdout, minimum=0.0, below=1.0)
-        if check_flag("prior_refit", self.prior_refit) and self.prior_holdout == 0.0:
-            raise PbviError(
-                "prior_refit = true needs prior_holdout > 0 (the held-out episodes choose the refit's "
-                "epochs), got prior_holdout = 0"
-            )
-        if self.posterior_lr is not None:
-            check_number("posterior_lr", self.posterior_lr, above=0.0)
-        check_integer("num_samples", self.num_samples, minimum=1)
-        check_integer("prediction_samples", self.prediction_samples, minimum=1)
-        check_integer("certificate_samples", self.certificate_samples, minimum=1)
-        check_probability("delta", self.delta, open_interval=True)
-
-    @property
-    def num_prior_epochs(self) -> int:
-        """The prior's epochs: `prior_epochs`, else `epochs`."""
-        return self.epochs if self.prior_epochs is None else self.prior_epochs
-
-    @property
-    def posterior_learning_rate(self) -> float:
-        """Q's learning rate: `posterior_lr`, else `lr`."""
-        return self.lr if self.posterior_lr is None else self.posterior_lr
-
-    @property
-    def mixture_kl(self) -> float:
-        """ln K: what the uniform mixture over the K candidate priors adds to KL(Q ‖ P) at most."""
-        return math.log(self.prior_std_grid_size)
+CANDIDATES_FILE = "candidates.json"
+"""A saved pbb policy's K (`num_candidates`), so a loaded one pays the same ln K."""
 
 
 class PbbPolicy(Learner):
@@ -176,7 +100,7 @@ class PbbPolicy(Learner):
 
     Trace records: `training_trace` has one per posterior epoch: `epoch`; `loss`, the mean over
     the epoch's minibatches of the objective; `risk_train`, their mean bounded loss under the
-    sampled networks; `kl`, KL(Q ‖ P) + ln K in nats after the epoch. `prior_trace` has one per
+    sampled networks; `kl`, KL(Q ‖ P) + ln K in nats after the epoch (`union_kl`). `prior_trace` has one per
     prior epoch: `epoch`; `risk`, the mean minibatch bounded loss of the prior's point estimate
     (on `prior_loss` where it is set); and, with `prior_holdout` > 0, `holdout_risk`, its bounded
     loss on the run's loss on the held-out prior episodes after the epoch (θ_P is the epoch where
@@ -198,6 +122,8 @@ class PbbPolicy(Learner):
     def __init__(self, config: PbbConfig | None = None) -> None:
         super().__init__(config)
         self.prior_trace: list[dict[str, float]] = []
+        self.num_candidates = 1
+        """K, the candidates the certificate and the objective pay ln K for (`fit`'s `num_candidates`)."""
         self._loss = BoundedNLL(*DEFAULT_LOSS)
         self._prediction: tuple[torch.Tensor, torch.Tensor] | None = None
 
@@ -216,10 +142,15 @@ class PbbPolicy(Learner):
         """The certificate split of `train`: the episodes after the prior's (`certificate_split`)."""
         return certificate_split(train, self.config.prior_fraction)
 
+    @property
+    def union_kl(self) -> float:
+        """ln K, K = `num_candidates`: the union bound over the candidates, added to KL(Q ‖ P)."""
+        return math.log(self.num_candidates)
+
     def kl_divergence(self) -> float:
         """KL(Q ‖ P) + ln K in nats, over every weight, bias and log σ (`certified_kl`: closed form, float64)."""
         self._require_fitted()
-        return certified_kl(self.model, self.config.prior_std, self.config.mixture_kl)
+        return certified_kl(self.model, self.config.prior_std, self.union_kl)
 
     # -- training -------------------------------------------------------------------------------
 
@@ -233,6 +164,7 @@ class PbbPolicy(Learner):
         on_epoch: EpochCallback | None = None,
         progress: bool = True,
         loss: BoundedNLL | None = None,
+        num_candidates: int = 1,
     ) -> Self:
         """Fit the z-scoring and the prior on the prior split, then Q on the certificate split.
 
@@ -247,70 +179,36 @@ class PbbPolicy(Learner):
             progress: show tqdm bars (prior, then posterior).
             loss: the bounded loss both are trained on, the one the harness certifies (the
                 run's protocol passes it); None: the default `BoundedNLL()`.
+            num_candidates: K, the candidates of the run's candidate file (the harness passes
+                it); the objective and `kl_divergence` pay ln K. 1: a config fixed alone.
 
         Returns:
             self, trained.
 
         Raises:
             PbviError: data that cannot be split, parts with fewer steps than minibatches,
-                non-finite values, or a loss that becomes non-finite.
+                non-finite values, a loss that becomes non-finite, or `num_candidates` < 1.
         """
         config = self.config
-        prior_part, certificate_part = split_episodes(demonstrations, config.prior_fraction)
-        prior_observations, prior_actions = training_arrays(prior_part, config.minibatches)
+        self.num_candidates = check_integer("num_candidates", num_candidates, minimum=1)
+        _, certificate_part = split_episodes(demonstrations, config.prior_fraction)
         certificate_observations, certificate_actions = training_arrays(certificate_part, config.minibatches)
-        fitted_part, holdout_part = _holdout_episodes(prior_part, config.prior_holdout)
-        fitted_observations, fitted_actions = training_arrays(fitted_part, config.minibatches)
         generator = torch.Generator().manual_seed(config.seed)
         rng = np.random.default_rng(config.seed)
-        standardizer = Standardizer.from_data(prior_observations, prior_actions)
-        self.standardizer = standardizer
-        self.model = self._build(prior_observations.shape[1], prior_actions.shape[1])
-        self._forget_predictions()
-        self._loss = BoundedNLL(*DEFAULT_LOSS) if loss is None else loss
-        loss = TorchBoundedNLL(self._loss, standardizer.act_std)
-        prior_loss = (
-            loss
-            if config.prior_loss is None
-            else TorchBoundedNLL(LOSSES[config.prior_loss], standardizer.act_std)
-        )
-        holdout = None
-        if holdout_part is not None:
-            holdout = (
-                standardizer.observations(holdout_part.observations),
-                standardizer.actions(holdout_part.actions),
-            )
-        self.prior_trace = fit_prior(
-            self.model,
-            self._initial_log_std(),
-            (standardizer.observations(fitted_observations), standardizer.actions(fitted_actions)),
-            holdout,
-            (standardizer.observations(prior_observations), standardizer.actions(prior_actions)),
-            prior_loss,
-            loss,
-            loss if config.prior_loss is not None and config.prior_loss_scope == "weights" else None,
-            num_epochs=config.num_prior_epochs,
-            lr=config.lr,
-            minibatches=config.minibatches,
-            prior_std=config.prior_std,
-            refit=config.prior_refit,
-            seed=config.seed,
-            generator=generator,
-            rng=rng,
-            progress=progress,
-        )
+        self._fit_prior(demonstrations, loss, generator, rng, progress)
+        standardizer = self.standardizer
         self.training_trace = fit_posterior(
             self.model,
             standardizer.observations(certificate_observations),
             standardizer.actions(certificate_actions),
-            loss,
+            TorchBoundedNLL(self._loss, standardizer.act_std),
             objective_name=config.objective,
             epochs=config.epochs,
             lr=config.posterior_learning_rate,
             minibatches=config.minibatches,
             num_samples=config.num_samples,
             prior_std=config.prior_std,
-            mixture_kl=config.mixture_kl,
+            union_kl=self.union_kl,
             delta=config.delta,
             kl_divergence=self.kl_divergence,
             generator=generator,
@@ -321,6 +219,85 @@ class PbbPolicy(Learner):
         self.model.eval()
         self._forget_predictions()
         return self
+
+    def train_prior(
+        self, demonstrations: Demonstrations, *, loss: BoundedNLL | None = None, progress: bool = True
+    ) -> list[dict[str, float]]:
+        """The first phase of `fit` alone: the z-scoring and θ_P on the prior split; Q is left at P.
+
+        The same numbers as `fit`'s prior for the same seed; the certificate split is neither
+        checked nor read (the pre-registered choice among candidates scores priors with it,
+        `pbb_select`).
+
+        Args:
+            demonstrations: the training split (whole episodes).
+            loss: the run's bounded loss; None: the default `BoundedNLL()`.
+            progress: show a tqdm bar.
+
+        Returns:
+            The prior's trace (`prior_trace`).
+
+        Raises:
+            PbviError: data that cannot be split, a prior split with fewer steps than
+                minibatches or non-finite values, or a loss that becomes non-finite.
+        """
+        seed = self.config.seed
+        self._fit_prior(
+            demonstrations, loss, torch.Generator().manual_seed(seed), np.random.default_rng(seed), progress
+        )
+        return self.prior_trace
+
+    def _fit_prior(
+        self,
+        demonstrations: Demonstrations,
+        loss: BoundedNLL | None,
+        generator: torch.Generator,
+        rng: np.random.Generator,
+        progress: bool,
+    ) -> None:
+        """Fit the z-scoring and θ_P on the prior split (`train_prior`), drawing from `generator` and `rng`."""
+        config = self.config
+        prior_part = prior_split(demonstrations, config.prior_fraction)
+        prior_observations, prior_actions = training_arrays(prior_part, config.minibatches)
+        fitted_part, holdout_part = _holdout_episodes(prior_part, config.prior_holdout)
+        fitted_observations, fitted_actions = training_arrays(fitted_part, config.minibatches)
+        standardizer = Standardizer.from_data(prior_observations, prior_actions)
+        self.standardizer = standardizer
+        self.model = self._build(prior_observations.shape[1], prior_actions.shape[1])
+        self._forget_predictions()
+        self._loss = BoundedNLL(*DEFAULT_LOSS) if loss is None else loss
+        run_loss = TorchBoundedNLL(self._loss, standardizer.act_std)
+        prior_loss = (
+            run_loss
+            if config.prior_loss is None
+            else TorchBoundedNLL(LOSSES[config.prior_loss], standardizer.act_std)
+        )
+        holdout = None
+        if holdout_part is not None:
+            holdout = (
+                standardizer.observations(holdout_part.observations),
+                standardizer.actions(holdout_part.actions),
+            )
+        scoped = config.prior_loss is not None and config.prior_loss_scope == "weights"
+        self.prior_trace = fit_prior(
+            self.model,
+            self._initial_log_std(),
+            (standardizer.observations(fitted_observations), standardizer.actions(fitted_actions)),
+            holdout,
+            (standardizer.observations(prior_observations), standardizer.actions(prior_actions)),
+            prior_loss,
+            run_loss,
+            run_loss if scoped else None,
+            num_epochs=config.num_prior_epochs,
+            lr=config.lr,
+            minibatches=config.minibatches,
+            prior_std=config.prior_std,
+            refit=config.prior_refit,
+            seed=config.seed,
+            generator=generator,
+            rng=rng,
+            progress=progress,
+        )
 
     def _initial_log_std(self) -> torch.Tensor:
         """(1, A): s with σ in action units = the prior split's action std clipped to [2σ_min, σ_max/2].
@@ -420,24 +397,30 @@ class PbbPolicy(Learner):
     # -- persistence ----------------------------------------------------------------------------
 
     def save(self, directory: str | Path) -> Path:
-        """Write what `Learner.save` writes and the prior's trace (`prior_trace.json`).
+        """Write what `Learner.save` writes, the prior's trace (`prior_trace.json`) and K (`candidates.json`).
 
         Returns:
             The directory.
         """
         directory = super().save(directory)
         (directory / PRIOR_TRACE_FILE).write_text(json.dumps(self.prior_trace) + "\n")
+        (directory / CANDIDATES_FILE).write_text(json.dumps({"num_candidates": self.num_candidates}) + "\n")
         return directory
 
     @classmethod
     def load(cls, directory: str | Path) -> Self:
-        """Restore a saved policy exactly (it predicts bit-identically), with its prior's trace.
+        """Restore a saved policy exactly (it predicts bit-identically), with its prior's trace and K.
 
         Raises:
-            PbviError: when the files are missing or were saved by another learner.
+            PbviError: when the files are missing or were saved by another learner, or K is not
+                an integer >= 1.
         """
         policy = super().load(directory)
         path = Path(directory) / PRIOR_TRACE_FILE
         if path.exists():
             policy.prior_trace = json.loads(path.read_text())
+        path = Path(directory) / CANDIDATES_FILE
+        if path.exists():
+            saved = json.loads(path.read_text()).get("num_candidates")
+            policy.num_candidates = check_integer(f"num_candidates of {str(path)!r}", saved, minimum=1)
         return policy

@@ -199,7 +199,7 @@ def fit_posterior(
     minibatches: int,
     num_samples: int,
     prior_std: float,
-    mixture_kl: float,
+    union_kl: float,
     delta: float,
     kl_divergence: Callable[[], float],
     generator: torch.Generator,
@@ -220,7 +220,7 @@ def fit_posterior(
         minibatches: minibatches per epoch.
         num_samples: M, networks drawn from Q per step.
         prior_std: σ_P.
-        mixture_kl: ln K, added to KL(Q ‖ P).
+        union_kl: ln K, added to KL(Q ‖ P): the union bound over the K candidates.
         delta: δ of the objective's ln(2√n/δ).
         kl_divergence: KL(Q ‖ P) + ln K in nats (float64), recorded after each epoch.
         generator: draws the networks.
@@ -245,7 +245,7 @@ def fit_posterior(
             weights, log_std = model.draw(num_samples, generator)
             means, spread = model.evaluate(observations[indices], weights, log_std)
             risk = loss(means, spread, actions[indices]).mean()
-            kl = model.kl_divergence(prior_std) + mixture_kl
+            kl = model.kl_divergence(prior_std) + union_kl
             objective = pac_bayes_objective(objective_name, risk, kl, num_steps, delta)
             optimizer.zero_grad(set_to_none=True)
             objective.backward()

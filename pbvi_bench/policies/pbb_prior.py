@@ -1,11 +1,11 @@
 """`pbb`'s prior P: the prior and certificate splits, the held-out prior episodes, θ_P's training.
 
 The training episodes split by episode into the prior split (the first, by id) and the
-certificate split (`split_episodes`); the prior split's last episodes are held out
+certificate split (`split_episodes`; `prior_split` builds the first alone); the prior split's last episodes are held out
 (`_holdout_episodes`) to choose the epoch of θ_P, the point estimate `fit_prior` trains on the
 others (and, with `prior_refit`, again on all of them for that many epochs). `fit_prior` then
-sets P = N(θ_P, σ_P² I), σ_P the config's `prior_std` (the candidate σ_P grid's ln K is in
-`PbbConfig.mixture_kl`), and starts Q at P.
+sets P = N(θ_P, σ_P² I), σ_P the config's `prior_std` (the ln K of the run's candidates is
+`PbbPolicy.union_kl`), and starts Q at P.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pbvi_bench.errors import PbviError
 from pbvi_bench.policies.learner import minibatch_indices
 from pbvi_bench.policies.pbb_posterior import PbbModel, TorchBoundedNLL, raise_if_diverged
 
-__all__ = ["PRIOR_LOSS_SCOPES", "fit_prior", "split_episodes"]
+__all__ = ["PRIOR_LOSS_SCOPES", "fit_prior", "prior_split", "split_episodes"]
 
 PRIOR_LOSS_SCOPES = ("all", "weights")
 """What of the prior's point estimate `PbbConfig.prior_loss` trains: every parameter, or the weights only."""
@@ -50,6 +50,23 @@ def split_episodes(
     Raises:
         PbviError: not `Demonstrations`, or a fraction that leaves either part without an episode.
     """
+    in_prior = _prior_mask(demonstrations, prior_fraction)
+    return _episode_subset(demonstrations, in_prior, "prior"), _episode_subset(
+        demonstrations, ~in_prior, "certificate"
+    )
+
+
+def prior_split(demonstrations: Demonstrations, prior_fraction: float) -> Demonstrations:
+    """The prior split of `split_episodes` alone: the certificate split is not built, so none of its values is read.
+
+    Raises:
+        PbviError: as `split_episodes`.
+    """
+    return _episode_subset(demonstrations, _prior_mask(demonstrations, prior_fraction), "prior")
+
+
+def _prior_mask(demonstrations: Demonstrations, prior_fraction: float) -> np.ndarray:
+    """(T,) bool: the steps of the first ⌊prior_fraction · E + ½⌋ episodes (`split_episodes`)."""
     if not isinstance(demonstrations, Demonstrations):
         raise PbviError(
             f"pbb splits its training data by episode: it needs Demonstrations, got {type(demonstrations).__name__}"
@@ -62,10 +79,7 @@ def split_episodes(
             f"prior_fraction={prior_fraction!r} of {episodes.size} training episodes gives the prior "
             f"{num_prior} and the certificate {episodes.size - num_prior}; each needs at least one episode"
         )
-    in_prior = np.isin(demonstrations.episode_ids, episodes[:num_prior])
-    return _episode_subset(demonstrations, in_prior, "prior"), _episode_subset(
-        demonstrations, ~in_prior, "certificate"
-    )
+    return np.isin(demonstrations.episode_ids, episodes[:num_prior])
 
 
 def _holdout_episodes(prior: Demonstrations, holdout: float) -> tuple[Demonstrations, Demonstrations | None]:
