@@ -145,7 +145,20 @@ def spec_of(rows: pd.DataFrame, *, out_dir: str) -> RunSpec:
         inertia=protocol.inertia,
         progress=False,
     )
-    rebuilt = protocol_of(spec, identify(spec)).hash
+    identity = identify(spec)
+    now = protocol_of(spec, identity)
+    if identity.build == "pbb" and not protocol.candidates and now.candidates:
+        raise PbviError(
+            f"the rows' protocol {row['protocol']!r} names no candidate file: they were made before candidate "
+            f"files, when K was the config's prior_std_grid_size, which this version does not read; verify them "
+            f"at their commit {row['git_commit']}"
+        )
+    if now.candidates != protocol.candidates:
+        raise PbviError(
+            f"the rows were made under candidate file {protocol.candidates}, the task's committed one now has "
+            f"sha256 {now.candidates or 'none'}: this run cannot be rebuilt from its row"
+        )
+    rebuilt = now.hash
     if rebuilt != str(row["protocol_hash"]):
         raise PbviError(
             f"the rows' protocol {row['protocol']!r} rebuilds to hash {rebuilt}, not the recorded "

@@ -382,7 +382,11 @@ def test_predictive_draws_sigma_from_q_and_rollouts_use_the_mean_network(data):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("config", ["f-quad", "f-classic"])
-def test_a_quick_run_has_a_valid_certificate_that_is_checked(tmp_path, config):
+def test_a_quick_run_has_a_valid_certificate_that_is_checked(tmp_path, config, commit_candidates):
+    # the file lists the run's config first: the two share a prior, so the rule's tie-break picks it
+    other = "f-classic" if config == "f-quad" else "f-quad"
+    commit_candidates("pbvi/Swimmer-v0", [(name, {"prior_std": 0.003, "epochs": 5}, "default", "kl")
+                                          for name in (config, other)])  # fmt: skip
     board, out = tmp_path / "board", tmp_path / "runs"
     result = CliRunner().invoke(
         app,
@@ -393,6 +397,7 @@ def test_a_quick_run_has_a_valid_certificate_that_is_checked(tmp_path, config):
     row = read(board, "pbvi/Swimmer-v0").iloc[0]
     assert row["policy"] == "pbb" and row["config"] == config
     assert row["cert_valid"] == True and pd.isna(row["cert_invalid_reason"])  # noqa: E712
+    assert row["cert_kl"] > math.log(2)  # KL(Q || P) + ln K, K = 2
     assert row["cert_bound_holds"] == (row["cert_risk_val"] <= row["cert_bound"])
     assert not pd.isna(row["cert_bound_holds"])
     assert 0 <= row["cert_risk_train"] <= row["cert_bound"] <= 1

@@ -151,8 +151,9 @@ BASELINES = Path(__file__).resolve().parents[1] / "baselines"
 FINISHED_GRIDS = ["paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml"]
 """The committed grids whose every run has its row in the committed leaderboard."""
 PREREGISTERED_GRIDS = ["pbb.toml", "certify.toml"]
-"""The grids whose pbb runs wait for new rows: the committed pbb rows were made before candidate files,
-under their own config hashes and protocol; the others have theirs."""
+"""The grids whose pbb runs now name their task's candidate file: those wait for rows under it (the
+committed pbb rows were made before candidate files, under their own config hashes and protocol); the
+others have theirs."""
 COMMITTED_GRIDS = [
     *FINISHED_GRIDS, *PREREGISTERED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml",
     "power-halfcheetah.toml", "variants.toml", "variants-kept.toml",

@@ -64,3 +64,19 @@ def test_rows_that_cannot_be_rebuilt_are_refused_in_one_line(tmp_path, board):
                                       "--leaderboard", str(copy)])  # fmt: skip
     assert result.exit_code == 2 and "cannot be rebuilt from its row" in result.output
     assert "Traceback" not in result.output
+
+
+def test_a_pbb_row_made_before_candidate_files_is_verified_at_its_commit():
+    from pathlib import Path
+
+    from pbvi_bench.verify import spec_of
+
+    frame = read(Path(__file__).resolve().parents[1] / "leaderboard", TASK)
+    rows = frame[
+        (frame["policy"] == "pbb") & (frame["config"] == "f-quad-prior-50") & (frame["overrides"].isna())
+    ]
+    rows = rows[(rows["run_id"] == rows["run_id"].iloc[0]) & (rows["seed"] == rows["seed"].iloc[0])]
+    with pytest.raises(PbviError) as error:
+        spec_of(rows, out_dir="runs")
+    assert "made before candidate files, when K was the config's prior_std_grid_size" in str(error.value)
+    assert f"verify them at their commit {rows['git_commit'].iloc[0]}" in str(error.value)

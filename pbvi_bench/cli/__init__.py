@@ -1,8 +1,8 @@
 """The `pbvi-bench` command line: thin wrappers over the library, one subcommand group each.
 
-The commands live in one module per group (`catalog`, `data`, `runs`, `board`, `site`, `verify`) and import the
-heavy libraries (torch, the harness, pandas' aggregates) inside themselves, so the command line
-starts fast; this module only puts them together.
+The commands live in one module per group (`catalog`, `data`, `runs`, `certify`, `board`, `site`,
+`verify`) and import the heavy libraries (torch, the harness, pandas' aggregates) inside
+themselves, so the command line starts fast; this module only puts them together.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import typer
 
 from pbvi_bench.cli.board import AGGREGATE_REPS, compare, leaderboard_command, report
 from pbvi_bench.cli.catalog import tasks
+from pbvi_bench.cli.certify import certify_app, certify_select
 from pbvi_bench.cli.common import THREADS_HELP, console, fail
 from pbvi_bench.cli.data import (
     datasets_app,
@@ -58,6 +59,7 @@ def _options(
 
 app.add_typer(datasets_app, name="datasets")
 app.add_typer(experts_app, name="experts")
+app.add_typer(certify_app, name="certify")
 app.command()(tasks)
 app.command()(run)
 app.command("leaderboard")(leaderboard_command)
@@ -71,6 +73,8 @@ __all__ = [
     "AGGREGATE_REPS",
     "THREADS_HELP",
     "app",
+    "certify_app",
+    "certify_select",
     "compare",
     "console",
     "datasets_app",

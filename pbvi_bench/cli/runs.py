@@ -229,6 +229,13 @@ def run(
             "original code's: masses set at run time, inertias of the unedited body)."
         ),
     ] = "recomputed",
+    candidates: Annotated[
+        Path | None,
+        typer.Option(
+            help="pbb: the candidate file its certificate was chosen from and pays ln K for (default: the task's "
+            "committed baselines/candidates/<task>.toml; see `pbvi-bench certify select`)."
+        ),
+    ] = None,
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
     wide: Annotated[
         bool, typer.Option(help="Show every column of the summary (default: those that fit 80 columns).")
@@ -260,6 +267,7 @@ def run(
             monte_carlo=monte_carlo,
             demos=demos,
             inertia=inertia,
+            candidates=str(candidates) if candidates else None,
         )
         results = run_harness(spec)
     _print_run_summary(results, task, out, leaderboard, identify(spec).warnings, wide=wide)

@@ -27,6 +27,7 @@ from pbvi_bench.harness.perturbed import (
     perturbed_certificate,
     perturbed_columns,
 )
+from pbvi_bench.harness.registration import Registration, checkpoint_reasons, register
 from pbvi_bench.harness.scoring import certificate, env_columns, has_posterior, paper_terms, validation_split
 from pbvi_bench.harness.spec import RunSpec, identify, protocol_of
 from pbvi_bench.harness.trace import (
@@ -67,20 +68,27 @@ def _fit_keywords(fit: Callable[..., Any], offered: dict[str, Any]) -> dict[str,
 
 
 def build_policy(
-    spec: RunSpec, identity: PolicyIdentity, seed: int, train: Demonstrations | None, seed_dir: Path
+    spec: RunSpec,
+    identity: PolicyIdentity,
+    seed: int,
+    train: Demonstrations | None,
+    seed_dir: Path,
+    registration: Registration | None = None,
 ) -> Any:
     """The seed's policy: loaded from the checkpoint, or built and fitted, the global RNGs seeded first.
 
     A built-in learner gets `seed` in its config; a plug-in is called as `Class(**overrides)`
-    and its `fit(demonstrations, ...)` gets those of `on_epoch`, `progress`, `seed` it accepts.
-    A fitted policy with `save` is saved to `seed_dir/checkpoint` with its identity.
+    and its `fit(demonstrations, ...)` gets those of `on_epoch`, `progress`, `seed` it accepts;
+    pbb also gets its candidate file's K (`registration`). A fitted policy with `save` is saved
+    to `seed_dir/checkpoint` with its identity.
     """
     _seed_everything(seed)
     if spec.checkpoint:
         return policies.load(spec.checkpoint)
     if not identity.trained:
         return _make(identity, seed)
-    policy = _fit(identity, seed, train, spec, traced=True)
+    candidates = registration.num_candidates if registration is not None and identity.build == "pbb" else None
+    policy = _fit(identity, seed, train, spec, traced=True, num_candidates=candidates)
     if isinstance(policy, Saveable):
         checkpoint = seed_dir / "checkpoint"
         policy.save(checkpoint)
@@ -115,8 +123,16 @@ def _make(identity: PolicyIdentity, seed: int) -> Any:
         ) from error
 
 
-def _fit(identity: PolicyIdentity, seed: int, data: Demonstrations, spec: RunSpec, *, traced: bool) -> Any:
-    """A fresh policy fitted on `data`; with `traced`, its training trace is recorded."""
+def _fit(
+    identity: PolicyIdentity,
+    seed: int,
+    data: Demonstrations,
+    spec: RunSpec,
+    *,
+    traced: bool,
+    num_candidates: int | None = None,
+) -> Any:
+    """A fresh policy fitted on `data`; with `traced`, its training trace is recorded; pbb pays ln `num_candidates`."""
     policy = _make(identity, seed)
     epochs = int(identity.config.get("epochs", 1))
     offered = {
@@ -125,6 +141,8 @@ def _fit(identity: PolicyIdentity, seed: int, data: Demonstrations, spec: RunSpe
         "seed": seed,
         "loss": spec.loss,
     }
+    if num_candidates is not None:
+        offered["num_candidates"] = num_candidates
     try:
         policy.fit(data, **_fit_keywords(policy.fit, offered))
     except PbviError:
@@ -189,6 +207,7 @@ def score_seed(
     identity: PolicyIdentity | None = None,
     data_sha256: str | None = None,
     certify: Demonstrations | None = None,
+    registration: Registration | None = None,
 ) -> list[ScoreResult]:
     """Train (or load) one seed's policy and evaluate it on every env of the run.
 
@@ -196,11 +215,13 @@ def score_seed(
     its metric groups: reward, then, on envs with validation episodes, NLL, paper bound and
     certificate (`env_columns`). `data_sha256` is the rows' `dataset_sha256` (None: the training
     split's). `certify` is the task's certify split when the run scores the fresh-episode
-    certificate (`spec.certify_episodes`), loaded once for all seeds.
+    certificate (`spec.certify_episodes`), loaded once for all seeds. `registration` is the
+    run's pre-registration (`harness.registration.register`, once for all seeds; None: made here).
     """
     start = time.time()
     identity = identity or identify(spec)
     protocol = protocol_of(spec, identity)
+    registration = registration or register(spec, identity, train)
     seed_dir = run_dir / f"seed{seed}"
     seed_dir.mkdir(parents=True, exist_ok=True)
     # a learner with the time feature reads stored steps with their t column (rollouts: its clock)
@@ -209,7 +230,8 @@ def score_seed(
         train = train.with_time_feature()
     if featured and certify is not None:
         certify = certify.with_time_feature()
-    policy = build_policy(spec, identity, seed, train, seed_dir)
+    policy = build_policy(spec, identity, seed, train, seed_dir, registration)
+    unregistered = [*registration.reasons, *checkpoint_reasons(policy, registration)]
     trace = finish_trace(policy, train)
     save_trace(trace, seed_dir)
     # the bounds speak of the data the policy was trained on: without a training split, none
@@ -235,13 +257,13 @@ def score_seed(
             validation = validation.with_time_feature()
         row = {
             **common,
-            **env_columns(policy, env, spec, paper, cert, validation),
+            **env_columns(policy, env, spec, paper, cert, validation, unregistered),
             **(fresh if env.id == spec.task_id else {}),
         }
         if perturbed is not None:
             row.update(perturbed_columns(perturbed, env.id, validation, spec))
         results.append(ScoreResult(**row, wall_seconds=round(time.time() - start, 2)))
-    _write_metrics(seed_dir, results, cert, identity, protocol)
+    _write_metrics(seed_dir, results, cert, identity, protocol, registration)
     return results
 
 
@@ -251,12 +273,14 @@ def _write_metrics(
     cert: tuple[bounds.BoundResult, bounds.BoundResult] | None,
     identity: PolicyIdentity,
     protocol: Protocol,
+    registration: Registration,
 ) -> None:
-    """`metrics.json`: the seed's rows, per-episode returns, certificate, identity, protocol, versions."""
+    """`metrics.json`: the seed's rows, per-episode returns, certificate, registration, identity, protocol, versions."""
     record = {
         "rows": [r.to_dict() for r in results],
         "returns": {r.env: [float(v) for v in r.returns.split(";")] for r in results},
         "certificate": [c.to_dict() for c in cert] if cert else None,
+        "registration": registration.record(),
         "identity": identity.record(),
         "protocol": protocol.to_dict(),
         "versions": package_versions(),
@@ -316,6 +340,7 @@ def run(spec: RunSpec) -> list[ScoreResult]:
     data_sha256 = _data_sha256(train if train is not None else datasets.load(spec.task_id, splits[0]))
     if spec.leaderboard_dir is not None and csv_path(spec.leaderboard_dir, spec.task_id).exists():
         read(spec.leaderboard_dir, spec.task_id)  # a malformed leaderboard fails now, not after training
+    registration = register(spec, identity, train)  # a bad candidate file fails before any training
     run_id = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:6]
     run_dir = Path(spec.out_dir) / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -325,6 +350,7 @@ def run(spec: RunSpec) -> list[ScoreResult]:
                 "spec": dataclasses.asdict(spec),
                 "identity": identity.record(),
                 "protocol": protocol_of(spec, identity).to_dict(),
+                "registration": registration.record(),
                 "versions": package_versions(),
                 "git_commit": git_commit(),
             },
@@ -337,7 +363,9 @@ def run(spec: RunSpec) -> list[ScoreResult]:
     seed: int | None = None
     try:
         for seed in spec.seeds:
-            rows = score_seed(spec, seed, run_id, run_dir, train, identity, data_sha256, certify)
+            rows = score_seed(
+                spec, seed, run_id, run_dir, train, identity, data_sha256, certify, registration
+            )
             if spec.strict and failures_of(rows):
                 raise RunFailed(f"--strict: {'; '.join(failures_of(rows))}; no rows written")
             if spec.leaderboard_dir is not None and not spec.strict:

@@ -5,6 +5,7 @@ Each group is a function of the policy, the run's settings and the data, returni
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -270,15 +271,18 @@ def certificate_columns(
     validation: Demonstrations,
     spec: RunSpec,
     cert: tuple[bounds.BoundResult, bounds.BoundResult],
+    unregistered: Sequence[str] = (),
 ) -> dict[str, Any]:
     """The certificate (computed on the certified steps) against the bounded risk on held-out episodes.
 
     The certificate is valid only when the policy declares that its predictor uses the training
-    split through Q alone (`caveats.caveats_of`); otherwise `cert_valid` is false, the caveats
-    are `cert_invalid_reason` and `cert_bound_holds` is empty: the numbers stay, as diagnostics.
+    split through Q alone (`caveats.caveats_of`) and nothing says its choice was not
+    pre-registered (`unregistered`: `harness.registration`'s reasons); otherwise `cert_valid` is
+    false, the caveats and reasons are `cert_invalid_reason` and `cert_bound_holds` is empty:
+    the numbers stay, as diagnostics.
     """
     per_step, per_episode = cert
-    caveats = caveats_of(policy)
+    caveats = [*caveats_of(policy), *unregistered]
     risk_val = float(
         sample_risks(
             policy, validation, spec.loss, num_samples=spec.posterior_samples, seed=CERT_SEED + 1
@@ -305,11 +309,13 @@ def env_columns(
     paper: dict[str, Any] | None,
     cert: tuple[bounds.BoundResult, bounds.BoundResult] | None,
     validation: Demonstrations | None,
+    unregistered: Sequence[str] = (),
 ) -> dict[str, Any]:
     """One evaluated env's metric groups: reward; NLL, paper bound, certificate where they apply.
 
     `validation` is the env's validation split (`validation_split`) for a policy with a
-    predictive, else None (reward only).
+    predictive, else None (reward only); `unregistered` says why a certificate's choice was not
+    pre-registered (`certificate_columns`).
     """
     columns, _ = reward_columns(policy, env, spec.episodes, inertia=spec.inertia)
     if validation is None:
@@ -318,7 +324,7 @@ def env_columns(
     if paper is not None:
         columns.update(paper_bound_columns(columns["nll_gibbs"], paper))
     if cert is not None:
-        columns.update(certificate_columns(policy, validation, spec, cert))
+        columns.update(certificate_columns(policy, validation, spec, cert, unregistered))
     return columns
 
 

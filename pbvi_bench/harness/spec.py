@@ -17,6 +17,7 @@ from pbvi_bench.policies.identity import (
     learner_identity,
     plugin_identity,
 )
+from pbvi_bench.policies.pbb_candidates import CandidateFile, candidates_path, read_candidates
 from pbvi_bench.policies.plugins import SB3_PREFIX, resolve_class
 from pbvi_bench.protocol import DEFAULT_EPISODES, INERTIA, QUICK, Protocol
 from pbvi_bench.tasks import TaskSpec, get_task, shifts_of
@@ -55,6 +56,9 @@ class RunSpec:
             bounds then speak of those episodes only.
         inertia: the shifted envs' physics, "recomputed" or "kept" (`protocol.INERTIA`,
             `envs.make_env`).
+        candidates: a pbb run's candidate file (`policies.pbb_candidates`), whose K its
+            certificate pays and whose SHA-256 enters the protocol; None: the task's committed
+            `baselines/candidates/<task>.toml`, where it has one. Only for pbb.
         strict: a failed episode (unusable action) fails the run and no row is written.
         progress: show progress bars.
     """
@@ -79,6 +83,7 @@ class RunSpec:
     monte_carlo: str = "kl"
     demos: int = 0
     inertia: str = "recomputed"
+    candidates: str | None = None
     strict: bool = False
     progress: bool = True
 
@@ -164,6 +169,10 @@ def identify(spec: RunSpec) -> PolicyIdentity:
     """
     identity = _identity(spec)
     _check_perturbed(spec, identity)
+    if spec.candidates is not None and identity.build != "pbb":
+        raise PbviError(
+            f"candidates={spec.candidates!r} names the candidates of a pbb certificate; {identity.policy!r} is not pbb"
+        )
     return identity
 
 
@@ -236,6 +245,23 @@ def _checkpoint_identity(spec: RunSpec) -> PolicyIdentity:
     return identity
 
 
+def candidate_file(spec: RunSpec, identity: PolicyIdentity) -> CandidateFile | None:
+    """A pbb run's candidate file: `spec.candidates`, else the task's committed one; None for other policies.
+
+    None too for a pbb run on a task without a committed file (its certificate is then not
+    pre-registered, `harness.registration`).
+
+    Raises:
+        PbviError: a file that `read_candidates` refuses, or one of another task.
+    """
+    if identity.build != "pbb":
+        return None
+    if spec.candidates is None:
+        path = candidates_path(spec.task_id)
+        return read_candidates(path, spec.task_id) if path.is_file() else None
+    return read_candidates(spec.candidates, spec.task_id)
+
+
 def protocol_of(spec: RunSpec, identity: PolicyIdentity) -> Protocol:
     """The run's protocol: the identity's training overrides and the spec's evaluation settings."""
     deterministic = identity.config.get("deterministic", True)
@@ -255,4 +281,5 @@ def protocol_of(spec: RunSpec, identity: PolicyIdentity) -> Protocol:
         certify_sha256=datasets.recorded_sha256(spec.task_id, "certify") if spec.certify_episodes else "",
         demos=spec.demos,
         inertia=spec.inertia,
+        candidates=candidates.short_sha256 if (candidates := candidate_file(spec, identity)) else "",
     )
