@@ -611,6 +611,14 @@ def test_pbb_targets_are_checked_per_seed_against_dnn(board_rows):
     assert failed["targets"] == "missed: holds" and failed["valid and holds"] == "2/3"
     assert met["return / dnn, all seeds"] == "–"  # no seed beyond the judged ones
     assert "No pbb rows." in pbb_targets_section(board_rows)
+    # rows whose protocol names no candidate file are not pre-registered; those under one are
+    assert met["pre-registered"] == "no"
+    registered = _pbb_rows(board_rows, [0.24] * 3, good)
+    registered["protocol"] = registered["protocol"] + ";candidates=75cf4f1f1bf6"
+    text = "\n".join(pbb_targets_section(pd.concat([board_rows, registered], ignore_index=True)))
+    header = next(line for line in text.splitlines() if line.startswith("| task |"))
+    values = dict(zip(cells(header), cells(table_row(text, "Swimmer-v0", "f-quad")), strict=True))
+    assert values["pre-registered"] == "yes" and "does not hold as stated" in text
 
 
 def test_pbb_targets_are_judged_on_the_lowest_five_seeds_of_pbb_and_of_dnn(board_rows):

@@ -533,6 +533,8 @@ PBB_RETURN_TARGET = 0.9
 """pbb's target: mean nominal return ≥ this share of dnn's (the dnn rows the report keeps)."""
 PBB_TARGET_SEEDS = 5
 """pbb's targets are judged on the lowest this many seeds of pbb's rows and of dnn's."""
+PREREGISTERED = ";candidates="
+"""The protocol part of a pbb row made under a candidate file (`policies.pbb_candidates`)."""
 
 
 def _target_seeds(rows: pd.DataFrame) -> pd.DataFrame:
@@ -576,6 +578,7 @@ def _pbb_target_record(task: str, config: str, pbb: pd.DataFrame, dnn_all: pd.Da
         "task": short(task),
         "config": config,
         "protocol": str(rows["protocol_hash"].iloc[0]),
+        "pre-registered": "yes" if PREREGISTERED in str(rows["protocol"].iloc[0]) else "no",
         "seeds": int(rows["seed"].nunique()),
         "tightness": format_estimate(estimate(rows.assign(tightness=tightness), "tightness")),
         "worst tightness": format_number(float(tightness.max())),
@@ -613,7 +616,13 @@ def pbb_targets_section(frame: pd.DataFrame) -> list[str]:
         "dnn's seeds resampled independently (the target is judged on the ratio itself). The targets "
         f"are judged on the {PBB_TARGET_SEEDS} lowest seeds of pbb and of dnn (`seeds` counts pbb's); "
         "where either has more, `return / dnn, all seeds` gives the ratio over all of them, beside the "
-        "verdict and not in it: seeds added to a near miss must not decide it.",
+        "verdict and not in it: seeds added to a near miss must not decide it. `pre-registered`: the "
+        "rows' protocol names the task's candidate file (`candidates=`, `baselines/candidates/`), whose K "
+        "candidates the certificate pays ln K for and whose rule, on the prior splits' held-out episodes, "
+        "chose the config (`pbvi-bench certify select`). Rows without one were made before candidate files: "
+        "their configs, σ_P and variants were chosen after certificates on the same training episodes had "
+        "been seen, and they paid ln K for a grid of what might be tried, not for what was, so their 95% "
+        "does not hold as stated; they stay under their own protocol.",
         "",
         markdown(records, list(records[0])),
     ]
