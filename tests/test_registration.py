@@ -203,7 +203,12 @@ def test_a_checkpoint_that_pays_another_k_says_so(commit_candidates):
 def test_the_committed_files_k_is_what_a_run_pays(tmp_path, train):
     for task in ("pbvi/Swimmer-v0", "pbvi/HalfCheetah-v0"):
         spec = RunSpec(task, "pbb", config="f-quad", leaderboard_dir=None, shifts="none")
-        assert register(spec, identify(spec), None).num_candidates == committed_k(task) >= 12
+        registered = register(spec, identify(spec), None)
+        assert registered.num_candidates == committed_k(task) >= 12
+        assert (
+            registered.reasons[-1]
+            == f"no training split for the rule's choice among the candidates of {task[5:]}.toml"
+        )
 
 
 def test_a_runs_certificate_pays_ln_k_of_its_file_and_is_valid_only_for_the_rules_choice(

@@ -117,7 +117,9 @@ def register(spec: RunSpec, identity: PolicyIdentity, train: Demonstrations | No
     name = candidates.path.name
     if index is None:
         reasons.append(f"{_run_label(identity, spec.loss, spec.monte_carlo)} is not a candidate of {name}")
-    if reasons or train is None:
+    if train is None:
+        reasons.append(f"no training split for the rule's choice among the candidates of {name}")
+    if reasons:
         return Registration(candidates, index, None, tuple(reasons))
     selection = rule_choice(
         candidates, train, spec.loss, spec.monte_carlo, quick=spec.quick, demos=spec.demos,
