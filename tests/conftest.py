@@ -14,6 +14,13 @@ warnings.filterwarnings("ignore", message=".*settotalmass.*")
 
 
 @pytest.fixture(autouse=True)
+def _no_inherited_width(monkeypatch):
+    """Tables are drawn as when piped, whatever `COLUMNS` the shell (or a test worker) exports."""
+    monkeypatch.delenv("COLUMNS", raising=False)
+    monkeypatch.delenv("LINES", raising=False)
+
+
+@pytest.fixture(autouse=True)
 def _private_model_cache(tmp_path_factory, monkeypatch):
     """Generated model files go to a per-session folder, never to the user's cache."""
     monkeypatch.setenv("PBVI_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "model-cache"))
