@@ -160,9 +160,12 @@ class Demonstrations:
             raise PbviError(
                 f"demos must be an integer in 1..{episodes.size} (the split's episodes), got {count!r}"
             )
-        mask = np.isin(self.episode_ids, episodes[:count])
+        return self.steps_where(np.isin(self.episode_ids, episodes[:count]), demos=count)
+
+    def steps_where(self, mask: np.ndarray, **metadata: object) -> Demonstrations:
+        """The steps where the (T,) bool `mask` is true, in their order, with `metadata` added to the split's."""
         arrays = {name: getattr(self, name)[mask] for name in STEP_FIELDS}
-        return Demonstrations(**arrays, metadata={**self.metadata, "demos": count})
+        return Demonstrations(**arrays, metadata={**self.metadata, **metadata})
 
     def with_time_feature(self) -> Demonstrations:
         """The steps with the time feature t·`TIME_FEATURE_SCALE` appended to each observation.

@@ -94,6 +94,7 @@ def test_resume_refuses_a_checkpoint_of_another_recipe(kept_run):
         train_expert("pbvi/Swimmer-v0", other, out, progress=False, resume=True)
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_finished_checkpoint(kept_run):
     out, _ = kept_run
     with pytest.raises(PbviError, match="nothing to resume"):

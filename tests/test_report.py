@@ -655,7 +655,7 @@ def test_the_demos_figure_plots_the_retained_fraction_per_number_of_demonstratio
             for seed in range(3):
                 values = [share * (4000.0 + 10 * seed + episode) for episode in range(100)]
                 records.append({"task": "pbvi/HalfCheetah-v0", "env": env, "policy": "dnn", "config": "default",
-                                "seed": seed, "episodes": 100, "protocol": protocol, "protocol_hash": f"p{demos}",
+                                "seed": seed, "episodes": 100, "protocol": protocol, "protocol_hash": f"p{demos}", "overrides": "",
                                 "returns": ";".join(map(repr, values)), "return_mean": float(np.mean(values))})  # fmt: skip
     frame = pd.DataFrame(records)
     lines = figures.demos_figure(frame, tmp_path / "demos.png")
@@ -664,3 +664,6 @@ def test_the_demos_figure_plots_the_retained_fraction_per_number_of_demonstratio
     assert figures._demos_of(frame).tolist()[:3] == [10, 10, 10]  # the reference rows train on all 10
     only_reference = frame[frame["protocol_hash"] == "p0"]
     assert "figure omitted" in figures.demos_figure(only_reference, tmp_path / "none.png")[-1]
+    # a 1-demonstration fit under an override is another protocol: it is no point of the figure
+    overridden = frame.assign(overrides=np.where(frame["protocol_hash"] == "p1", "epochs=300", ""))
+    assert "figure omitted" in figures.demos_figure(overridden, tmp_path / "overridden.png")[-1]

@@ -124,6 +124,7 @@ def test_bad_spec_files_are_refused(tmp_path):
         )
 
 
+@pytest.mark.slow
 def test_the_wheel_ships_task_specs_configs_and_data(tmp_path):
     import subprocess
     import sys
@@ -190,15 +191,18 @@ def spawned(tmp_path_factory) -> dict:
     return json.loads(result.stdout.splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_the_prefixed_id_makes_an_env_in_a_fresh_spawned_process(spawned):
     assert spawned["pbvi_bench:pbvi/Swimmer-v0"] == {"loaded_before": False, "shape": [8]}
 
 
+@pytest.mark.slow
 def test_the_plain_id_is_unknown_in_a_spawned_process_that_never_imported_pbvi_bench(spawned):
     # Why the prefix is documented: the error is Gymnasium's, raised before any pbvi code runs.
     assert spawned["pbvi/Swimmer-v0"] == {"loaded_before": False, "error": "NamespaceNotFound"}
 
 
+@pytest.mark.slow
 def test_spawned_async_vector_envs_work_with_the_prefixed_id(spawned):
     assert spawned["async"] == [2, 8]
     assert spawned["make_vec pbvi_bench:pbvi/SwimmerHeavy-v0"] == [2, 8]

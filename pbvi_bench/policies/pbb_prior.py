@@ -10,7 +10,6 @@ sets P = N(θ_P, σ_P² I), σ_P the config's `prior_std` (the ln K of the run's
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from functools import partial
 
@@ -20,7 +19,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from pbvi_bench.checks import check_number
-from pbvi_bench.demonstrations import STEP_FIELDS, Demonstrations
+from pbvi_bench.demonstrations import Demonstrations
 from pbvi_bench.errors import PbviError
 from pbvi_bench.policies.learner import minibatch_indices
 from pbvi_bench.policies.pbb_posterior import PbbModel, TorchBoundedNLL, raise_if_diverged
@@ -98,9 +97,10 @@ def _holdout_episodes(prior: Demonstrations, holdout: float) -> tuple[Demonstrat
 
 
 def _episode_subset(data: Demonstrations, mask: np.ndarray, part: str) -> Demonstrations:
-    arrays = {name: getattr(data, name)[mask] for name in STEP_FIELDS}
-    subset = {"part": part, "episodes": np.unique(arrays["episode_ids"]).tolist()}
-    return dataclasses.replace(data, **arrays, metadata={**data.metadata, "subset": subset})
+    """The episodes of `mask`, named in the metadata as the `part` of the split they are."""
+    return data.steps_where(
+        mask, subset={"part": part, "episodes": np.unique(data.episode_ids[mask]).tolist()}
+    )
 
 
 def _inverse_softplus(value: float) -> float:

@@ -16,9 +16,8 @@ import numpy as np
 import pandas as pd
 
 from pbvi_bench.errors import PbviError
-from pbvi_bench.protocol import DEFAULT_EPISODES
 from pbvi_bench.report import paper
-from pbvi_bench.report.frames import select, shift_axis, shift_value, variant_columns
+from pbvi_bench.report.frames import reference_rows, select, shift_axis, shift_value, variant_columns
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate
 from pbvi_bench.report.text import count, short
 from pbvi_bench.report.traces import MONITOR_COLUMN, read_traces, trace_r, with_monitor
@@ -312,14 +311,11 @@ def _demos_of(rows: pd.DataFrame) -> pd.Series:
 def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
     """Retained fraction (modified / nominal return, seeds paired) against the number of training
     episodes, per policy, one panel per task's paper shift; the reference protocol's rows only
-    (100 episodes, recomputed inertia)."""
+    (`frames.reference_rows`: 100 episodes, no overrides, recomputed inertia)."""
     from pbvi_bench.report import claims
 
     heading = ["", "### Retained fraction against the number of demonstrations", ""]
-    rows = everything[
-        (pd.to_numeric(everything["episodes"], errors="coerce") == DEFAULT_EPISODES)
-        & (variant_columns(everything)["inertia"] == "recomputed")
-    ]
+    rows = reference_rows(everything, inertia="recomputed")
     rows = rows.assign(demos=_demos_of(rows))
     panels = []
     for row in paper.TABLE2:

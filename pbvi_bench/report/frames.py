@@ -34,6 +34,7 @@ __all__ = [
     "nominal",
     "one_protocol",
     "original_or",
+    "reference_rows",
     "select",
     "shift_axis",
     "shift_value",
@@ -95,6 +96,22 @@ def variant_columns(rows: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(
         {"demos": demos.fillna(0).astype(int), "inertia": inertia.fillna("recomputed")}, index=rows.index
     )
+
+
+def reference_rows(
+    rows: pd.DataFrame, *, demos: int | None = None, inertia: str | None = None
+) -> pd.DataFrame:
+    """The rows scored under the reference protocol's episodes (`protocol.DEFAULT_EPISODES`) with the
+    config's own values (no overrides); of the variant `demos` and `inertia` (`variant_columns`) when given."""
+    keep = (pd.to_numeric(rows["episodes"], errors="coerce") == DEFAULT_EPISODES) & (
+        rows["overrides"].astype(str) == ""
+    )
+    variant = variant_columns(rows)
+    if demos is not None:
+        keep &= variant["demos"] == demos
+    if inertia is not None:
+        keep &= variant["inertia"] == inertia
+    return rows[keep]
 
 
 def is_variant(rows: pd.DataFrame) -> pd.Series:

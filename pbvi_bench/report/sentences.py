@@ -19,6 +19,7 @@ __all__ = [
     "emphasis_learns",
     "first_screen",
     "provenance",
+    "retained_cells",
     "retained_line",
 ]
 
@@ -112,13 +113,17 @@ def beats_dnn(verdict: ClaimVerdict) -> str:
     return text
 
 
-def retained_line(verdict: ClaimVerdict) -> str:
-    """`retained (modified / nominal): bvi C3 8% [..], dnn 10% [..], expert 37% [..]`."""
-    cells = [
+def retained_cells(verdict: ClaimVerdict) -> str:
+    """`bvi C3 8% [..], dnn 10% [..], expert –`: each policy's retained fraction, `–` where it has none."""
+    return ", ".join(
         f"{policy}{'' if config == 'default' else ' ' + config} {format_fraction(value)}"
         for policy, config, value in verdict.retained
-    ]
-    return "retained (modified / nominal return): " + ", ".join(cells)
+    )
+
+
+def retained_line(verdict: ClaimVerdict) -> str:
+    """`retained (modified / nominal return): bvi C3 8% [..], dnn 10% [..], expert 37% [..]`."""
+    return "retained (modified / nominal return): " + retained_cells(verdict)
 
 
 def emphasis_learns(verdicts: Sequence[ClaimVerdict]) -> str:

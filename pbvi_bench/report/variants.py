@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from pbvi_bench.protocol import DEFAULT_EPISODES
 from pbvi_bench.report import claims, paper
 from pbvi_bench.report.claims import ClaimVerdict
-from pbvi_bench.report.frames import variant_columns
-from pbvi_bench.report.text import DASH, format_fraction, format_paired, markdown, short
+from pbvi_bench.report.frames import reference_rows
+from pbvi_bench.report.sentences import retained_cells
+from pbvi_bench.report.text import DASH, format_paired, markdown, short
 
 __all__ = ["WAYS", "Way", "bringing_back", "judge_ways", "variants_line", "variants_section", "way_verdicts"]
 
@@ -61,18 +61,6 @@ WAYS = (
 """The ways judged, the headline first; the last is every one of the original code's ways run here."""
 
 
-def _rows_of(everything: pd.DataFrame, way: Way) -> pd.DataFrame:
-    """The rows of `way`'s variant (every policy), the reference protocol's episodes, no overrides."""
-    variant = variant_columns(everything)
-    keep = (
-        (variant["demos"] == way.demos)
-        & (variant["inertia"] == way.inertia)
-        & (pd.to_numeric(everything["episodes"], errors="coerce") == DEFAULT_EPISODES)
-        & (everything["overrides"].astype(str) == "")
-    )
-    return everything[keep]
-
-
 def way_verdicts(everything: pd.DataFrame, way: Way) -> list[ClaimVerdict]:
     """`way`'s verdict on each modified env of Table 2, in the paper's order.
 
@@ -80,7 +68,7 @@ def way_verdicts(everything: pd.DataFrame, way: Way) -> list[ClaimVerdict]:
         everything: every leaderboard row (`frames.load`), variants included.
         way: the variant judged.
     """
-    rows = _rows_of(everything, way)
+    rows = reference_rows(everything, demos=way.demos, inertia=way.inertia)
     against = ("dnn", way.dnn)
     return [
         claims.judged(rows, row.task, env.env, way.bvi, row.effect, against=against)
@@ -99,15 +87,6 @@ def bringing_back(judged: dict[Way, list[ClaimVerdict]]) -> list[Way]:
     return [way for way, verdicts in judged.items() if all(v.verdict == "reproduced" for v in verdicts)]
 
 
-def _retained(verdict: ClaimVerdict) -> str:
-    cells = [
-        f"{policy} {format_fraction(value)}"
-        for policy, _config, value in verdict.retained
-        if value is not None
-    ]
-    return ", ".join(cells) or DASH
-
-
 def variants_section(judged: dict[Way, list[ClaimVerdict]]) -> list[str]:
     """The report's section: Table 2's verdict under each way, env by env, with the retained fractions."""
     records = []
@@ -124,7 +103,7 @@ def variants_section(judged: dict[Way, list[ClaimVerdict]]) -> list[str]:
                     if d
                     else DASH,
                     "verdict": verdict.verdict,
-                    "retained (modified / nominal)": _retained(verdict),
+                    "retained (modified / nominal)": retained_cells(verdict) or DASH,
                 }
             )
     return [
