@@ -129,3 +129,32 @@ def test_judged_compares_with_the_dnn_config_asked_for():
     assert verdict.difference.value == pytest.approx(2700.0)
     default = claims.judged(rows, "pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0", "original", 2634.0)
     assert default.verdict == "not tested"  # no dnn default rows under this way
+
+
+def test_a_way_with_fewer_demonstrations_has_the_experts_retained_fraction_on_its_physics():
+    experts = [
+        rows_of("", "expert", "default", {"pbvi/Swimmer-v0": 140.0, "pbvi/HalfCheetah-v0": 2500.0}, seeds=(0,)),
+        rows_of(";inertia=kept", "expert", "default", {"pbvi/Swimmer-v0": 35.0, "pbvi/HalfCheetah-v0": 500.0},
+                seeds=(0,)),
+    ]  # fmt: skip
+    one_demo_fits = [
+        rows_of(";demos=1", "bvi", "C3", {"pbvi/Swimmer-v0": 90.0, "pbvi/HalfCheetah-v0": 4600.0}),
+        rows_of(";demos=1", "dnn", "default", {"pbvi/Swimmer-v0": 60.0, "pbvi/HalfCheetah-v0": 1900.0}),
+        rows_of(";inertia=kept", "bvi", "C3", {"pbvi/Swimmer-v0": 90.0, "pbvi/HalfCheetah-v0": 4600.0}),
+        rows_of(";inertia=kept", "dnn", "default", {"pbvi/Swimmer-v0": 60.0, "pbvi/HalfCheetah-v0": 1900.0}),
+    ]
+    judged = variants.judge_ways(frame_of(*HEADLINE_LOSES, *ALL_WAYS_WIN, *one_demo_fits, *experts))
+
+    def expert(way: variants.Way) -> list[float]:
+        return [dict(((p, c), r) for p, c, r in v.retained)[("expert", "default")].value for v in judged[way]]
+
+    def fraction(shifted: float, task: str) -> float:  # episodes add 0..99: their mean adds 49.5
+        return (shifted + 49.5) / (NOMINAL[task] + 49.5)
+
+    swimmer, cheetah = "pbvi/Swimmer-v0", "pbvi/HalfCheetah-v0"
+    recomputed = [fraction(140.0, swimmer)] * 2 + [fraction(2500.0, cheetah)]
+    kept_physics = [fraction(35.0, swimmer)] * 2 + [fraction(500.0, cheetah)]
+    one_demo, kept, together = (variants.WAYS[3], variants.WAYS[4], variants.WAYS[-1])
+    assert expert(one_demo) == pytest.approx(recomputed)
+    assert expert(kept) == pytest.approx(kept_physics)
+    assert expert(together) == pytest.approx(kept_physics)

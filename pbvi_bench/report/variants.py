@@ -4,7 +4,8 @@ Each `Way` is one variant of the experiment (its training demonstrations, the sh
 inertia, the bvi and dnn configs compared); its rows are judged on each modified env of Table 2 by
 `claims.judged`, the headline's rule: bvi − dnn paired seed by seed and episode by episode, under
 one protocol, against the paper's difference. Only rows of the reference protocol's episodes
-(`protocol.DEFAULT_EPISODES`) and without overrides count.
+(`protocol.DEFAULT_EPISODES`) and without overrides count. The expert, which no way trains, gives
+its retained fraction on the way's physics to the ways with fewer demonstrations too.
 """
 
 from __future__ import annotations
@@ -69,6 +70,11 @@ def way_verdicts(everything: pd.DataFrame, way: Way) -> list[ClaimVerdict]:
         way: the variant judged.
     """
     rows = reference_rows(everything, demos=way.demos, inertia=way.inertia)
+    if way.demos:
+        # the expert is not trained, so fewer demonstrations do not change it: its retained fraction
+        # is that of its rows on the way's physics
+        on_physics = reference_rows(everything, demos=0, inertia=way.inertia)
+        rows = pd.concat([rows, on_physics[on_physics["policy"] == "expert"]])
     against = ("dnn", way.dnn)
     return [
         claims.judged(rows, row.task, env.env, way.bvi, row.effect, against=against)
