@@ -14,7 +14,7 @@ import pandas as pd
 from pbvi_bench.errors import PbviError
 from pbvi_bench.paired import paired_difference
 from pbvi_bench.report import claims
-from pbvi_bench.report.frames import select, variant_columns
+from pbvi_bench.report.frames import is_variant, select, variant_columns
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate, estimate
 from pbvi_bench.report.text import (
     DASH,
@@ -227,10 +227,9 @@ def _variant_effect(everything: pd.DataFrame, measure: Measure) -> str:
     """The paired difference on the modified env: the variant's rows minus the reference's, or `no rows yet`."""
     rows = select(everything, task=measure.task, env=measure.env, policy=measure.policy)
     variant = variant_columns(rows)
-    plain = (variant["demos"] == 0) & (variant["inertia"] == "recomputed")
     ours = rows[(variant["demos"] == measure.demos) & (variant["inertia"] == measure.inertia)]
     ours = ours[ours["config"] == measure.config]
-    reference = rows[plain & (rows["config"] == measure.reference_config)]
+    reference = rows[~is_variant(rows) & (rows["config"] == measure.reference_config)]
     for episodes, group in ours.groupby("episodes"):
         pair = claims.on_common_seeds(
             claims.returns_matrix(group), claims.returns_matrix(reference[reference["episodes"] == episodes])
