@@ -6,7 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pbvi_bench.report import claims, frames, variants
+from pbvi_bench.report import claims, frames, summary, variants
+from pbvi_bench.report.text import format_number
 
 ENVS = {
     "pbvi/Swimmer-v0": ("pbvi/SwimmerHeavy-v0", "pbvi/SwimmerLongTorso-v0"),
@@ -158,3 +159,31 @@ def test_a_way_with_fewer_demonstrations_has_the_experts_retained_fraction_on_it
     assert expert(one_demo) == pytest.approx(recomputed)
     assert expert(kept) == pytest.approx(kept_physics)
     assert expert(together) == pytest.approx(kept_physics)
+
+
+def demonstrations_row(frame: pd.DataFrame) -> str:
+    """The deviations table's row of the number of demonstrations (its effect: dnn `--demos 1` on HalfCheetahLight)."""
+    table = "\n".join(summary.deviations_section(frame))
+    return next(line for line in table.splitlines() if line.startswith("| Demonstrations"))
+
+
+def test_a_deviations_measured_effect_pairs_reference_protocol_rows_only():
+    demos_1 = rows_of(";demos=1", "dnn", "default", {"pbvi/Swimmer-v0": 60.0, "pbvi/HalfCheetah-v0": 1900.0})
+    # decoys listed first, so that a rule pairing them would take them: overridden rows on both sides, and
+    # rows of another protocol (stochastic actions) than the reference's
+    overridden = [
+        rows_of(";demos=1", "dnn", "default", {"pbvi/Swimmer-v0": 0.0, "pbvi/HalfCheetah-v0": 0.0},
+                overrides="epochs=300"),
+        rows_of("", "dnn", "default", {"pbvi/Swimmer-v0": 0.0, "pbvi/HalfCheetah-v0": 9000.0},
+                overrides="epochs=300"),
+    ]  # fmt: skip
+    stochastic = rows_of(";demos=1", "dnn", "default", {"pbvi/Swimmer-v0": 0.0, "pbvi/HalfCheetah-v0": 100.0})
+    for row in stochastic:
+        row["protocol"] = row["protocol"].replace("deterministic", "stochastic")
+    frame = frame_of(*overridden, stochastic, *HEADLINE_LOSES, demos_1)
+    line = demonstrations_row(frame)
+    # 1900 - 3000 on every seed and episode: the interval is the point
+    assert f"{format_number(-1100.0)} [{format_number(-1100.0)}, {format_number(-1100.0)}]" in line
+    assert "HalfCheetahLight-v0 (3 × 100)" in line
+    only_decoys = frame_of(*overridden, stochastic, *HEADLINE_LOSES)
+    assert "no rows yet" in demonstrations_row(only_decoys)

@@ -39,6 +39,7 @@ __all__ = [
     "shift_axis",
     "shift_value",
     "variant_columns",
+    "without_variant",
 ]
 
 
@@ -96,6 +97,12 @@ def variant_columns(rows: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(
         {"demos": demos.fillna(0).astype(int), "inertia": inertia.fillna("recomputed")}, index=rows.index
     )
+
+
+def without_variant(rows: pd.DataFrame) -> pd.Series:
+    """Each row's protocol less its variant's values (`;demos=k`, `;inertia=...`): the protocol a variant's
+    rows share with the reference rows they are paired with."""
+    return rows["protocol"].astype(str).str.replace(r";(demos=\d+|inertia=\w+)", "", regex=True)
 
 
 def reference_rows(

@@ -14,7 +14,7 @@ import pandas as pd
 from pbvi_bench.errors import PbviError
 from pbvi_bench.paired import paired_difference
 from pbvi_bench.report import claims
-from pbvi_bench.report.frames import is_variant, select, variant_columns
+from pbvi_bench.report.frames import reference_rows, select, without_variant
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate, estimate
 from pbvi_bench.report.text import (
     DASH,
@@ -224,20 +224,23 @@ DEVIATIONS = (
 
 
 def _variant_effect(everything: pd.DataFrame, measure: Measure) -> str:
-    """The paired difference on the modified env: the variant's rows minus the reference's, or `no rows yet`."""
+    """The paired difference on the modified env: the variant's rows minus the reference's, both under the
+    reference protocol (`frames.reference_rows`: its episodes, no overrides) and the same protocol but for
+    the variant's own values (`frames.without_variant`), or `no rows yet`."""
     rows = select(everything, task=measure.task, env=measure.env, policy=measure.policy)
-    variant = variant_columns(rows)
-    ours = rows[(variant["demos"] == measure.demos) & (variant["inertia"] == measure.inertia)]
+    ours = reference_rows(rows, demos=measure.demos, inertia=measure.inertia)
     ours = ours[ours["config"] == measure.config]
-    reference = rows[~is_variant(rows) & (rows["config"] == measure.reference_config)]
-    for episodes, group in ours.groupby("episodes"):
+    reference = reference_rows(rows, demos=0, inertia="recomputed")
+    reference = reference[reference["config"] == measure.reference_config]
+    ours_base, reference_base = without_variant(ours), without_variant(reference)
+    for protocol in sorted(set(ours_base) & set(reference_base)):
         pair = claims.on_common_seeds(
-            claims.returns_matrix(group), claims.returns_matrix(reference[reference["episodes"] == episodes])
+            claims.returns_matrix(ours[ours_base == protocol]),
+            claims.returns_matrix(reference[reference_base == protocol]),
         )
-        if pair is None:
-            continue
-        effect = paired_difference(*pair, seed=BOOTSTRAP_SEED)
-        return f"{format_paired(effect)} on {short(measure.env)} ({effect.seeds} × {effect.episodes})"
+        if pair is not None:
+            effect = paired_difference(*pair, seed=BOOTSTRAP_SEED)
+            return f"{format_paired(effect)} on {short(measure.env)} ({effect.seeds} × {effect.episodes})"
     return "no rows yet"
 
 
