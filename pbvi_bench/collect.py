@@ -51,6 +51,11 @@ CERTIFY_FIRST_SEED = 1_000_000
 split's and from the evaluation seeds, so certified episodes are fresh draws."""
 CERTIFY_CHUNK = 50
 """Episodes of a certify split stepped together (batched expert calls)."""
+RANDOM_EPISODES = 10
+"""Episodes of the random policy's return, the lower score reference, unless `RANDOM_EPISODES_BY_FAMILY` says more."""
+RANDOM_EPISODES_BY_FAMILY = {"dmc-swimmer6": 100}
+"""swimmer6's return depends on where its random target lands (a fifth of resets put it near the
+nose): random actions return 4-999 over resets 0-19, so its reference needs a hundred episodes."""
 ACTION_RECORDS = {
     "gaussian": "sampled from the expert's Gaussian policy, recorded unclipped, clipped when stepped",
     "tanh_gaussian": "sampled from the expert's Gaussian, squashed by tanh into the action bounds",
@@ -65,8 +70,8 @@ def action_space(task_id: str) -> Any:
     return space
 
 
-def random_policy_return(task_id: str, *, num_episodes: int = 10, seed: int = 0) -> tuple[float, float]:
-    """Mean and std of the return of uniform random actions over `num_episodes` episodes.
+def random_policy_returns(task_id: str, *, num_episodes: int = RANDOM_EPISODES, seed: int = 0) -> np.ndarray:
+    """The returns of uniform random actions on `num_episodes` episodes, (num_episodes,) float64.
 
     Episode i resets with `seed + i`; the actions are one stream of `action_space.sample()`
     seeded with `seed`, drawn episode after episode.
@@ -77,8 +82,15 @@ def random_policy_return(task_id: str, *, num_episodes: int = 10, seed: int = 0)
     def act(observations: np.ndarray) -> np.ndarray:
         return np.stack([space.sample() for _ in observations])
 
-    outcome = rollout(act, task_id, episodes=num_episodes, seed=seed, sequential=True, strict=True)
-    return float(np.mean(outcome.returns)), float(np.std(outcome.returns))
+    return rollout(act, task_id, episodes=num_episodes, seed=seed, sequential=True, strict=True).returns
+
+
+def random_policy_return(
+    task_id: str, *, num_episodes: int = RANDOM_EPISODES, seed: int = 0
+) -> tuple[float, float]:
+    """Mean and std of `random_policy_returns`."""
+    returns = random_policy_returns(task_id, num_episodes=num_episodes, seed=seed)
+    return float(np.mean(returns)), float(np.std(returns))
 
 
 class _ExpertSampler:
@@ -198,7 +210,8 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
             task_id, expert_dir, first_seed=SPLIT_SEEDS[split], num_episodes=NUM_EPISODES
         )
         files[split] = write_split(task_id, split, arrays, folder)
-    random_mean, random_std = random_policy_return(task_id)
+    random_episodes = RANDOM_EPISODES_BY_FAMILY.get(spec.family, RANDOM_EPISODES)
+    random_mean, random_std = random_policy_return(task_id, num_episodes=random_episodes)
     entry = {
         "dataset_id": dataset_id(task_id),
         "dataset_version": DATASET_VERSION,
@@ -224,6 +237,7 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
         },
         "random_return_mean": random_mean,
         "random_return_std": random_std,
+        "random_episodes": random_episodes,
         "files": files,
         "versions": package_versions(),
     }

@@ -1,5 +1,5 @@
 """Expert training: the recipe of an expert (`ExpertConfig`) and its resumable stable-baselines3
-run (`train_expert`), PPO or SAC where PPO falls short.
+run (`train_expert`), PPO or SAC where PPO falls short (or, for swimmer6, `pbvi_bench.wave_expert`).
 
 A run evaluates its stochastic policy every `eval_every` steps and keeps the best one as the
 expert folder that `pbvi_bench.experts.Expert.load` reads. At each evaluation it also saves a
@@ -25,7 +25,15 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from pbvi_bench.errors import PbviError, unknown_name
-from pbvi_bench.experts import PACKAGE_DIR, Expert, Normalization, algorithm_class, evaluate
+from pbvi_bench.experts import (
+    PACKAGE_DIR,
+    Expert,
+    Normalization,
+    algorithm_class,
+    evaluate,
+    policy_kwargs,
+    save_expert,
+)
 from pbvi_bench.provenance import package_versions
 from pbvi_bench.tasks import ID_PATTERN, get_task
 
@@ -37,7 +45,9 @@ class ExpertConfig:
     """Training recipe of one expert (one TOML file under `baselines/experts/`)."""
 
     algorithm: str = "PPO"
-    """stable-baselines3 algorithm: "PPO", or "SAC" for a task where PPO cannot reach its target."""
+    """stable-baselines3 algorithm: "PPO", or "SAC" for a task where PPO cannot reach its target; or
+    "CMA-ES": a travelling-wave controller tuned by CMA-ES and distilled into a PPO policy
+    (`pbvi_bench.wave_expert`, swimmer6), its settings in `hyperparameters`."""
     total_timesteps: int = 1_000_000
     """environment steps of training."""
     seed: int = 0
@@ -83,25 +93,6 @@ def config_path_for(task_id: str) -> Path:
         available = sorted(p.stem for p in EXPERT_CONFIG_DIR.glob("*.toml"))
         raise unknown_name("expert config family", spec.family, available)
     return path
-
-
-def _policy_kwargs(policy: dict[str, Any], algorithm: str) -> dict[str, Any]:
-    kwargs: dict[str, Any] = {}
-    if "log_std_init" in policy:
-        kwargs["log_std_init"] = float(policy["log_std_init"])
-    if "ortho_init" in policy:
-        if algorithm != "PPO":
-            raise PbviError(f"policy option ortho_init exists only for PPO, not {algorithm}")
-        kwargs["ortho_init"] = bool(policy["ortho_init"])
-    if "activation" in policy:
-        activations = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}
-        if policy["activation"] not in activations:
-            raise unknown_name("activation", policy["activation"], activations)
-        kwargs["activation_fn"] = activations[policy["activation"]]
-    if "net_arch" in policy:
-        arch = list(policy["net_arch"])
-        kwargs["net_arch"] = {"pi": arch, "vf": arch} if algorithm == "PPO" else {"pi": arch, "qf": arch}
-    return kwargs
 
 
 CHECKPOINT_DIR = "checkpoint"
@@ -238,7 +229,7 @@ def _build_model(algorithm: Any, run: _TrainingRun, *, resuming: bool) -> Any:
         vec_env,
         seed=config.seed,
         device="cpu",
-        policy_kwargs=_policy_kwargs(config.policy, config.algorithm),
+        policy_kwargs=policy_kwargs(config.policy, config.algorithm),
         verbose=0,
         **config.hyperparameters,
     )
@@ -304,19 +295,6 @@ def _save_checkpoint(model: Any, run: _TrainingRun) -> None:
     _write_checkpoint(run.checkpoint, write)
 
 
-def _save_expert(model: Any, normalization: Normalization | None, out_dir: Path) -> None:
-    """Write `model.zip` and `normalization.npz` of the expert folder `out_dir`.
-
-    Each is written under a temporary name and renamed, so a kill mid-write leaves the previous
-    best expert whole.
-    """
-    model.save(out_dir / "model.partial.zip")
-    if normalization is not None:
-        normalization.save(out_dir / "normalization.partial.npz")
-        (out_dir / "normalization.partial.npz").replace(out_dir / "normalization.npz")
-    (out_dir / "model.partial.zip").replace(out_dir / "model.zip")
-
-
 class _KeepBest(BaseCallback):
     """Every `eval_every` steps: evaluate the stochastic policy, keep it as the expert when its mean
     return is the best so far, and checkpoint the run.
@@ -348,7 +326,7 @@ class _KeepBest(BaseCallback):
         if returns.mean() > state["best"]:
             state["best"] = float(returns.mean())
             state["best_step"] = int(self.num_timesteps)
-            _save_expert(self.model, candidate.normalization, run.out_dir)
+            save_expert(self.model, candidate.normalization, run.out_dir)
         _save_checkpoint(self.model, run)
         return True
 
@@ -379,6 +357,25 @@ def _expert_record(task_id: str, run: _TrainingRun, *, resumed: bool) -> dict[st
         "resumed": resumed,
         "versions": package_versions(),
     }
+
+
+def _train_wave(
+    task_id: str, config: ExpertConfig, out_dir: Path, env_id: str, *, progress: bool
+) -> dict[str, Any]:
+    """`train_expert` for the CMA-ES recipe (`pbvi_bench.wave_expert`): its run, then the record of any expert."""
+    from pbvi_bench import wave_expert
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    start = time.time()
+    extra = wave_expert.train_wave_expert(
+        config, out_dir, env_id, evaluation_seed=FINAL_SEED, progress=progress
+    )
+    state = {**_fresh_state(), "best_step": extra.pop("best_timesteps")}
+    record = _expert_record(task_id, _TrainingRun(config, env_id, out_dir, state, start), resumed=False)
+    record.update(extra)
+    (out_dir / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
+    return record
 
 
 def train_expert(
@@ -418,9 +415,16 @@ def train_expert(
             recipe or already finished, or no evaluation within `total_timesteps`.
     """
     import pbvi_bench  # noqa: F401  (registers the pbvi ids)
+    from pbvi_bench import wave_expert
 
-    algorithm = algorithm_class(config.algorithm)
     out_dir = Path(out_dir)
+    if config.algorithm == wave_expert.ALGORITHM:
+        if resume:
+            raise PbviError(
+                f"a {wave_expert.ALGORITHM} expert run is not resumable; run it again without resume"
+            )
+        return _train_wave(task_id, config, out_dir, env_id or task_id, progress=progress)
+    algorithm = algorithm_class(config.algorithm)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     start = time.time()

@@ -123,6 +123,39 @@ def infer_algorithm(model_path: Path) -> str:
     )
 
 
+def policy_kwargs(policy: dict[str, Any], algorithm: str) -> dict[str, Any]:
+    """SB3 `policy_kwargs` of a recipe's `[policy]` options (log_std_init, ortho_init for PPO, activation, net_arch)."""
+    kwargs: dict[str, Any] = {}
+    if "log_std_init" in policy:
+        kwargs["log_std_init"] = float(policy["log_std_init"])
+    if "ortho_init" in policy:
+        if algorithm != "PPO":
+            raise PbviError(f"policy option ortho_init exists only for PPO, not {algorithm}")
+        kwargs["ortho_init"] = bool(policy["ortho_init"])
+    if "activation" in policy:
+        activations = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}
+        if policy["activation"] not in activations:
+            raise unknown_name("activation", policy["activation"], activations)
+        kwargs["activation_fn"] = activations[policy["activation"]]
+    if "net_arch" in policy:
+        arch = list(policy["net_arch"])
+        kwargs["net_arch"] = {"pi": arch, "vf": arch} if algorithm == "PPO" else {"pi": arch, "qf": arch}
+    return kwargs
+
+
+def save_expert(model: Any, normalization: Normalization | None, out_dir: Path) -> None:
+    """Write `model.zip` and `normalization.npz` of the expert folder `out_dir`.
+
+    Each is written under a temporary name and renamed, so a kill mid-write leaves the previous
+    best expert whole.
+    """
+    model.save(out_dir / "model.partial.zip")
+    if normalization is not None:
+        normalization.save(out_dir / "normalization.partial.npz")
+        (out_dir / "normalization.partial.npz").replace(out_dir / "normalization.npz")
+    (out_dir / "model.partial.zip").replace(out_dir / "model.zip")
+
+
 class Expert:
     """A trained SB3 expert (PPO or SAC) with its observation normalization.
 

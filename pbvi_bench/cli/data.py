@@ -166,7 +166,7 @@ def experts_train(
     ] = False,
     threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
 ) -> None:
-    """Train a task's expert (PPO or SAC) from its committed config, with a progress bar.
+    """Train a task's expert (PPO or SAC; for swimmer6, CMA-ES and DAgger) from its committed config, with a progress bar.
 
     It writes to runs/experts/<task name> unless --out names another folder; the shipped experts
     (pbvi_bench/data/experts/) change only when --out names one of their folders.
