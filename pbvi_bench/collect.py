@@ -35,7 +35,7 @@ from pbvi_bench.demonstrations import (
 )
 from pbvi_bench.errors import PbviError
 from pbvi_bench.provenance import package_versions
-from pbvi_bench.rollout import rollout
+from pbvi_bench.rollout import random_policy_returns, rollout
 from pbvi_bench.tasks import get_task
 
 if TYPE_CHECKING:
@@ -60,29 +60,6 @@ ACTION_RECORDS = {
     "gaussian": "sampled from the expert's Gaussian policy, recorded unclipped, clipped when stepped",
     "tanh_gaussian": "sampled from the expert's Gaussian, squashed by tanh into the action bounds",
 }
-
-
-def action_space(task_id: str) -> Any:
-    """The task's action space (a `gymnasium.spaces.Box`)."""
-    env = gym.make(task_id)
-    space = env.action_space
-    env.close()
-    return space
-
-
-def random_policy_returns(task_id: str, *, num_episodes: int = RANDOM_EPISODES, seed: int = 0) -> np.ndarray:
-    """The returns of uniform random actions on `num_episodes` episodes, (num_episodes,) float64.
-
-    Episode i resets with `seed + i`; the actions are one stream of `action_space.sample()`
-    seeded with `seed`, drawn episode after episode.
-    """
-    space = action_space(task_id)
-    space.seed(seed)
-
-    def act(observations: np.ndarray) -> np.ndarray:
-        return np.stack([space.sample() for _ in observations])
-
-    return rollout(act, task_id, episodes=num_episodes, seed=seed, sequential=True, strict=True).returns
 
 
 def random_policy_return(

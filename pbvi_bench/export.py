@@ -23,7 +23,6 @@ import numpy as np
 
 from pbvi_bench import __version__
 from pbvi_bench.checks import check_choice
-from pbvi_bench.collect import action_space
 from pbvi_bench.demonstrations import (
     Demonstrations,
     dataset_id,
@@ -31,7 +30,7 @@ from pbvi_bench.demonstrations import (
 )
 from pbvi_bench.errors import PbviError
 from pbvi_bench.provenance import git_commit
-from pbvi_bench.rollout import Replay, rollout
+from pbvi_bench.rollout import Replay, action_space, rollout
 
 if TYPE_CHECKING:
     pass

@@ -36,7 +36,15 @@ import numpy as np
 from pbvi_bench.errors import PbviError
 from pbvi_bench.protocol import EVAL_SEED
 
-__all__ = ["EVAL_SEED", "Replay", "RolloutResult", "Trajectories", "rollout"]
+__all__ = [
+    "EVAL_SEED",
+    "Replay",
+    "RolloutResult",
+    "Trajectories",
+    "action_space",
+    "random_policy_returns",
+    "rollout",
+]
 
 
 @dataclass(frozen=True)
@@ -261,3 +269,26 @@ def _concatenate(parts: list[RolloutResult]) -> RolloutResult:
         causes=tuple(cause for part in parts for cause in part.causes),
         steps=steps,
     )
+
+
+def action_space(task_id: str) -> Any:
+    """The task's action space (a `gymnasium.spaces.Box`)."""
+    env = gym.make(task_id)
+    space = env.action_space
+    env.close()
+    return space
+
+
+def random_policy_returns(task_id: str, *, num_episodes: int = 10, seed: int = 0) -> np.ndarray:
+    """The returns of uniform random actions on `num_episodes` episodes, (num_episodes,) float64.
+
+    Episode i resets with `seed + i`; the actions are one stream of `action_space.sample()`
+    seeded with `seed`, drawn episode after episode.
+    """
+    space = action_space(task_id)
+    space.seed(seed)
+
+    def act(observations: np.ndarray) -> np.ndarray:
+        return np.stack([space.sample() for _ in observations])
+
+    return rollout(act, task_id, episodes=num_episodes, seed=seed, sequential=True, strict=True).returns

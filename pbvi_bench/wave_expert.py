@@ -34,7 +34,7 @@ import torch
 from tqdm.auto import tqdm
 
 from pbvi_bench.errors import PbviError
-from pbvi_bench.rollout import rollout
+from pbvi_bench.rollout import random_policy_returns, rollout
 
 ALGORITHM = "CMA-ES"
 """The `algorithm` of an expert recipe that `train_wave_expert` runs."""
@@ -285,7 +285,6 @@ def train_wave_expert(
         PbviError: unknown hyperparameters or policy options, a budget below one generation, or an
             `init_from` task without a committed wave expert.
     """
-    from pbvi_bench.collect import random_policy_returns
     from pbvi_bench.experts import EXPERTS_DIR, Expert, evaluate, expert_name, save_expert
     from pbvi_bench.tasks import get_task, max_episode_steps
 
