@@ -155,7 +155,7 @@ PREREGISTERED_GRIDS = ["pbb.toml", "certify.toml"]
 committed pbb rows were made before candidate files, under their own config hashes and protocol); the
 others have theirs."""
 COMMITTED_GRIDS = [
-    *FINISHED_GRIDS, *PREREGISTERED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml",
+    *FINISHED_GRIDS, *PREREGISTERED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml", "power-dmc.toml",
     "power-halfcheetah.toml", "variants.toml", "variants-kept.toml",
 ]  # fmt: skip
 """Every committed grid: the finished ones, then those in progress."""
