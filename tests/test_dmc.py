@@ -229,26 +229,33 @@ def test_rgb_array_renders_headless(tmp_path):
     assert frame["std"] > 0
 
 
-def test_a_quick_run_on_a_dmc_task_scores_it_and_its_light_body(tmp_path):
+@pytest.mark.parametrize(
+    ("task_id", "shifted"),
+    [
+        ("pbvi/dmc-cheetah-run-v0", "pbvi/dmc-cheetah-run-Light-v0"),
+        ("pbvi/dmc-swimmer6-v0", "pbvi/dmc-swimmer6-Heavy-v0"),
+    ],
+)
+def test_a_quick_run_on_a_dmc_task_scores_it_and_its_paper_shift(tmp_path, task_id, shifted):
     from pbvi_bench.harness import RunSpec, run
 
     rows = run(
         RunSpec(
-            task_id="pbvi/dmc-cheetah-run-v0",
+            task_id=task_id,
             policy="dnn",
             quick=True,
-            shifts=("pbvi/dmc-cheetah-run-Light-v0",),
+            shifts=(shifted,),
             out_dir=str(tmp_path / "runs"),
             leaderboard_dir=str(tmp_path / "board"),
             progress=False,
         )  # fmt: skip
     )
-    nominal, light = rows
-    assert (nominal.env, light.env) == ("pbvi/dmc-cheetah-run-v0", "pbvi/dmc-cheetah-run-Light-v0")
+    nominal, changed = rows
+    assert (nominal.env, changed.env) == (task_id, shifted)
     for row in rows:  # DMC returns: 1000 steps of a per-step reward in [0, 1]
         assert 0 <= row.return_mean <= 1000 and row.failed_episodes == 0
         assert row.nll_gibbs is not None  # both have validation episodes of their experts
-    assert nominal.normalized_score is not None and nominal.score_reference == "pbvi/dmc-cheetah-run-v0"
+    assert nominal.normalized_score is not None and nominal.score_reference == task_id
 
 
 def test_a_dmc_split_exports_to_minari(tmp_path, monkeypatch):

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 
-from pbvi_bench import expert_training, wave_expert
+from pbvi_bench import datasets, expert_training, wave_expert
+from pbvi_bench.datasets import collect_episodes
 from pbvi_bench.errors import PbviError
 from pbvi_bench.expert_training import ExpertConfig, train_expert
-from pbvi_bench.experts import Expert
+from pbvi_bench.experts import EXPERTS_DIR, Expert, expert_name
 from pbvi_bench.wave_expert import OBSERVATION_SLICES, WaveController
 
 pytest.importorskip("dm_control")
@@ -103,3 +105,33 @@ def test_a_tiny_run_is_an_sb3_expert_that_its_recipe_reproduces(tmp_path, monkey
     (mean_a, std_a), (mean_b, _) = (expert.distribution(states) for expert in experts)
     assert np.array_equal(mean_a, mean_b)
     assert std_a == pytest.approx(np.full((4, 5), 0.1))  # the recipe's action_std
+
+
+DISTILLED_GAP = 0.1
+"""Mean |expert mean - controller| (actions in [-1, 1]) a distilled demonstrator stays within on its
+validation states: 0.056 for swimmer6's; 0.19-0.26 against the controller with one number changed."""
+SWIMMER6_TASKS = ("pbvi/dmc-swimmer6-v0", "pbvi/dmc-swimmer6-Heavy-v0", "pbvi/dmc-swimmer6-LongHead-v0")
+
+
+@pytest.mark.parametrize("task_id", SWIMMER6_TASKS)
+def test_the_shipped_demonstrator_reproduces_the_first_steps_of_its_validation_split(task_id):
+    folder = EXPERTS_DIR / expert_name(task_id)
+    data = datasets.load(task_id, "validation")
+    first = data.metadata["files"]["validation"]["episode_seeds"][0]
+    again = collect_episodes(task_id, folder, first_seed=first, num_episodes=1, max_steps=20)
+    for name in ("observations", "actions", "expert_mean", "expert_std"):
+        np.testing.assert_array_equal(again[name], getattr(data, name)[:20])
+
+
+@pytest.mark.parametrize("task_id", SWIMMER6_TASKS)
+def test_the_shipped_demonstrator_is_its_recorded_controller_distilled(task_id):
+    record = json.loads((EXPERTS_DIR / expert_name(task_id) / "expert.json").read_text())
+    controller = WaveController(**record["controller"])
+    data = datasets.load(task_id, "validation")
+    gap = np.abs(data.expert_mean.clip(-1, 1) - controller(data.observations))
+    assert gap.mean() < DISTILLED_GAP
+    # and the search found a swimmer: over 100 reset seeds, above random actions on mean, median and IQM
+    judged = record["judged"]
+    assert judged["controller"]["episodes"] == judged["random"]["episodes"] == 100
+    for statistic in ("mean", "median", "iqm"):
+        assert judged["expert_stochastic"][statistic] > judged["random"][statistic]
