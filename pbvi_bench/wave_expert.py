@@ -198,11 +198,12 @@ def _driver(
     controller: WaveController, student: Any, settings: dict[str, Any], noise: np.random.Generator
 ) -> Any:
     """The `act` of a DAgger round: the controller with its action noise, or the student's stochastic policy."""
-    if student is None:
-        return lambda obs: controller(obs) + settings["action_std"] * noise.standard_normal((len(obs), 5))
 
     def act(obs: np.ndarray) -> np.ndarray:
-        mean, std = student.distribution(obs)
+        if student is None:
+            mean, std = controller(obs), settings["action_std"]
+        else:
+            mean, std = student.distribution(obs)
         return mean + std * noise.standard_normal(mean.shape)
 
     return act
