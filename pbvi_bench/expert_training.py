@@ -331,15 +331,20 @@ class _KeepBest(BaseCallback):
         return True
 
 
-def _expert_record(task_id: str, run: _TrainingRun, *, resumed: bool) -> dict[str, Any]:
-    """Evaluate the kept expert and return what `expert.json` records of it and its training."""
+def _final_returns(run: _TrainingRun, episodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """The kept expert's stochastic and deterministic returns on `episodes` episodes from `FINAL_SEED`."""
     expert = Expert.load(run.out_dir)
-    stochastic = evaluate(
-        expert, run.env_id, num_episodes=FINAL_EPISODES, seed=FINAL_SEED, deterministic=False
+    return tuple(
+        evaluate(expert, run.env_id, num_episodes=episodes, seed=FINAL_SEED, deterministic=deterministic)
+        for deterministic in (False, True)
     )
-    deterministic = evaluate(
-        expert, run.env_id, num_episodes=FINAL_EPISODES, seed=FINAL_SEED, deterministic=True
-    )
+
+
+def _expert_record(
+    task_id: str, run: _TrainingRun, *, resumed: bool, returns: tuple[np.ndarray, np.ndarray]
+) -> dict[str, Any]:
+    """What `expert.json` records of the kept expert and its training, with its `_final_returns`."""
+    stochastic, deterministic = returns
     return {
         "task_id": task_id,
         "env_id": run.env_id,
@@ -351,7 +356,7 @@ def _expert_record(task_id: str, run: _TrainingRun, *, resumed: bool) -> dict[st
         "return_deterministic_mean": float(deterministic.mean()),
         "return_deterministic_std": float(deterministic.std()),
         "evaluation": (
-            f"{FINAL_EPISODES} episodes, reset seeds {FINAL_SEED}+i, actions clipped to the action space"
+            f"{len(stochastic)} episodes, reset seeds {FINAL_SEED}+i, actions clipped to the action space"
         ),
         "train_seconds": round(run.seconds(), 1),
         "resumed": resumed,
@@ -371,8 +376,16 @@ def _train_wave(
     extra = wave_expert.train_wave_expert(
         config, out_dir, env_id, evaluation_seed=FINAL_SEED, progress=progress
     )
-    state = {**_fresh_state(), "best_step": extra.pop("best_timesteps")}
-    record = _expert_record(task_id, _TrainingRun(config, env_id, out_dir, state, start), resumed=False)
+    run = _TrainingRun(
+        config, env_id, out_dir, {**_fresh_state(), "best_step": extra.pop("best_timesteps")}, start
+    )
+    # swimmer6's returns depend on where its random target lands: its expert is judged over more episodes
+    returns = _final_returns(run, wave_expert.JUDGED_EPISODES)
+    record = _expert_record(task_id, run, resumed=False, returns=returns)
+    extra["judged"].update(
+        expert_stochastic=wave_expert.summary(returns[0]),
+        expert_deterministic=wave_expert.summary(returns[1]),
+    )
     record.update(extra)
     (out_dir / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
     return record
@@ -444,7 +457,7 @@ def train_expert(
             f"no evaluation happened in {config.total_timesteps} steps (eval_every={config.eval_every})"
         )
 
-    record = _expert_record(task_id, run, resumed=resuming)
+    record = _expert_record(task_id, run, resumed=resuming, returns=_final_returns(run, FINAL_EPISODES))
     (out_dir / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
     if not keep_checkpoint:
         shutil.rmtree(run.checkpoint, ignore_errors=True)

@@ -264,7 +264,8 @@ def summary(returns: np.ndarray) -> dict[str, float]:
 
 
 JUDGED_EPISODES = 100
-"""Episodes over which `expert.json` judges the demonstrator, the controller and random actions."""
+"""Episodes over which `expert.json` gives the demonstrator's returns (its `return_*`, the normalized
+score's reference, instead of an SB3 expert's 20) and judges the controller and random actions."""
 
 
 def train_wave_expert(
@@ -279,14 +280,15 @@ def train_wave_expert(
 
     Returns:
         What `expert.json` records beyond an SB3 expert's: `best_timesteps` (the search's steps), the
-        controller, the search's and DAgger's histories, and over `JUDGED_EPISODES` episodes from
-        `evaluation_seed` the mean, median and IQM of the expert, the controller and random actions.
+        controller, the search's and DAgger's histories, and `judged`: over `JUDGED_EPISODES` episodes
+        from `evaluation_seed`, the mean, median and IQM of the controller and of random actions (the
+        expert's own, over the same episodes, `train_expert` adds with its returns).
 
     Raises:
         PbviError: unknown hyperparameters or policy options, a budget below one generation, or an
             `init_from` task without a committed wave expert.
     """
-    from pbvi_bench.experts import EXPERTS_DIR, Expert, evaluate, expert_name, save_expert
+    from pbvi_bench.experts import EXPERTS_DIR, expert_name, save_expert
     from pbvi_bench.tasks import get_task, max_episode_steps
 
     settings = settings_of(dict(config.hyperparameters))
@@ -315,19 +317,6 @@ def train_wave_expert(
         controller, env_id, settings, config.policy, seed=config.seed, progress=progress
     )
     save_expert(model, normalization, Path(out_dir))
-    expert = Expert.load(out_dir)
-
-    def judged(deterministic: bool) -> dict[str, float]:
-        return summary(
-            evaluate(
-                expert,
-                env_id,
-                num_episodes=JUDGED_EPISODES,
-                seed=evaluation_seed,
-                deterministic=deterministic,
-            )
-        )
-
     return {
         "best_timesteps": generations * per_generation,
         "controller": asdict(controller),
@@ -335,8 +324,6 @@ def train_wave_expert(
         "dagger_history": dagger,
         "judged": {
             "seed": evaluation_seed,
-            "expert_stochastic": judged(False),
-            "expert_deterministic": judged(True),
             "controller": summary(
                 episode_returns(controller, env_id, episodes=JUDGED_EPISODES, seed=evaluation_seed)
             ),
