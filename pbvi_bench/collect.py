@@ -52,10 +52,8 @@ split's and from the evaluation seeds, so certified episodes are fresh draws."""
 CERTIFY_CHUNK = 50
 """Episodes of a certify split stepped together (batched expert calls)."""
 RANDOM_EPISODES = 10
-"""Episodes of the random policy's return, the lower score reference, unless `RANDOM_EPISODES_BY_FAMILY` says more."""
-RANDOM_EPISODES_BY_FAMILY = {"dmc-swimmer6": 100}
-"""swimmer6's return depends on where its random target lands (a fifth of resets put it near the
-nose): random actions return 4-999 over resets 0-19, so its reference needs a hundred episodes."""
+"""Episodes of the random policy's return, the lower score reference, unless
+`pbvi_bench.experts.reference_episodes` says more for the task's family."""
 ACTION_RECORDS = {
     "gaussian": "sampled from the expert's Gaussian policy, recorded unclipped, clipped when stepped",
     "tanh_gaussian": "sampled from the expert's Gaussian, squashed by tanh into the action bounds",
@@ -161,7 +159,12 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
     Raises:
         PbviError: a ladder task (it has no expert data) or no trained expert.
     """
-    from pbvi_bench.experts import EXPERTS_DIR, Expert, expert_name  # lazy: torch (see the module docstring)
+    from pbvi_bench.experts import (  # lazy: torch (see the module docstring)
+        EXPERTS_DIR,
+        Expert,
+        expert_name,
+        reference_episodes,
+    )
 
     spec = get_task(task_id)
     splits = splits_for(task_id)
@@ -187,7 +190,7 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
             task_id, expert_dir, first_seed=SPLIT_SEEDS[split], num_episodes=NUM_EPISODES
         )
         files[split] = write_split(task_id, split, arrays, folder)
-    random_episodes = RANDOM_EPISODES_BY_FAMILY.get(spec.family, RANDOM_EPISODES)
+    random_episodes = reference_episodes(task_id, RANDOM_EPISODES)
     random_mean, random_std = random_policy_return(task_id, num_episodes=random_episodes)
     entry = {
         "dataset_id": dataset_id(task_id),

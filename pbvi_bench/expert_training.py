@@ -32,6 +32,7 @@ from pbvi_bench.experts import (
     algorithm_class,
     evaluate,
     policy_kwargs,
+    reference_episodes,
     save_expert,
 )
 from pbvi_bench.provenance import package_versions
@@ -373,14 +374,14 @@ def _train_wave(
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     start = time.time()
+    episodes = reference_episodes(env_id, FINAL_EPISODES)
     extra = wave_expert.train_wave_expert(
-        config, out_dir, env_id, evaluation_seed=FINAL_SEED, progress=progress
+        config, out_dir, env_id, evaluation_seed=FINAL_SEED, evaluation_episodes=episodes, progress=progress
     )
     run = _TrainingRun(
         config, env_id, out_dir, {**_fresh_state(), "best_step": extra.pop("best_timesteps")}, start
     )
-    # swimmer6's returns depend on where its random target lands: its expert is judged over more episodes
-    returns = _final_returns(run, wave_expert.JUDGED_EPISODES)
+    returns = _final_returns(run, episodes)
     record = _expert_record(task_id, run, resumed=False, returns=returns)
     extra["judged"].update(
         expert_stochastic=wave_expert.summary(returns[0]),
@@ -457,7 +458,8 @@ def train_expert(
             f"no evaluation happened in {config.total_timesteps} steps (eval_every={config.eval_every})"
         )
 
-    record = _expert_record(task_id, run, resumed=resuming, returns=_final_returns(run, FINAL_EPISODES))
+    returns = _final_returns(run, reference_episodes(run.env_id, FINAL_EPISODES))
+    record = _expert_record(task_id, run, resumed=resuming, returns=returns)
     (out_dir / "expert.json").write_text(json.dumps(record, indent=2) + "\n")
     if not keep_checkpoint:
         shutil.rmtree(run.checkpoint, ignore_errors=True)

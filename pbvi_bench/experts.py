@@ -25,6 +25,7 @@ import torch
 
 from pbvi_bench.errors import PbviError, unknown_name
 from pbvi_bench.rollout import rollout
+from pbvi_bench.tasks import get_task
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 EXPERTS_DIR = PACKAGE_DIR / "data" / "experts"
@@ -121,6 +122,18 @@ def infer_algorithm(model_path: Path) -> str:
         f"cannot tell the SB3 algorithm of {str(model_path)!r} (policy module {module!r}); "
         f"pass algorithm= one of {', '.join(SB3_ALGORITHMS)}"
     )
+
+
+REFERENCE_EPISODES_BY_FAMILY = {"dmc-swimmer6": 100}
+"""Episodes a family's score references are judged over where the usual counts (an expert's 20,
+random actions' 10) are too few: swimmer6's return depends on where its random target lands (a
+fifth of resets put it near the nose; random actions return 4-999 over resets 0-19)."""
+
+
+def reference_episodes(task_id: str, usual: int) -> int:
+    """Episodes a score reference of `task_id` (its expert's returns, random actions') is judged over:
+    `REFERENCE_EPISODES_BY_FAMILY` for its family, else `usual`."""
+    return REFERENCE_EPISODES_BY_FAMILY.get(get_task(task_id).family, usual)
 
 
 def policy_kwargs(policy: dict[str, Any], algorithm: str) -> dict[str, Any]:

@@ -279,7 +279,7 @@ def action_space(task_id: str) -> Any:
     return space
 
 
-def random_policy_returns(task_id: str, *, num_episodes: int = 10, seed: int = 0) -> np.ndarray:
+def random_policy_returns(task_id: str, *, num_episodes: int, seed: int = 0) -> np.ndarray:
     """The returns of uniform random actions on `num_episodes` episodes, (num_episodes,) float64.
 
     Episode i resets with `seed + i`; the actions are one stream of `action_space.sample()`

@@ -181,7 +181,6 @@ def _fit(model: Any, inputs: np.ndarray, targets: np.ndarray, settings: dict[str
     optimizer = torch.optim.Adam(actor, lr=settings["learning_rate"])
     x, y = torch.as_tensor(inputs, dtype=torch.float32), torch.as_tensor(targets, dtype=torch.float32)
     generator = torch.Generator().manual_seed(seed)
-    loss = torch.tensor(float("nan"))
     for _ in range(settings["fit_epochs"]):
         total = 0.0
         for batch in torch.randperm(len(x), generator=generator).split(256):
@@ -263,13 +262,14 @@ def summary(returns: np.ndarray) -> dict[str, float]:
             "iqm": float(stats.trim_mean(returns, 0.25)), "episodes": int(len(returns))}  # fmt: skip
 
 
-JUDGED_EPISODES = 100
-"""Episodes over which `expert.json` gives the demonstrator's returns (its `return_*`, the normalized
-score's reference, instead of an SB3 expert's 20) and judges the controller and random actions."""
-
-
 def train_wave_expert(
-    config: Any, out_dir: Path, env_id: str, *, evaluation_seed: int, progress: bool = True
+    config: Any,
+    out_dir: Path,
+    env_id: str,
+    *,
+    evaluation_seed: int,
+    evaluation_episodes: int,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """The CMA-ES recipe's run: search the controller, distil it, save the expert folder, judge it.
 
@@ -280,8 +280,8 @@ def train_wave_expert(
 
     Returns:
         What `expert.json` records beyond an SB3 expert's: `best_timesteps` (the search's steps), the
-        controller, the search's and DAgger's histories, and `judged`: over `JUDGED_EPISODES` episodes
-        from `evaluation_seed`, the mean, median and IQM of the controller and of random actions (the
+        controller, the search's and DAgger's histories, and `judged`: over `evaluation_episodes` episodes
+        from `evaluation_seed` (the expert's own references' count, `pbvi_bench.experts.reference_episodes`), the mean, median and IQM of the controller and of random actions (the
         expert's own, over the same episodes, `train_expert` adds with its returns).
 
     Raises:
@@ -325,10 +325,10 @@ def train_wave_expert(
         "judged": {
             "seed": evaluation_seed,
             "controller": summary(
-                episode_returns(controller, env_id, episodes=JUDGED_EPISODES, seed=evaluation_seed)
+                episode_returns(controller, env_id, episodes=evaluation_episodes, seed=evaluation_seed)
             ),
             "random": summary(
-                random_policy_returns(env_id, num_episodes=JUDGED_EPISODES, seed=evaluation_seed)
+                random_policy_returns(env_id, num_episodes=evaluation_episodes, seed=evaluation_seed)
             ),
         },
     }

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from pbvi_bench import datasets, expert_training, wave_expert
+from pbvi_bench import datasets, experts, wave_expert
 from pbvi_bench.datasets import collect_episodes
 from pbvi_bench.errors import PbviError
 from pbvi_bench.expert_training import ExpertConfig, train_expert
@@ -92,17 +92,16 @@ def test_a_search_generation_scores_its_candidates_on_common_episodes():
 
 @pytest.mark.slow
 def test_a_tiny_run_is_an_sb3_expert_that_its_recipe_reproduces(tmp_path, monkeypatch):
-    monkeypatch.setattr(expert_training, "FINAL_EPISODES", 1)
-    monkeypatch.setattr(wave_expert, "JUDGED_EPISODES", 2)
+    monkeypatch.setitem(experts.REFERENCE_EPISODES_BY_FAMILY, "dmc-swimmer6", 2)
     records = [train_expert(TASK, TINY, tmp_path / name, progress=False) for name in ("a", "b")]
     assert records[0]["controller"] == records[1]["controller"]
     assert [r["dagger_history"] for r in records[0:1]] == [r["dagger_history"] for r in records[1:]]
     assert [h["states"] for h in records[0]["dagger_history"]] == [1000, 2000]
     assert records[0]["judged"]["controller"]["episodes"] == 2
-    experts = [Expert.load(tmp_path / name) for name in ("a", "b")]
-    assert experts[0].distribution_kind == "gaussian"
+    loaded = [Expert.load(tmp_path / name) for name in ("a", "b")]
+    assert loaded[0].distribution_kind == "gaussian"
     states = np.stack([observation([0.1 * j, 0, 0, 0, -0.1], [0.5, -0.2 * j]) for j in range(4)])
-    (mean_a, std_a), (mean_b, _) = (expert.distribution(states) for expert in experts)
+    (mean_a, std_a), (mean_b, _) = (expert.distribution(states) for expert in loaded)
     assert np.array_equal(mean_a, mean_b)
     assert std_a == pytest.approx(np.full((4, 5), 0.1))  # the recipe's action_std
 
