@@ -432,10 +432,10 @@ def test_ctrl_c_after_seed_0_keeps_its_rows_and_leaves_no_stray_files(tmp_path):
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     csv = board / "Swimmer-v0.csv"
-    deadline = time.monotonic() + 300  # only bounds a hang: the test waits for seed 0's rows, not a time
-    while not csv.exists() and process.poll() is None and time.monotonic() < deadline:
+    deadline = time.monotonic() + 300  # only bounds a hang: the test waits for seed 1 to start, not a time
+    while not list(out.glob("*/seed1")) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert csv.exists(), process.communicate()[0]
+    assert csv.exists() and list(out.glob("*/seed1")), process.communicate()[0]
     process.send_signal(signal.SIGINT)
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 130, output

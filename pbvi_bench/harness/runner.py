@@ -370,19 +370,27 @@ def run(spec: RunSpec) -> list[ScoreResult]:
                 raise RunFailed(f"--strict: {'; '.join(failures_of(rows))}; no rows written")
             if spec.leaderboard_dir is not None and not spec.strict:
                 append_rows(spec.leaderboard_dir, spec.task_id, rows)
+                # the rows are in the leaderboard from here on: an interrupt now keeps them and the seed's folder
+                results.extend(rows)
                 publish_traces(run_dir, Path(spec.leaderboard_dir), seeds=[seed])
-            results.extend(rows)
+            else:
+                results.extend(rows)
         seed = None
     except KeyboardInterrupt:
-        _discard(run_dir, seed, keep_run=bool(results) and not spec.strict)
+        _discard(run_dir, _unkept(seed, results), keep_run=bool(results) and not spec.strict)
         raise RunInterrupted([] if spec.strict else results, seed, run_dir) from None
     except BaseException:
-        _discard(run_dir, seed, keep_run=bool(results) and not spec.strict)
+        _discard(run_dir, _unkept(seed, results), keep_run=bool(results) and not spec.strict)
         raise
     if spec.leaderboard_dir is not None and spec.strict:
         append_rows(spec.leaderboard_dir, spec.task_id, results)
         publish_traces(run_dir, Path(spec.leaderboard_dir), seeds=list(spec.seeds))
     return results
+
+
+def _unkept(seed: int | None, results: list[ScoreResult]) -> int | None:
+    """The seed a stop cut short, unless its rows are already kept (stopped while publishing its traces)."""
+    return None if seed is None or any(row.seed == seed for row in results) else seed
 
 
 def _discard(run_dir: Path, seed: int | None, *, keep_run: bool) -> None:
