@@ -136,8 +136,19 @@ def reference_episodes(task_id: str, usual: int) -> int:
     return REFERENCE_EPISODES_BY_FAMILY.get(get_task(task_id).family, usual)
 
 
+POLICY_OPTIONS = ("log_std_init", "ortho_init", "activation", "net_arch")
+"""The options a recipe's `[policy]` table may set."""
+
+
 def policy_kwargs(policy: dict[str, Any], algorithm: str) -> dict[str, Any]:
-    """SB3 `policy_kwargs` of a recipe's `[policy]` options (log_std_init, ortho_init for PPO, activation, net_arch)."""
+    """SB3 `policy_kwargs` of a recipe's `[policy]` options (log_std_init, ortho_init for PPO, activation, net_arch).
+
+    Raises:
+        PbviError: an option outside `POLICY_OPTIONS`, or ortho_init for an algorithm other than PPO.
+    """
+    unknown = sorted(set(policy) - set(POLICY_OPTIONS))
+    if unknown:
+        raise PbviError(f"unknown expert policy options {unknown!r}; allowed: {list(POLICY_OPTIONS)}")
     kwargs: dict[str, Any] = {}
     if "log_std_init" in policy:
         kwargs["log_std_init"] = float(policy["log_std_init"])

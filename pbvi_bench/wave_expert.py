@@ -285,14 +285,23 @@ def train_wave_expert(
         expert's own, over the same episodes, `train_expert` adds with its returns).
 
     Raises:
-        PbviError: unknown hyperparameters or policy options, a budget below one generation, or an
+        PbviError: unknown hyperparameters or policy options, a `log_std_init` (the noise is
+            `action_std`), a task without a step limit, a budget below one generation, or an
             `init_from` task without a committed wave expert.
     """
-    from pbvi_bench.experts import EXPERTS_DIR, expert_name, save_expert
+    from pbvi_bench.experts import EXPERTS_DIR, expert_name, policy_kwargs, save_expert
     from pbvi_bench.tasks import get_task, max_episode_steps
 
     settings = settings_of(dict(config.hyperparameters))
-    steps = max_episode_steps(get_task(env_id)) or 1000
+    if "log_std_init" in config.policy:
+        raise PbviError(
+            f"policy option log_std_init={config.policy['log_std_init']!r}: a {ALGORITHM} expert's action "
+            f"noise is the hyperparameter action_std (default {SETTINGS['action_std']}); drop log_std_init"
+        )
+    policy_kwargs(config.policy, "PPO")  # refuse a bad option now, not after the search
+    steps = max_episode_steps(get_task(env_id))
+    if steps is None:
+        raise PbviError(f"{env_id!r} has no step limit; a {ALGORITHM} generation's cost needs one")
     per_generation = settings["popsize"] * settings["episodes"] * steps
     generations = config.total_timesteps // per_generation
     if generations < 1:

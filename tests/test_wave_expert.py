@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from pbvi_bench import datasets, experts, wave_expert
+from pbvi_bench import datasets, experts, tasks, wave_expert
 from pbvi_bench.datasets import collect_episodes
 from pbvi_bench.errors import PbviError
 from pbvi_bench.expert_training import ExpertConfig, train_expert
@@ -71,7 +71,7 @@ def test_bad_controllers_and_settings_are_refused_by_name():
         wave_expert.settings_of({"pop_size": 4})
 
 
-def test_bad_recipes_are_refused_before_any_episode(tmp_path):
+def test_bad_recipes_are_refused_before_any_episode(tmp_path, monkeypatch):
     with pytest.raises(PbviError, match="total_timesteps=1000 is less than one CMA-ES generation"):
         train_expert(TASK, dataclasses.replace(TINY, total_timesteps=1000), tmp_path, progress=False)
     with pytest.raises(PbviError, match="not resumable"):
@@ -80,6 +80,16 @@ def test_bad_recipes_are_refused_before_any_episode(tmp_path):
         train_expert(
             TASK, dataclasses.replace(TINY, init_from="pbvi/dmc-cheetah-run-v0"), tmp_path, progress=False
         )
+    with pytest.raises(
+        PbviError,
+        match=r"log_std_init=-1\.0: a CMA-ES expert's action noise is the hyperparameter action_std",
+    ):
+        train_expert(TASK, dataclasses.replace(TINY, policy={"log_std_init": -1.0}), tmp_path, progress=False)
+    with pytest.raises(PbviError, match=r"unknown expert policy options \['net_archh'\]"):
+        train_expert(TASK, dataclasses.replace(TINY, policy={"net_archh": [8]}), tmp_path, progress=False)
+    monkeypatch.setattr(tasks, "max_episode_steps", lambda spec: None)
+    with pytest.raises(PbviError, match="'pbvi/dmc-swimmer6-v0' has no step limit"):
+        train_expert(TASK, TINY, tmp_path, progress=False)
 
 
 def test_a_search_generation_scores_its_candidates_on_common_episodes():
