@@ -37,6 +37,7 @@ from pbvi_bench.experts import (
 )
 from pbvi_bench.provenance import package_versions
 from pbvi_bench.tasks import ID_PATTERN, get_task
+from pbvi_bench.warm_start import WarmStartSAC, check_warmup
 
 EXPERT_CONFIG_DIR = PACKAGE_DIR / "baseline_configs" / "experts"
 
@@ -68,6 +69,13 @@ class ExpertConfig:
     init_from: str = ""
     """a task id whose committed expert starts the run (its weights and observation normalization):
     fine-tuning the nominal expert on a changed body; empty: a fresh network."""
+    warmup_actions: str = "random"
+    """SAC: who acts during its `learning_starts` steps: "random" (uniform, SB3's own) or "expert" (the
+    `init_from` expert, so a continued run's replay buffer first holds its own behaviour);
+    see `pbvi_bench.warm_start`."""
+    critic_warmup_steps: int = 0
+    """SAC: steps after `learning_starts` during which only the critics learn (the actor and the
+    entropy coefficient stay as they start)."""
 
     @classmethod
     def from_toml(cls, path: str | Path) -> ExpertConfig:
@@ -425,20 +433,28 @@ def train_expert(
         The contents of `expert.json`.
 
     Raises:
-        PbviError: an unknown algorithm or policy option, a checkpoint to resume of another
+        PbviError: an unknown algorithm or policy option, a warm-up the recipe cannot have
+            (`pbvi_bench.warm_start.check_warmup`), a checkpoint to resume of another
             recipe or already finished, or no evaluation within `total_timesteps`.
     """
     import pbvi_bench  # noqa: F401  (registers the pbvi ids)
     from pbvi_bench import wave_expert
 
     out_dir = Path(out_dir)
+    check_warmup(
+        config.warmup_actions,
+        config.critic_warmup_steps,
+        algorithm=config.algorithm,
+        init_from=config.init_from,
+    )
     if config.algorithm == wave_expert.ALGORITHM:
         if resume:
             raise PbviError(
                 f"a {wave_expert.ALGORITHM} expert run is not resumable; run it again without resume"
             )
         return _train_wave(task_id, config, out_dir, env_id or task_id, progress=progress)
-    algorithm = algorithm_class(config.algorithm)
+    # SAC runs as `WarmStartSAC`, which is SAC itself under the default warm-up.
+    algorithm = WarmStartSAC if config.algorithm == "SAC" else algorithm_class(config.algorithm)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     start = time.time()
@@ -447,6 +463,8 @@ def train_expert(
     run = _TrainingRun(config, env_id or task_id, out_dir, saved or _fresh_state(), start)
 
     model = _build_model(algorithm, run, resuming=resuming)
+    if isinstance(model, WarmStartSAC):
+        model.configure(warmup_actions=config.warmup_actions, critic_warmup_steps=config.critic_warmup_steps)
     model.learn(
         total_timesteps=config.total_timesteps - run.start_timesteps,
         callback=_KeepBest(run),
