@@ -365,3 +365,20 @@ def test_the_minari_install_hint_prints_its_brackets(tmp_path, monkeypatch):
     )
     assert result.exit_code == 2
     assert "pip install 'pbvi-bench[minari]'" in " ".join(result.output.split())
+
+
+def test_certify_noise_refuses_a_policy_without_point_networks_before_training():
+    result = runner.invoke(
+        app, ["certify", "noise", "--task", "pbvi/Swimmer-v0", "--policy", "bvi", "--quick"]
+    )
+    assert result.exit_code == 2, result.output
+    assert "'bvi' has no point_networks()" in result.output and "dnn, ensemble, mcdropout" in result.output
+
+
+def test_certify_noise_prints_each_level_with_its_floor():
+    args = ["certify", "noise", "--task", "pbvi/Swimmer-v0", "--quick", "--episodes", "1", "--networks", "8"]
+    result = runner.invoke(app, args, env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    levels = re.findall(r"^\s*(0\.001|0\.003|0\.01|0\.03|0\.1)\s+-?\d", result.output, flags=re.M)
+    assert levels == ["0.001", "0.003", "0.01", "0.03", "0.1"]
+    assert "3874 parameters per member" in result.output and "not a certificate" in result.output

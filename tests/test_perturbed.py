@@ -271,3 +271,57 @@ def test_a_plugin_with_point_networks_but_no_fit_is_refused(tmp_path):
 def test_a_bad_number_of_networks_is_named():
     with pytest.raises(PbviError, match="perturbed_certificate must be an integer >= 0, got -1"):
         _spec(perturbed_certificate=-1)
+
+
+def _shifted(networks: PointNetworks, c: float) -> PointNetworks:
+    return dataclasses.replace(
+        networks,
+        weights=tuple(w + c for w in networks.weights),
+        biases=tuple(b + c for b in networks.biases),
+        log_scale=networks.log_scale + c,
+    )
+
+
+def test_weight_distance_is_the_members_mean_squared_distance(fitted):
+    networks = fitted["ensemble"][0].point_networks()
+    assert perturbed.weight_distance(networks, networks) == 0.0
+    d = networks.num_parameters()
+    assert perturbed.weight_distance(_shifted(networks, 0.5), networks) == pytest.approx(0.25 * d, rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["dnn", "ensemble"])
+def test_the_least_isotropic_kl_is_the_minimum_over_prior_stds(fitted, name):
+    policy, prior = fitted[name]
+    priornets = prior.point_networks()
+    posterior = policy.point_networks().restandardized(priornets.standardizer)
+    for noise in (0.003, 0.1):
+        kl, prior_std = perturbed.best_isotropic_kl(posterior, priornets, noise)
+        sigmas = [torch.full(t.shape[1:], noise, dtype=torch.float64) for t in posterior.parameters()]
+
+        def at(std, sigmas=sigmas):
+            return float(gaussian_kl_to(posterior, sigmas, priornets, std))
+
+        assert at(prior_std) == pytest.approx(kl, rel=1e-9)
+        assert all(at(prior_std * factor) > kl for factor in (0.9, 0.99, 1.01, 1.1))
+    with pytest.raises(PbviError, match="noise"):
+        perturbed.best_isotropic_kl(posterior, priornets, 0.0)
+
+
+def test_the_noise_tradeoff_prices_each_level(fitted, train):
+    policy, prior = fitted["dnn"]
+    _, certified = split_episodes(train, perturbed.PRIOR_FRACTION)
+    validation = datasets.load(TASK, "validation")
+    spec = _spec(episodes=2, perturbed_certificate=8)
+    tradeoff = perturbed.noise_tradeoff(
+        policy.point_networks(), prior.point_networks(), certified, validation, TASK, spec, [1e-6, 0.3]
+    )
+    small, large = tradeoff.levels
+    # a millionth of noise leaves the policy acting as itself
+    assert small.return_mean == pytest.approx(tradeoff.unperturbed_return, rel=1e-3)
+    assert large.kl < small.kl and large.risk_certified > small.risk_certified
+    assert all(level.bound >= level.risk_certified for level in tradeoff.levels)
+    assert tradeoff.certified_steps == certified.num_steps
+    with pytest.raises(PbviError, match="perturbed_certificate"):
+        perturbed.noise_tradeoff(
+            policy.point_networks(), prior.point_networks(), certified, validation, TASK, _spec(), [0.1]
+        )

@@ -1,4 +1,5 @@
-"""`pbvi-bench certify select`: the pre-registered choice among a task's pbb candidates, with every score."""
+"""`pbvi-bench certify`: `select`, the pre-registered choice among a task's pbb candidates, with every
+score; `noise`, what isotropic noise costs a point network and the best certificate it could buy."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import typer
 from pbvi_bench.cli.common import THREADS_HELP, _pin_threads, _print_table, console, fail
 from pbvi_bench.errors import PbviError
 
-certify_app = typer.Typer(help="pbb's pre-registered certificates: the choice among a task's candidates.")
+certify_app = typer.Typer(
+    help="Certificates: pbb's pre-registered choice among a task's candidates; a point network's noise trade-off."
+)
 
 
 @certify_app.command("select")
@@ -99,3 +102,74 @@ def certify_select(
         lines.append(f"warning: {changed}; rows under this file have cert_valid = false")
     for line in lines:
         console.print(line, highlight=False, markup=False, soft_wrap=True)
+
+
+@certify_app.command("noise")
+def certify_noise(
+    task: Annotated[str, typer.Option(help="Nominal task the learner trains on.")],
+    policy: Annotated[str, typer.Option(help="A point-network learner: dnn, mcdropout, ensemble.")] = "dnn",
+    config: Annotated[str | None, typer.Option(help="Its named config or TOML of overrides.")] = None,
+    seed: Annotated[int, typer.Option(help="Training seed (the policy's and its prior's).")] = 0,
+    episodes: Annotated[int, typer.Option(help="Rollouts per noise level.")] = 10,
+    networks: Annotated[
+        int, typer.Option(help="Networks drawn per level for the certified risk (a quarter for validation).")
+    ] = 200,
+    quick: Annotated[bool, typer.Option(help="Train with --quick's epochs.")] = False,
+    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
+) -> None:
+    """Why a trained network's perturbed-network certificate is vacuous, or not: for each noise level s,
+    the perturbed policy's return and risks, and the certificate at the least KL any prior std gives.
+
+    The learner and its prior are fitted as a `--perturbed-certificate` run fits them (the whole
+    training split; its first half). That least KL chooses σ_P with the policy's weights, so its
+    bound is no certificate: it is a floor under every σ_P grid's certificate at that s.
+    """
+    from pbvi_bench import datasets
+    from pbvi_bench.harness.perturbed import noise_tradeoff
+    from pbvi_bench.harness.runner import fit_with_prior
+    from pbvi_bench.harness.spec import RunSpec
+
+    try:
+        _pin_threads(threads)
+        spec = RunSpec(
+            task_id=task, policy=policy, config=config, seeds=(seed,), episodes=episodes,
+            leaderboard_dir=None, quick=quick, progress=False, perturbed_certificate=networks,
+        )  # fmt: skip
+        validation = datasets.load(task, "validation")
+        fitted, prior, certified = fit_with_prior(spec, seed)
+        tradeoff = noise_tradeoff(
+            fitted.point_networks(), prior.point_networks(), certified, validation, task, spec
+        )
+    except PbviError as error:
+        raise fail(error) from None
+    columns = [
+        "s",
+        "return",
+        "kept",
+        "risk (certified)",
+        "risk (validation)",
+        "best σ_P",
+        "least KL",
+        "bound",
+        "bound / risk",
+    ]
+    rows = [
+        [f"{level.noise:g}", f"{level.return_mean:.1f}", f"{level.return_mean / tradeoff.unperturbed_return:.0%}",
+         f"{level.risk_certified:.4f}", f"{level.risk_validation:.4f}", f"{level.prior_std:.4g}",
+         f"{level.kl:.1f}", f"{level.bound:.4f}", f"{level.bound / level.risk_validation:.2f}"]
+        for level in tradeoff.levels
+    ]  # fmt: skip
+    _print_table(
+        f"{policy} seed {seed} on {task}: isotropic noise s on every parameter",
+        columns,
+        rows,
+        numeric=columns,
+    )
+    d = tradeoff.parameters
+    console.print(
+        f"unperturbed return {tradeoff.unperturbed_return:.1f}; {d} parameters per member; rms distance to "
+        f"the prior's weights {(tradeoff.distance / d) ** 0.5:.4g}, rms weight {(tradeoff.weight_norm / d) ** 0.5:.4g}; "
+        f"n = {tradeoff.certified_steps} certified steps. The least KL chooses σ_P with the policy's weights: "
+        "its bound is a floor under every σ_P grid's certificate at that s, not a certificate.",
+        highlight=False, markup=False, soft_wrap=True,
+    )  # fmt: skip

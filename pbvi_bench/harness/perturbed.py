@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from pbvi_bench import bounds
+from pbvi_bench.checks import check_integer, check_number
 from pbvi_bench.demonstrations import Demonstrations
 from pbvi_bench.errors import PbviError
 from pbvi_bench.harness.spec import RunSpec
@@ -43,12 +44,18 @@ from pbvi_bench.policies.point_networks import PointNetworks, gaussian_kl_to
 from pbvi_bench.rollout import rollout
 
 __all__ = [
+    "NOISE_LEVELS",
     "PRIOR_FRACTION",
     "PRIOR_STDS",
+    "NoiseLevel",
+    "NoiseTradeoff",
     "PerturbedActor",
     "PerturbedCertificate",
+    "best_isotropic_kl",
+    "noise_tradeoff",
     "perturbed_certificate",
     "perturbed_columns",
+    "weight_distance",
 ]
 
 PRIOR_FRACTION = 0.5
@@ -259,3 +266,130 @@ def perturbed_columns(
         columns["perturbed_risk_val"] = risk
         columns["perturbed_bound_holds"] = bool(risk <= certificate.bound.bound)
     return columns
+
+
+NOISE_LEVELS = (0.001, 0.003, 0.01, 0.03, 0.1)
+"""The noise levels s of `noise_tradeoff`: the standard deviation on every parameter."""
+
+
+def weight_distance(posterior: PointNetworks, prior: PointNetworks) -> float:
+    """D², the members' mean squared distance ‖θ_k − θ^P_k‖² between matched members' parameters."""
+    return sum(
+        float((a - b).square().sum()) / a.shape[0]
+        for a, b in zip(posterior.parameters(), prior.parameters(), strict=True)
+    )
+
+
+def best_isotropic_kl(posterior: PointNetworks, prior: PointNetworks, noise: float) -> tuple[float, float]:
+    """The least KL(Q ‖ P) of isotropic noise over every prior std, and that std.
+
+    With Q = (1/K) Σ_k N(θ_k, s² I), P = (1/K) Σ_k N(θ^P_k, σ_P² I), d parameters per member and
+    D² = `weight_distance`, the KL of `gaussian_kl_to` is least at σ_P² = s² + D²/d, where it is
+    (d/2) ln(1 + D²/(d s²)). A σ_P chosen so reads the posterior's weights, so this is no
+    certificate's KL: every certificate of this noise with a σ_P grid pays at least this much.
+    """
+    noise = check_number("noise", noise, above=0.0)
+    distance, dimension = weight_distance(posterior, prior), posterior.num_parameters()
+    kl = 0.5 * dimension * math.log1p(distance / (dimension * noise**2))
+    return kl, math.sqrt(noise**2 + distance / dimension)
+
+
+@dataclass(frozen=True)
+class NoiseLevel:
+    """The perturbed policy at one noise level s (`noise_tradeoff`).
+
+    Attributes:
+        noise: s, the standard deviation of the Gaussian on every parameter.
+        return_mean: its mean return over the protocol's episodes (one network per episode).
+        risk_certified, risk_validation: its bounded risk on the certified split and the validation split.
+        kl, prior_std: `best_isotropic_kl` and its σ_P.
+        bound: the certificate with that KL: a floor under what noise s can certify.
+    """
+
+    noise: float
+    return_mean: float
+    risk_certified: float
+    risk_validation: float
+    kl: float
+    prior_std: float
+    bound: float
+
+
+@dataclass(frozen=True)
+class NoiseTradeoff:
+    """`noise_tradeoff`'s answer: the network, its distance to the prior, and each noise level."""
+
+    parameters: int
+    """d, parameters per member."""
+    distance: float
+    """D², `weight_distance` to the prior's networks."""
+    weight_norm: float
+    """the members' mean ‖θ_k‖², to set D² beside."""
+    certified_steps: int
+    unperturbed_return: float
+    """the return of the networks themselves, on the same episodes."""
+    levels: tuple[NoiseLevel, ...]
+
+
+def noise_tradeoff(
+    policy_networks: PointNetworks,
+    prior_networks: PointNetworks,
+    certified: Demonstrations,
+    validation: Demonstrations,
+    env_id: str,
+    spec: RunSpec,
+    levels: Sequence[float] = NOISE_LEVELS,
+) -> NoiseTradeoff:
+    """What isotropic noise costs a point network in return, and the best certificate it could buy.
+
+    For each s of `levels`: the return of the perturbed policy on `env_id`, its risks (m =
+    `spec.perturbed_certificate` networks on the certified split, m/4 on validation), and the
+    certificate (`bounds.certified_bound`, the protocol's δ and Monte-Carlo step) at the least KL
+    any prior std gives (`best_isotropic_kl`). Where even that bound is vacuous at every s that keeps
+    the return, no σ_P grid makes the perturbed-network certificate of this network say something.
+
+    Raises:
+        PbviError: `spec.perturbed_certificate` below 4.
+    """
+    networks = check_integer("perturbed_certificate", spec.perturbed_certificate, minimum=4)
+    posterior = policy_networks.restandardized(prior_networks.standardizer)
+
+    def returns(sigmas: tuple[torch.Tensor, ...], bound: bounds.BoundResult | None) -> float:
+        actor = PerturbedActor(PerturbedCertificate(posterior, sigmas, 1.0, bound))
+        return float(rollout(actor, env_id, episodes=spec.episodes).returns.mean())
+
+    rows = []
+    for index, noise in enumerate(levels):
+        sigmas = tuple(torch.full(t.shape[1:], float(noise)) for t in posterior.parameters())
+        kl, prior_std = best_isotropic_kl(posterior, prior_networks, noise)
+        seed = PERTURBED_SEED + 100 * (index + 1)
+        risks = sample_risks(posterior, sigmas, certified, spec, networks, seed)
+        bound = bounds.certified_bound(
+            risks,
+            kl,
+            certified.num_steps,
+            delta=spec.delta,
+            loss_description=spec.loss.describe()
+            + f"; isotropic noise {noise}, the least KL of any prior std",
+            monte_carlo=spec.monte_carlo,
+        )
+        validation_risks = sample_risks(posterior, sigmas, validation, spec, networks // 4, seed + 1)
+        rows.append(
+            NoiseLevel(
+                noise=float(noise),
+                return_mean=returns(sigmas, bound),
+                risk_certified=float(risks.mean()),
+                risk_validation=float(validation_risks.mean()),
+                kl=kl,
+                prior_std=prior_std,
+                bound=bound.bound,
+            )
+        )
+    return NoiseTradeoff(
+        parameters=posterior.num_parameters(),
+        distance=weight_distance(posterior, prior_networks),
+        weight_norm=sum(float(t.square().sum()) / t.shape[0] for t in posterior.parameters()),
+        certified_steps=certified.num_steps,
+        unperturbed_return=returns(tuple(torch.zeros(t.shape[1:]) for t in posterior.parameters()), None),
+        levels=tuple(rows),
+    )

@@ -172,6 +172,37 @@ def perturbed_of(
     return perturbed_certificate(policy.point_networks(), prior.point_networks(), certified, spec)
 
 
+def fit_with_prior(spec: RunSpec, seed: int) -> tuple[Any, Any, Demonstrations]:
+    """A point-network learner fitted on the whole training split and, as its perturbed-network
+    prior, on the first `PRIOR_FRACTION` of it, each after seeding with `seed`; and the rest.
+
+    The networks are those of a run's seed but for its trace (fitted untraced here).
+
+    Raises:
+        PbviError: a policy that is not a trained learner with `point_networks`, or a task without
+            a training split.
+    """
+    identity = identify(spec)
+    if not identity.trained:
+        raise PbviError(f"{spec.policy!r} is not trained: there is no network and no prior to fit")
+    if "train" not in datasets.splits_for(spec.task_id):
+        raise PbviError(f"{spec.task_id!r} has no training split")
+    train = datasets.load(spec.task_id, "train")
+    if spec.demos:
+        train = train.first_episodes(spec.demos)
+    if identity.config.get("time_feature") is True:
+        train = train.with_time_feature()
+    _seed_everything(seed)
+    policy = _fit(identity, seed, train, spec, traced=False)
+    if not isinstance(policy, HasPointNetworks):
+        raise PbviError(
+            f"{identity.policy!r} has no point_networks(): only dnn, mcdropout, ensemble or a plug-in with them"
+        )
+    _seed_everything(seed)
+    prior_split, certified = split_episodes(train, PRIOR_FRACTION)
+    return policy, _fit(identity, seed, prior_split, spec, traced=False), certified
+
+
 def _data_sha256(data: Demonstrations | None) -> str:
     return data.metadata.get("sha256", "") if data is not None else ""
 
