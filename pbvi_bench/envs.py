@@ -49,7 +49,9 @@ import math
 import os
 import re
 import tempfile
-from collections.abc import Callable, Mapping
+import warnings
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -357,6 +359,31 @@ def merge_changes(spec: TaskSpec, **user: Mapping[str, float] | None) -> dict[st
     return merged
 
 
+KNOWN_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+"""MuJoCo warnings that building a pbvi env silences: Gymnasium's HalfCheetah XML sets
+`settotalmass`, which MuJoCo 4 still applies but calls deprecated, printing it and writing it to
+`MUJOCO_LOG.TXT` in the working folder at every load (edited models replace it, see above)."""
+
+
+def forward_mujoco_warning(message: str) -> None:
+    """MuJoCo's warning callback while a pbvi env is built: a known warning is dropped, any other
+    becomes a Python `RuntimeWarning` (instead of MuJoCo's print and log file)."""
+    if not any(known in message for known in KNOWN_MUJOCO_WARNINGS):
+        warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=2)
+
+
+@contextmanager
+def _mujoco_warnings_forwarded() -> Iterator[None]:
+    """`forward_mujoco_warning` as MuJoCo's callback for the block, the previous one restored after."""
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(forward_mujoco_warning)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+@_mujoco_warnings_forwarded()
 def make_env(
     task_id: str,
     *,

@@ -328,3 +328,28 @@ def test_observations_are_float64_and_the_stored_ones_their_exact_float32_casts(
         assert env.observation_space.contains(stored.astype(np.float64))
         obs, *_ = env.step(np.clip(action.astype(np.float64), low, high).astype(np.float32))
     env.close()
+
+
+def test_building_halfcheetah_prints_no_deprecation_and_leaves_no_mujoco_log(tmp_path, monkeypatch, capfd):
+    import mujoco
+
+    monkeypatch.chdir(tmp_path)
+    before = mujoco.get_mju_user_warning()
+    for task_id in ("pbvi/HalfCheetah-v0", "pbvi/HalfCheetahLight-v0"):
+        gym.make(task_id).close()
+    out, err = capfd.readouterr()
+    assert "settotalmass" not in out + err
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert mujoco.get_mju_user_warning() is before  # the caller's callback is restored
+
+
+def test_other_mujoco_warnings_become_python_warnings():
+    import warnings
+
+    from pbvi_bench.envs import forward_mujoco_warning
+
+    with pytest.warns(RuntimeWarning, match="MuJoCo: Nan, Inf or huge value in QACC"):
+        forward_mujoco_warning("Nan, Inf or huge value in QACC at DOF 0.")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        forward_mujoco_warning("compiler attribute 'settotalmass' is deprecated and will be removed")
