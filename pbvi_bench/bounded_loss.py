@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CALIBRATION_EXPERT_QUANTILE",
+    "CALIBRATION_APART_EPISODES",
     "CALIBRATION_SPLIT",
     "CALIBRATION_TASKS",
     "CALIBRATION_Z_MAX",
@@ -134,7 +135,10 @@ CALIBRATION_TASKS = (
 """The tasks whose experts fix the `"expert-calibrated"` loss: the Gymnasium family, and only it,
 so that adding other task families does not move the constants."""
 CALIBRATION_SPLIT = "train"
-"""The split of each of `CALIBRATION_TASKS` that `calibrate_loss` is given."""
+"""The split of each of `CALIBRATION_TASKS` that `calibrate_loss` is given for `"expert-calibrated"`."""
+CALIBRATION_APART_EPISODES = 10
+"""Fresh expert episodes of each of `CALIBRATION_TASKS` (`pbvi_bench.collect.calibration_episodes`)
+that `calibrate_loss` is given for `"calibrated-apart"`."""
 CALIBRATION_EXPERT_QUANTILE = 0.75
 """sigma_min is this quantile of the expert's effective standard deviation (see `calibrate_loss`)."""
 CALIBRATION_Z_MAX = 1.0
@@ -187,7 +191,8 @@ def calibrate_loss(splits: Sequence[Demonstrations]) -> BoundedNLL:
 
     Only the experts' data enter (their Gaussians and the actions they sampled), never a
     learner's. The `"expert-calibrated"` entry of `LOSSES` is this function's value on the
-    `CALIBRATION_SPLIT` split of each of `CALIBRATION_TASKS`.
+    `CALIBRATION_SPLIT` split of each of `CALIBRATION_TASKS`; `"calibrated-apart"` is its value on
+    `CALIBRATION_APART_EPISODES` fresh episodes of each.
 
     Args:
         splits: one or more splits of demonstrations.
@@ -216,9 +221,15 @@ LOSSES: dict[str, BoundedNLL] = {
     # recompute with: python -c "from pbvi_bench import datasets, bounded_loss as b;
     #   print(b.calibrate_loss([datasets.load(t, b.CALIBRATION_SPLIT) for t in b.CALIBRATION_TASKS]))"
     "expert-calibrated": BoundedNLL(sigma_min=0.1773, sigma_max=0.4357, z_max=1.0),
+    # calibrate_loss on CALIBRATION_APART_EPISODES fresh episodes of each of CALIBRATION_TASKS; recompute with:
+    # python -c "from pbvi_bench import bounded_loss as b; from pbvi_bench.collect import calibration_episodes as c;
+    #   print(b.calibrate_loss([c(t, episodes=b.CALIBRATION_APART_EPISODES) for t in b.CALIBRATION_TASKS]))"
+    "calibrated-apart": BoundedNLL(sigma_min=0.1790, sigma_max=0.4375, z_max=1.0),
 }
 """The named bounded losses. `"default"` is `BoundedNLL()`, the loss used unless another is
-named; `"expert-calibrated"` is `calibrate_loss` on the experts' data (see there)."""
+named. `"expert-calibrated"` is `calibrate_loss` on the experts' training splits, which every
+training-split certificate also certifies on; `"calibrated-apart"` is the same rule on fresh expert
+episodes (reset seeds 5,000,000 + i) that no learner trains, selects or certifies on."""
 
 
 def loss_by_name(name: str) -> BoundedNLL:

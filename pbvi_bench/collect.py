@@ -26,6 +26,8 @@ import numpy as np
 from pbvi_bench.demonstrations import (
     CERTIFY_SPLIT,
     DATASET_VERSION,
+    STEP_FIELDS,
+    Demonstrations,
     data_dir,
     dataset_id,
     read_manifest,
@@ -51,6 +53,9 @@ CERTIFY_FIRST_SEED = 1_000_000
 split's and from the evaluation seeds, so certified episodes are fresh draws."""
 CERTIFY_CHUNK = 50
 """Episodes of a certify split stepped together (batched expert calls)."""
+CALIBRATION_FIRST_SEED = 5_000_000
+"""Episode i of a loss calibration's fresh episodes (`calibration_episodes`) resets with seed
+CALIBRATION_FIRST_SEED + i."""
 RANDOM_EPISODES = 10
 """Episodes of the random policy's return, the lower score reference, unless
 `pbvi_bench.experts.reference_episodes` says more for the task's family."""
@@ -225,6 +230,83 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
     return entry
 
 
+def _fresh_arrays(
+    task_id: str,
+    episodes: int,
+    first_seed: int,
+    expert_dir: Path | None,
+    chunk: int,
+    max_episode_steps: int | None,
+    progress: bool,
+    desc: str,
+) -> dict[str, np.ndarray]:
+    """A split's arrays of `episodes` fresh expert episodes, episode i reset with seed `first_seed + i`.
+
+    Actions are drawn from `np.random.default_rng([COLLECTION_SEED, reset seed])`, as in the other
+    splits; the episodes run `chunk` at a time with batched expert calls, and `expert_mean` and
+    `expert_std` are the expert's Gaussian evaluated on the recorded observations afterwards.
+    """
+    from tqdm.auto import tqdm
+
+    from pbvi_bench.experts import EXPERTS_DIR, Expert, expert_name  # lazy: torch
+
+    expert = Expert.load(expert_dir or EXPERTS_DIR / expert_name(task_id))
+    parts = []
+    for start in tqdm(
+        range(0, episodes, chunk), desc=f"{desc} {task_id}", unit="chunk", disable=not progress
+    ):
+        outcome = rollout(
+            _ExpertSampler(expert),
+            task_id,
+            episodes=min(chunk, episodes - start),
+            seed=first_seed + start,
+            record=True,
+            strict=True,
+            max_episode_steps=max_episode_steps,
+        )
+        assert outcome.steps is not None  # record=True
+        parts.append((start, outcome.steps, outcome.returns))
+    observations = np.concatenate([steps.observations for _, steps, _ in parts])
+    mean, std = expert.distribution(observations)
+    return {
+        "observations": observations.astype(np.float32),
+        "actions": np.concatenate([steps.actions for _, steps, _ in parts]).astype(np.float32),
+        "expert_mean": mean.astype(np.float32),
+        "expert_std": std.astype(np.float32),
+        "rewards": np.concatenate([steps.rewards for _, steps, _ in parts]),
+        "terminated": np.concatenate([steps.terminated for _, steps, _ in parts]),
+        "truncated": np.concatenate([steps.truncated for _, steps, _ in parts]),
+        "episode_ids": np.concatenate([start + steps.episode_ids for start, steps, _ in parts]),
+        "episode_seeds": np.arange(first_seed, first_seed + episodes, dtype=np.int64),
+        "episode_returns": np.concatenate([returns for _, _, returns in parts]),
+    }
+
+
+def calibration_episodes(
+    task_id: str, *, episodes: int, expert_dir: Path | None = None, progress: bool = False
+) -> Demonstrations:
+    """`episodes` fresh episodes of a task's expert for calibrating a bounded loss, held in memory.
+
+    Episode i resets with seed `CALIBRATION_FIRST_SEED + i`, apart from every split's seeds, the
+    evaluation seeds and the experts' own, so no learner trains, selects or certifies on them
+    (`bounded_loss`'s "calibrated-apart" loss). `metadata` is the task's manifest entry (its
+    expert's action distribution) with `split` = "calibration".
+
+    Raises:
+        PbviError: a bad `episodes`, or a task without expert data in the manifest.
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise PbviError(f"episodes must be a whole number of at least 1, got {episodes!r}")
+    entries = read_manifest(data_dir())["datasets"]
+    if task_id not in entries:
+        raise PbviError(f"{task_id!r} has no expert data in the manifest; calibrate on a task that has")
+    arrays = _fresh_arrays(
+        task_id, episodes, CALIBRATION_FIRST_SEED, expert_dir, CERTIFY_CHUNK, None, progress, "calibration"
+    )
+    steps = {name: arrays[name] for name in STEP_FIELDS}
+    return Demonstrations(**steps, metadata={**entries[task_id], "split": "calibration"})
+
+
 def collect_certify(
     task_id: str,
     *,
@@ -261,10 +343,6 @@ def collect_certify(
         PbviError: a bad `episodes` or `chunk`, a ladder task, or a task without its standard
             splits in the manifest.
     """
-    from tqdm.auto import tqdm
-
-    from pbvi_bench.experts import EXPERTS_DIR, Expert, expert_name  # lazy: torch
-
     for name, value in (("episodes", episodes), ("chunk", chunk)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise PbviError(f"{name} must be a whole number of at least 1, got {value!r}")
@@ -275,38 +353,9 @@ def collect_certify(
             f"{task_id!r} has no standard splits in {str(folder)!r}; a certify split is collected for a task "
             f"with expert data (run `pbvi-bench datasets collect --task {task_id}` first)"
         )
-    expert_dir = expert_dir or EXPERTS_DIR / expert_name(task_id)
-    expert = Expert.load(expert_dir)
-    parts = []
-    starts = range(0, episodes, chunk)
-    for start in tqdm(starts, desc=f"certify {task_id}", unit="chunk", disable=not progress):
-        count = min(chunk, episodes - start)
-        outcome = rollout(
-            _ExpertSampler(expert),
-            task_id,
-            episodes=count,
-            seed=CERTIFY_FIRST_SEED + start,
-            record=True,
-            strict=True,
-            max_episode_steps=max_episode_steps,
-        )
-        steps = outcome.steps
-        assert steps is not None  # record=True
-        parts.append((start, steps, outcome.returns))
-    observations = np.concatenate([steps.observations for _, steps, _ in parts])
-    mean, std = expert.distribution(observations)
-    arrays = {
-        "observations": observations.astype(np.float32),
-        "actions": np.concatenate([steps.actions for _, steps, _ in parts]).astype(np.float32),
-        "expert_mean": mean.astype(np.float32),
-        "expert_std": std.astype(np.float32),
-        "rewards": np.concatenate([steps.rewards for _, steps, _ in parts]),
-        "terminated": np.concatenate([steps.terminated for _, steps, _ in parts]),
-        "truncated": np.concatenate([steps.truncated for _, steps, _ in parts]),
-        "episode_ids": np.concatenate([start + steps.episode_ids for start, steps, _ in parts]),
-        "episode_seeds": np.arange(CERTIFY_FIRST_SEED, CERTIFY_FIRST_SEED + episodes, dtype=np.int64),
-        "episode_returns": np.concatenate([returns for _, _, returns in parts]),
-    }
+    arrays = _fresh_arrays(
+        task_id, episodes, CERTIFY_FIRST_SEED, expert_dir, chunk, max_episode_steps, progress, "certify"
+    )
     record = write_split(task_id, CERTIFY_SPLIT, arrays, folder)
     record["num_episodes"] = episodes
     if max_episode_steps is not None:

@@ -95,7 +95,8 @@ def test_default_loss_is_the_unchanged_original():
 
 def test_loss_by_name_returns_the_calibrated_loss():
     assert loss_by_name("expert-calibrated") == BoundedNLL(sigma_min=0.1773, sigma_max=0.4357, z_max=1.0)
-    assert set(LOSSES) == {"default", "expert-calibrated"}
+    assert loss_by_name("calibrated-apart") == BoundedNLL(sigma_min=0.1790, sigma_max=0.4375, z_max=1.0)
+    assert set(LOSSES) == {"default", "expert-calibrated", "calibrated-apart"}
 
 
 @pytest.mark.parametrize("bad", ["calibrated", "Default", ""])
@@ -219,3 +220,39 @@ def test_calibrate_loss_rejects_a_range_it_cannot_clip_to():
     # Expert stds larger than the actions' spread: sigma_min >= sigma_max.
     with pytest.raises(PbviError, match="sigma_min < sigma_max"):
         calibrate_loss([_split([[5.0], [5.0]], [[-1.0], [1.0]])])
+
+
+# ---------------------------------------------------------------------------------------------
+# The loss calibrated apart: fresh expert episodes no learner trains, selects or certifies on
+
+
+def test_calibration_episodes_are_fresh_seeded_expert_episodes():
+    from pbvi_bench import collect
+    from pbvi_bench.protocol import EVAL_SEED
+
+    first = collect.calibration_episodes("pbvi/Swimmer-v0", episodes=1)
+    again = collect.calibration_episodes("pbvi/Swimmer-v0", episodes=1)
+    assert first.num_episodes == 1 and first.metadata["split"] == "calibration"
+    assert np.array_equal(first.actions, again.actions) and np.array_equal(first.expert_std, again.expert_std)
+    train = datasets.load("pbvi/Swimmer-v0", "train")
+    assert not np.array_equal(first.observations[:50], train.observations[:50])
+    # its reset seeds lie apart from every split's, the evaluation's and the certify split's
+    used = [*collect.SPLIT_SEEDS.values(), EVAL_SEED, collect.CERTIFY_FIRST_SEED]
+    assert all(abs(collect.CALIBRATION_FIRST_SEED - seed) >= 1_000_000 for seed in used)
+    with pytest.raises(PbviError, match="episodes must be a whole number of at least 1, got 0"):
+        collect.calibration_episodes("pbvi/Swimmer-v0", episodes=0)
+    with pytest.raises(PbviError, match="no expert data in the manifest"):
+        collect.calibration_episodes("pbvi/HalfCheetahBackLeg0.1-v0", episodes=1)
+
+
+@pytest.mark.slow
+def test_the_loss_calibrated_apart_is_the_rule_on_fresh_episodes():
+    from pbvi_bench.bounded_loss import CALIBRATION_APART_EPISODES
+    from pbvi_bench.collect import calibration_episodes
+
+    fresh = [
+        calibration_episodes(task_id, episodes=CALIBRATION_APART_EPISODES) for task_id in CALIBRATION_TASKS
+    ]
+    computed, committed = calibrate_loss(fresh), LOSSES["calibrated-apart"]
+    for name in ("sigma_min", "sigma_max", "z_max"):
+        assert f"{getattr(computed, name):.4g}" == f"{getattr(committed, name):.4g}", name

@@ -26,7 +26,7 @@ def certify_select(
     loss: Annotated[
         str,
         typer.Option(
-            help="The run's bounded loss: default | expert-calibrated (its candidates are eligible)."
+            help="The run's bounded loss: default | expert-calibrated | calibrated-apart (its candidates are eligible)."
         ),
     ] = "default",
     monte_carlo: Annotated[

@@ -201,7 +201,8 @@ def run(
         str,
         typer.Option(
             help="The bounded loss the certificates speak of (and pbb trains on): default | expert-calibrated "
-            "(sigma range from the experts' data)."
+            "(sigma range from the experts' training splits) | calibrated-apart (from fresh expert episodes "
+            "no learner trains, selects or certifies on)."
         ),
     ] = "default",
     monte_carlo: Annotated[
