@@ -154,7 +154,7 @@ def certify_noise(
         "bound / risk",
     ]
     rows = [
-        [f"{level.noise:g}", f"{level.return_mean:.1f}", f"{level.return_mean / tradeoff.unperturbed_return:.0%}",
+        [f"{level.noise:g}", f"{level.return_mean:.1f}", f"{level.return_mean / tradeoff.unperturbed_return:.0%}" if tradeoff.unperturbed_return else "-",
          f"{level.risk_certified:.4f}", f"{level.risk_validation:.4f}", f"{level.prior_std:.4g}",
          f"{level.kl:.1f}", f"{level.bound:.4f}", f"{level.bound / level.risk_validation:.2f}"]
         for level in tradeoff.levels

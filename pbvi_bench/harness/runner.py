@@ -176,7 +176,7 @@ def fit_with_prior(spec: RunSpec, seed: int) -> tuple[Any, Any, Demonstrations]:
     """A point-network learner fitted on the whole training split and, as its perturbed-network
     prior, on the first `PRIOR_FRACTION` of it, each after seeding with `seed`; and the rest.
 
-    The networks are those of a run's seed but for its trace (fitted untraced here).
+    Both are fitted untraced, so they can differ from a run's seed by what its trace draws.
 
     Raises:
         PbviError: a policy that is not a trained learner with `point_networks`, or a task without
