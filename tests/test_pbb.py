@@ -65,7 +65,10 @@ def _with_garbage_in(data: Demonstrations, episodes: list[int]) -> Demonstration
             "prior_std_grid_size = 12 is not a pbb config key: K is the number of candidates in the run's "
             "candidate file (baselines/candidates/<task>.toml)",
         ),
-        ({"prior_loss": "wide"}, "prior_loss must be one of ['default', 'expert-calibrated', 'calibrated-apart'], got 'wide'"),
+        (
+            {"prior_loss": "wide"},
+            "prior_loss must be one of ['default', 'expert-calibrated', 'calibrated-apart'], got 'wide'",
+        ),
         ({"prior_loss_scope": "sigma"}, "prior_loss_scope must be one of ['all', 'weights'], got 'sigma'"),
         ({"prior_refit": "yes"}, "prior_refit must be true or false, got 'yes'"),
         ({"posterior_lr": 0.0}, "posterior_lr must be > 0, got 0.0"),
