@@ -247,12 +247,19 @@ def test_calibration_episodes_are_fresh_seeded_expert_episodes():
 
 @pytest.mark.slow
 def test_the_loss_calibrated_apart_is_the_rule_on_fresh_episodes():
+    import torch
+
     from pbvi_bench.bounded_loss import CALIBRATION_APART_EPISODES
     from pbvi_bench.collect import calibration_episodes
 
+    threads = torch.get_num_threads()
     fresh = [
         calibration_episodes(task_id, episodes=CALIBRATION_APART_EPISODES) for task_id in CALIBRATION_TASKS
     ]
     computed, committed = calibrate_loss(fresh), LOSSES["calibrated-apart"]
-    for name in ("sigma_min", "sigma_max", "z_max"):
-        assert f"{getattr(computed, name):.4g}" == f"{getattr(committed, name):.4g}", name
+    # Fresh rollouts of chaotic bodies change with another machine's last bits, so a recomputed
+    # range agrees to about 1% (0.1801 against 0.1790 under two threads), not digit for digit.
+    assert computed.sigma_min == pytest.approx(committed.sigma_min, rel=0.02)
+    assert computed.sigma_max == pytest.approx(committed.sigma_max, rel=0.02)
+    assert computed.z_max == committed.z_max
+    assert torch.get_num_threads() == threads  # the caller's threads are restored
