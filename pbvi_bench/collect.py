@@ -230,6 +230,13 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
     return entry
 
 
+def _check_counts(**counts: object) -> None:
+    """Refuse any of `counts` (episodes, chunk) that is not a whole number of at least 1, by name."""
+    for name, value in counts.items():
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise PbviError(f"{name} must be a whole number of at least 1, got {value!r}")
+
+
 def _fresh_arrays(
     task_id: str,
     episodes: int,
@@ -295,8 +302,7 @@ def calibration_episodes(
     Raises:
         PbviError: a bad `episodes`, or a task without expert data in the manifest.
     """
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise PbviError(f"episodes must be a whole number of at least 1, got {episodes!r}")
+    _check_counts(episodes=episodes)
     entries = read_manifest(data_dir())["datasets"]
     if task_id not in entries:
         raise PbviError(f"{task_id!r} has no expert data in the manifest; calibrate on a task that has")
@@ -361,9 +367,7 @@ def collect_certify(
         PbviError: a bad `episodes` or `chunk`, a ladder task, or a task without its standard
             splits in the manifest.
     """
-    for name, value in (("episodes", episodes), ("chunk", chunk)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise PbviError(f"{name} must be a whole number of at least 1, got {value!r}")
+    _check_counts(episodes=episodes, chunk=chunk)
     folder = folder or data_dir()
     entries = read_manifest(folder)["datasets"]
     if not splits_for(task_id) or task_id not in entries:

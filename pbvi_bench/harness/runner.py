@@ -166,10 +166,18 @@ def perturbed_of(
         return None
     if not isinstance(policy, HasPointNetworks):
         return None
+    prior, certified = _fit_prior(identity, seed, train, spec)
+    return perturbed_certificate(policy.point_networks(), prior.point_networks(), certified, spec)
+
+
+def _fit_prior(
+    identity: PolicyIdentity, seed: int, train: Demonstrations, spec: RunSpec
+) -> tuple[Any, Demonstrations]:
+    """The perturbed-network prior: the learner fitted, after seeding, on the first `PRIOR_FRACTION`
+    of `train`'s episodes; and the rest, the split its certificate is on."""
     _seed_everything(seed)
     prior_split, certified = split_episodes(train, PRIOR_FRACTION)
-    prior = _fit(identity, seed, prior_split, spec, traced=False)
-    return perturbed_certificate(policy.point_networks(), prior.point_networks(), certified, spec)
+    return _fit(identity, seed, prior_split, spec, traced=False), certified
 
 
 def fit_with_prior(spec: RunSpec, seed: int) -> tuple[Any, Any, Demonstrations]:
@@ -198,9 +206,8 @@ def fit_with_prior(spec: RunSpec, seed: int) -> tuple[Any, Any, Demonstrations]:
         raise PbviError(
             f"{identity.policy!r} has no point_networks(): only dnn, mcdropout, ensemble or a plug-in with them"
         )
-    _seed_everything(seed)
-    prior_split, certified = split_episodes(train, PRIOR_FRACTION)
-    return policy, _fit(identity, seed, prior_split, spec, traced=False), certified
+    prior, certified = _fit_prior(identity, seed, train, spec)
+    return policy, prior, certified
 
 
 def _data_sha256(data: Demonstrations | None) -> str:
