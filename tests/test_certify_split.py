@@ -98,12 +98,39 @@ def test_a_ladder_task_has_no_certify_split(swimmer_data):
         (["--split", "certify"], "--split certify needs --episodes N"),
         (["--episodes", "5"], "--episodes applies to --split certify only"),
         (["--split", "test"], "unknown --split 'test'; allowed: standard, certify"),
+        (["--threads", "0"], "--threads must be an integer >= 1, got 0"),
     ],
 )
 def test_the_cli_names_bad_split_options(swimmer_data, arguments, message):
     result = runner.invoke(app, ["datasets", "collect", "--task", TASK, *arguments])
     assert result.exit_code != 0
     assert message in result.output
+
+
+def test_the_cli_collects_on_one_thread_unless_told(swimmer_data, monkeypatch):
+    """The chaotic episodes' bytes depend on the thread count, so collection pins one by default."""
+    import torch
+
+    seen: list[tuple[str, int]] = []
+
+    def record(split: str):
+        def collect(*args, **kwargs):
+            seen.append((split, torch.get_num_threads()))
+            return {"files": {}} if split == "standard" else {"num_episodes": 1, "num_steps": 1, "sha256": "0"}
+
+        return collect
+
+    monkeypatch.setattr(datasets, "collect", record("standard"))
+    monkeypatch.setattr(datasets, "collect_certify", record("certify"))
+    before = torch.get_num_threads()
+    torch.set_num_threads(3)  # neither the default nor the option's values: a missing pin shows
+    try:
+        for extra in ([], ["--threads", "2"], ["--split", "certify", "--episodes", "1"]):
+            result = runner.invoke(app, ["datasets", "collect", "--task", TASK, *extra])
+            assert result.exit_code == 0, result.output
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [("standard", 1), ("standard", 2), ("certify", 1)]
 
 
 @pytest.fixture

@@ -53,6 +53,36 @@ def test_manifest_returns_match_the_stored_rewards(task_id, split):
     np.testing.assert_allclose(data.episode_returns(), recorded, rtol=1e-12)
 
 
+GYMNASIUM_SHIPPED = [pair for pair in SHIPPED if not pair[0].startswith("pbvi/dmc-")]  # DMC: test_wave_expert
+
+
+@pytest.mark.parametrize(("task_id", "split"), GYMNASIUM_SHIPPED)
+def test_each_shipped_split_holds_its_committed_experts_draws(task_id, split):
+    """The committed expert made the split: its Gaussian at the recorded observations is the recorded
+    one, and each episode's first action is its first draw from the episode's noise stream.
+
+    Only up to float32 rounding (the expert saw float64 observations, the split stores their casts;
+    another CPU rounds the network's last bits otherwise): a retrained or swapped expert is off by
+    orders of magnitude more, and replaying whole episodes would not test it, since the last bit of
+    one action sends a chaotic episode elsewhere within tens of steps.
+    """
+    from pbvi_bench.collect import COLLECTION_SEED
+    from pbvi_bench.experts import Expert, expert_name
+
+    data = datasets.load(task_id, split)
+    expert = Expert.load(EXPERTS_DIR / expert_name(task_id))
+    mean, std = expert.distribution(data.observations.astype(np.float64))
+    np.testing.assert_allclose(mean, data.expert_mean, rtol=0, atol=1e-4)
+    np.testing.assert_allclose(std, data.expert_std, rtol=0, atol=1e-4)
+    starts = np.flatnonzero(np.r_[True, (data.terminated | data.truncated)[:-1]])
+    seeds = data.metadata["files"][split]["episode_seeds"]
+    assert len(starts) == len(seeds)
+    for start, seed in zip(starts, seeds, strict=True):
+        noise = np.random.default_rng([COLLECTION_SEED, seed]).standard_normal(mean.shape[1])
+        first = expert.to_action(mean[start : start + 1] + std[start : start + 1] * noise)[0]
+        np.testing.assert_allclose(first, data.actions[start], rtol=0, atol=1e-5)
+
+
 def test_train_and_validation_come_from_other_seeds():
     manifest = read_manifest()["datasets"]["pbvi/Swimmer-v0"]["files"]
     assert not set(manifest["train"]["episode_seeds"]) & set(manifest["validation"]["episode_seeds"])

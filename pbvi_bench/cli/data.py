@@ -88,11 +88,17 @@ def datasets_collect(
         ),
     ] = "standard",
     episodes: Annotated[int | None, typer.Option(help="Episodes of a certify split, e.g. 1000.")] = None,
+    threads: Annotated[int, typer.Option(help=THREADS_HELP)] = 1,
 ) -> None:
-    """Re-collect a task's splits from its committed expert (seeded, byte-identical on one machine)."""
+    """Re-collect a task's splits from its committed expert (seeded, byte-identical on one machine).
+
+    The expert's actions, and with them the chaotic episodes' bytes, depend on the thread count:
+    the same count (one, by default) gives the same bytes.
+    """
     from pbvi_bench import datasets
 
     try:
+        _pin_threads(threads)
         if split == "certify":
             if episodes is None:
                 raise PbviError("--split certify needs --episodes N (e.g. --episodes 1000)")
