@@ -116,7 +116,9 @@ def test_the_cli_collects_on_one_thread_unless_told(swimmer_data, monkeypatch):
     def record(split: str):
         def collect(*args, **kwargs):
             seen.append((split, torch.get_num_threads()))
-            return {"files": {}} if split == "standard" else {"num_episodes": 1, "num_steps": 1, "sha256": "0"}
+            return (
+                {"files": {}} if split == "standard" else {"num_episodes": 1, "num_steps": 1, "sha256": "0"}
+            )
 
         return collect
 
