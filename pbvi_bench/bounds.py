@@ -289,14 +289,19 @@ def empirical_bernstein_risk_bound(sample_risks: ArrayLike, delta: float) -> flo
     Raises:
         PbviError: fewer than 2 samples, values outside [0, 1] or a bad `delta`.
     """
-    risks = _risks(sample_risks)
+    return _empirical_bernstein(sample_risks, delta, "posterior samples")
+
+
+def _empirical_bernstein(values: ArrayLike, delta: float, what: str) -> float:
+    """Maurer & Pontil's Theorem 4 (see `empirical_bernstein_risk_bound`) for i.i.d. `values` in [0, 1]."""
+    values = _risks(values)
     delta = check_probability("delta", delta, open_interval=True)
-    m = risks.shape[0]
+    m = values.shape[0]
     if m < 2:
-        raise PbviError(f"the empirical Bernstein step needs at least 2 posterior samples, got {m}")
+        raise PbviError(f"the empirical Bernstein step needs at least 2 {what}, got {m}")
     log_term = math.log(2.0 / delta)
-    spread = math.sqrt(2.0 * float(risks.var(ddof=1)) * log_term / m)
-    return min(1.0, float(risks.mean()) + spread + 7.0 * log_term / (3.0 * (m - 1)))
+    spread = math.sqrt(2.0 * float(values.var(ddof=1)) * log_term / m)
+    return min(1.0, float(values.mean()) + spread + 7.0 * log_term / (3.0 * (m - 1)))
 
 
 def test_set_bound(risk: float, n: int, delta: float) -> float:
@@ -538,26 +543,42 @@ def compare_paper_bound(bound: float, nll: float, likelihood_weight: float) -> P
     )
 
 
-def fresh_episode_bound(episode_risks: ArrayLike, delta: float = 0.05) -> float:
+FRESH_EPISODE_STEPS = ("kl", "bernstein")
+"""The fresh-episode certificate's bounds for i.i.d. episode losses (`fresh_episode_bound`)."""
+
+
+def fresh_episode_bound(episode_risks: ArrayLike, delta: float = 0.05, step: str = "kl") -> float:
     """A bound on the expected bounded loss of a (randomized) predictor from fresh episodes.
 
     Each entry is one episode's mean loss, the episodes never used to fit the predictor and i.i.d.
     (independent reset seeds and expert action draws). For a posterior Q, each episode is scored
     by networks drawn from Q for it alone (independently across episodes), so the episode losses
-    are i.i.d. draws whose mean is the Gibbs risk E_Q[L]: the test-set bound applies to them
-    directly, kl^-1(r, ln(1/delta)/n), with no Monte-Carlo step and no KL. Nothing the predictor
-    fitted on its training data (z-scoring, variances, the prior) matters; steps within an
-    episode may depend on each other.
+    are i.i.d. draws whose mean is the Gibbs risk E_Q[L]: a bound for i.i.d. values in [0, 1]
+    applies to them directly, with no Monte-Carlo step and no KL. Nothing the predictor fitted on
+    its training data (z-scoring, variances, the prior) matters; steps within an episode may
+    depend on each other. Two such bounds, fixed before the episodes are seen:
+
+    - "kl": the test-set bound kl^-1(r, ln(1/delta)/n). It treats each value as if it could be
+      0 or 1, so at n = 1000 and r = 0.09 it lies 25% above r.
+    - "bernstein": the empirical Bernstein bound (Maurer & Pontil 2009, Theorem 4),
+      r + sqrt(2 V ln(2/delta)/n) + 7 ln(2/delta)/(3 (n - 1)), V the episodes' sample variance.
+      An episode's mean over a thousand steps varies little from episode to episode, and then
+      it is much tighter; it needs n >= 2.
 
     Args:
         episode_risks: (n,) in [0, 1], one per episode.
         delta: confidence parameter, in (0, 1).
+        step: "kl" or "bernstein" (`FRESH_EPISODE_STEPS`).
 
     Returns:
         The bound, in [mean risk, 1].
 
     Raises:
-        PbviError: an empty array, values outside [0, 1], or a bad delta.
+        PbviError: an empty array, values outside [0, 1], a bad delta, an unknown step, or
+            "bernstein" with fewer than 2 episodes.
     """
+    check_choice("step", step, FRESH_EPISODE_STEPS)
+    if step == "bernstein":
+        return _empirical_bernstein(episode_risks, delta, "episodes")
     risks = _risks(episode_risks)
     return test_set_bound(float(risks.mean()), int(risks.shape[0]), delta)

@@ -86,6 +86,8 @@ class Protocol:
         certify_episodes: episodes of the task's certify split the fresh-episode certificate
             uses (0: none). A field added after the others: it enters the hash only when set,
             so the rows made before it keep theirs.
+        certify_step: the fresh-episode certificate's bound, "kl" or "bernstein"
+            (`bounds.fresh_episode_bound`); in the hash only when not "kl".
         perturbed_certificate: networks m of the perturbed-network certificate's Monte-Carlo
             step (0: none); like `certify_episodes`, in the hash only when set.
         monte_carlo: the certificates' Monte-Carlo step, "kl" or "bernstein"
@@ -117,6 +119,7 @@ class Protocol:
     trace_points: int = DEFAULT_TRACE_POINTS
     deterministic: bool = True
     certify_episodes: int = 0
+    certify_step: str = "kl"
     perturbed_certificate: int = 0
     monte_carlo: str = "kl"
     certify_sha256: str = ""
@@ -174,6 +177,8 @@ class Protocol:
         ]
         if self.certify_episodes:
             parts.append(f"certify_episodes={self.certify_episodes}")
+        if self.certify_step != "kl":
+            parts.append(f"certify_step={self.certify_step}")
         if self.perturbed_certificate:
             parts.append(f"perturbed_certificate={self.perturbed_certificate}")
         if self.monte_carlo != "kl":
@@ -217,6 +222,7 @@ class Protocol:
             trace_points=int(fields["trace_points"]),
             deterministic=fields["actions"] == "deterministic",
             certify_episodes=int(fields["certify_episodes"] or 0),
+            certify_step=fields["certify_step"] or "kl",
             perturbed_certificate=int(fields["perturbed_certificate"] or 0),
             monte_carlo=fields["monte_carlo"] or "kl",
             demos=int(fields["demos"] or 0),
@@ -228,6 +234,7 @@ class Protocol:
 
 OPTIONAL_FIELDS = {
     "certify_episodes": 0,
+    "certify_step": "kl",
     "perturbed_certificate": 0,
     "monte_carlo": "kl",
     "certify_sha256": "",
@@ -244,7 +251,8 @@ _DESCRIPTION = re.compile(
     rf";loss=sigma\[(?P<sigma_min>{_NUMBER}):(?P<sigma_max>{_NUMBER})\]z(?P<z_max>{_NUMBER})"
     rf";trace_points=(?P<trace_points>\d+);actions=(?P<actions>deterministic|stochastic)"
     r"(?:;resets=paired:(?P<eval_seed>\d+)\+i)?"
-    rf"(?:;certify_episodes=(?P<certify_episodes>\d+))?(?:;perturbed_certificate=(?P<perturbed_certificate>\d+))?"
+    rf"(?:;certify_episodes=(?P<certify_episodes>\d+))?(?:;certify_step=(?P<certify_step>[a-z]+))?"
+    rf"(?:;perturbed_certificate=(?P<perturbed_certificate>\d+))?"
     r"(?:;monte_carlo=(?P<monte_carlo>[a-z]+))?(?:;demos=(?P<demos>\d+))?(?:;inertia=(?P<inertia>[a-z]+))?"
     r"(?:;candidates=(?P<candidates>[0-9a-f]{12}))?"
 )

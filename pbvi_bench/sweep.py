@@ -9,6 +9,7 @@ A grid file (TOML)::
     shifts = "default"       # optional
     quick = false            # optional
     certify_episodes = 1000  # optional: the fresh-episode certificate on the task's certify split
+    certify_step = "bernstein"    # optional: its bound over the episodes (default "kl")
     perturbed_certificate = 1000  # optional: the perturbed-network certificate with m networks
     loss = "expert-calibrated"    # optional: the bounded loss (`bounded_loss.LOSSES`; default "default")
     monte_carlo = "bernstein"     # optional: the certificates' Monte-Carlo step (default "kl")
@@ -50,8 +51,8 @@ from pbvi_bench.protocol import DEFAULT_EPISODES
 
 EXECUTORS = ("local", "ray")
 GRID_KEYS = {
-    "tasks", "seeds", "episodes", "shifts", "quick", "certify_episodes", "perturbed_certificate", "loss",
-    "monte_carlo", "inertia", "runs",
+    "tasks", "seeds", "episodes", "shifts", "quick", "certify_episodes", "certify_step", "perturbed_certificate",
+    "loss", "monte_carlo", "inertia", "runs",
 }  # fmt: skip
 RUN_KEYS = {"policy", "configs", "set", "tasks", "seeds", "demos"}
 
@@ -113,6 +114,7 @@ def load_grid(
                             leaderboard_dir=leaderboard_dir,
                             quick=bool(grid.get("quick", False)),
                             certify_episodes=grid.get("certify_episodes", 0),
+                            certify_step=grid.get("certify_step", "kl"),
                             perturbed_certificate=grid.get("perturbed_certificate", 0),
                             loss=loss,
                             monte_carlo=grid.get("monte_carlo", "kl"),

@@ -132,6 +132,7 @@ def spec_of(rows: pd.DataFrame, *, out_dir: str) -> RunSpec:
         loss=_loss(protocol, str(row["protocol_hash"])),
         trace_points=protocol.trace_points,
         certify_episodes=protocol.certify_episodes,
+        certify_step=protocol.certify_step,
         perturbed_certificate=protocol.perturbed_certificate,
         monte_carlo=protocol.monte_carlo,
         demos=protocol.demos,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import numpy as np
@@ -141,13 +142,13 @@ def certify_run(swimmer_data, tmp_path):
 
     datasets.collect_certify(TASK, episodes=4, chunk=4, max_episode_steps=40)
 
-    def run(policy: str, config: str | None = None, episodes: int = 4):
+    def run(policy: str, config: str | None = None, episodes: int = 4, step: str = "kl"):
         from pbvi_bench.harness import run as run_harness
 
         spec = RunSpec(
             task_id=TASK, policy=policy, config=config, quick=True, shifts=("pbvi/SwimmerHeavy-v0",),
             out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "board"), progress=False,
-            certify_episodes=episodes,
+            certify_episodes=episodes, certify_step=step,
         )  # fmt: skip
         return run_harness(spec)
 
@@ -240,3 +241,80 @@ def test_the_fresh_episode_bound_covers_the_true_risk_and_is_tight():
         widths.append(bound - risks.mean())
     assert misses / 400 <= 0.2
     assert 0.035 < float(np.median(widths)) < 0.08
+
+
+def test_the_bernstein_episode_bound_by_hand_below_one():
+    from pbvi_bench import bounds
+
+    # 200 episodes whose mean losses alternate 0.08 and 0.10: the bound lies far below 1 and a
+    # wrong log term, variance or range term moves it by more than the tolerance
+    risks = np.tile([0.08, 0.10], 100)
+    n, delta = 200, 0.05
+    variance = 0.01**2 * n / (n - 1)  # each lies 0.01 from the mean 0.09; ddof 1
+    log_term = math.log(2 / delta)
+    expected = 0.09 + math.sqrt(2 * variance * log_term / n) + 7 * log_term / (3 * (n - 1))
+    assert expected < 0.2
+    assert bounds.fresh_episode_bound(risks, delta, "bernstein") == pytest.approx(expected, rel=1e-12)
+    assert bounds.fresh_episode_bound(risks, delta, "bernstein") == bounds.empirical_bernstein_risk_bound(
+        risks, delta
+    )
+    with pytest.raises(PbviError, match="needs at least 2 episodes, got 1"):
+        bounds.fresh_episode_bound(np.array([0.1]), step="bernstein")
+    with pytest.raises(PbviError, match=r"step must be one of \['kl', 'bernstein'\], got 'hoeffding'"):
+        bounds.fresh_episode_bound(risks, step="hoeffding")
+
+
+def test_the_bernstein_episode_bound_covers_and_beats_kl_where_episodes_hardly_vary():
+    from pbvi_bench import bounds
+
+    rng = np.random.default_rng(1)
+    # 1000 episodes whose mean losses are Beta with mean 0.09 and sd 0.01 (the spread of real
+    # episode means): at delta = 0.2 it must cover 0.09 in >= 80% of draws, and it should lie
+    # nearer the mean than kl^-1, which treats each episode as if its loss were 0 or 1
+    a, b = 0.09 * 818, 0.91 * 818
+    misses, gaps = 0, []
+    for _ in range(300):
+        risks = rng.beta(a, b, size=1000)
+        bound = bounds.fresh_episode_bound(risks, 0.2, "bernstein")
+        misses += bound < 0.09
+        gaps.append((bound - risks.mean(), bounds.fresh_episode_bound(risks, 0.2) - risks.mean()))
+    bernstein, kl = np.median(np.array(gaps), axis=0)
+    assert misses / 300 <= 0.2
+    assert bernstein < kl / 2
+    # at the reference delta and 1000 episodes the ratio to the risk is what the note measured
+    risks = rng.beta(a, b, size=1000)
+    assert bounds.fresh_episode_bound(risks, 0.05, "bernstein") / risks.mean() < 1.15
+    assert bounds.fresh_episode_bound(risks, 0.05) / risks.mean() > 1.2
+
+
+def test_the_episode_step_enters_the_protocol_only_when_not_kl():
+    from pbvi_bench.protocol import Protocol
+
+    envs = (TASK,)
+    kl = Protocol(envs=envs, certify_episodes=1000)
+    assert Protocol(envs=envs, certify_episodes=1000, certify_step="kl").hash == kl.hash
+    bernstein = Protocol(envs=envs, certify_episodes=1000, certify_step="bernstein")
+    assert bernstein.hash != kl.hash
+    assert ";certify_episodes=1000;certify_step=bernstein" in bernstein.describe()
+    assert Protocol.parse(bernstein.describe(), envs) == bernstein
+    assert Protocol.parse(kl.describe(), envs) == kl
+
+
+def test_the_episode_step_is_checked_and_needs_certify_episodes():
+    from pbvi_bench.harness import RunSpec
+
+    with pytest.raises(PbviError, match=r"certify_step must be one of \['kl', 'bernstein'\], got 'exact'"):
+        RunSpec(task_id=TASK, policy="dnn", certify_episodes=10, certify_step="exact")
+    with pytest.raises(PbviError, match="certify_step='bernstein' is the fresh-episode certificate's bound"):
+        RunSpec(task_id=TASK, policy="dnn", certify_step="bernstein")
+
+
+def test_a_bernstein_run_bounds_its_episodes_by_the_bernstein_step(certify_run):
+    from pbvi_bench import bounds
+
+    row = certify_run("dnn", step="bernstein")[0]
+    assert "certify_step=bernstein" in row.protocol
+    # on 4 episodes the Bernstein step's range term alone, 7 ln(2/δ)/9 = 2.9, makes it vacuous,
+    # where the kl step of the same mean is not: the row took the run's step
+    assert bounds.test_set_bound(row.certify_risk, 4, 0.05) < 0.9
+    assert row.certify_bound == 1.0

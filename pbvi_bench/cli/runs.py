@@ -197,6 +197,13 @@ def run(
             "(collect it with `pbvi-bench datasets collect --split certify`); 0: no."
         ),
     ] = 0,
+    certify_step: Annotated[
+        str,
+        typer.Option(
+            help="The fresh-episode certificate's bound over the episodes' losses: kl (the test-set bound) | "
+            "bernstein (empirical Bernstein, tighter when the episode losses hardly vary)."
+        ),
+    ] = "kl",
     loss: Annotated[
         str,
         typer.Option(
@@ -263,6 +270,7 @@ def run(
             quick=quick,
             strict=strict,
             certify_episodes=certify_episodes,
+            certify_step=certify_step,
             perturbed_certificate=perturbed_certificate,
             loss=loss_by_name(loss),
             monte_carlo=monte_carlo,

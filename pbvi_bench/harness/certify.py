@@ -4,10 +4,11 @@ certify split, episodes the policy never trained on, each episode's mean loss on
 Unlike the training-split certificate (`scoring.certificate`) it assumes nothing of the steps
 within an episode and needs no data-free prior: the certify episodes are independent of the
 training data, so the posterior itself is the prior (KL 0) and whatever the predictor fitted on
-the training split is fixed before them. A policy with a posterior gets the Monte-Carlo bound
-over `posterior_samples` networks (`bounds.fresh_episode_bound`); any other policy with a
-predictive gets the test-set bound of its fixed predictor (`bounds.test_set_bound`, n = episodes;
-the loss averaged over its predictive's fixed components, as `heldout_bound` does).
+the training split is fixed before them. A policy with a posterior scores each episode under
+`NETWORKS_PER_EPISODE` networks drawn for it alone; any other policy with a predictive under its
+fixed predictive (the loss averaged over its fixed components, as `heldout_bound` does). Either
+way the episode losses are i.i.d., and the run's `certify_step` bounds their mean
+(`bounds.fresh_episode_bound`: the test-set kl bound, or the empirical Bernstein bound).
 """
 
 from __future__ import annotations
@@ -91,5 +92,5 @@ def certify_columns(policy: Any, data: Demonstrations, spec: RunSpec) -> dict[st
     return {
         "certify_episodes": int(risks.size),
         "certify_risk": float(risks.mean()),
-        "certify_bound": bounds.fresh_episode_bound(risks, spec.delta),
+        "certify_bound": bounds.fresh_episode_bound(risks, spec.delta, spec.certify_step),
     }

@@ -49,6 +49,8 @@ class RunSpec:
         trace_points: how many epochs of training get a monitored bound in the trace.
         certify_episodes: score the fresh-episode certificate on this many episodes of the task's
             certify split (`pbvi-bench datasets collect --split certify`); 0: none.
+        certify_step: the fresh-episode certificate's bound, "kl" or "bernstein"
+            (`bounds.fresh_episode_bound`).
         monte_carlo: the certificates' Monte-Carlo step, "kl" or "bernstein" (`bounds.certified_bound`).
         perturbed_certificate: m, networks of the perturbed-network certificate's Monte-Carlo
             step, for a policy with `point_networks` (`harness.perturbed`); 0: none.
@@ -79,6 +81,7 @@ class RunSpec:
     loss: bounds.BoundedNLL = field(default_factory=bounds.BoundedNLL)
     trace_points: int = 100
     certify_episodes: int = 0
+    certify_step: str = "kl"
     perturbed_certificate: int = 0
     monte_carlo: str = "kl"
     demos: int = 0
@@ -108,6 +111,12 @@ class RunSpec:
             if isinstance(count, bool) or not isinstance(count, int) or count < 0:
                 raise PbviError(f"{name} must be an integer >= 0, got {count!r}")
         check_choice("monte_carlo", self.monte_carlo, bounds.MONTE_CARLO_STEPS)
+        check_choice("certify_step", self.certify_step, bounds.FRESH_EPISODE_STEPS)
+        if self.certify_step != "kl" and not self.certify_episodes:
+            raise PbviError(
+                f"certify_step={self.certify_step!r} is the fresh-episode certificate's bound; set "
+                "certify_episodes (e.g. 1000) too"
+            )
         check_choice("inertia", self.inertia, INERTIA)
         check_folder("--out", self.out_dir)  # a file there fails now, not after training
         if self.leaderboard_dir is not None:
@@ -276,6 +285,7 @@ def protocol_of(spec: RunSpec, identity: PolicyIdentity) -> Protocol:
         loss=(spec.loss.sigma_min, spec.loss.sigma_max, spec.loss.z_max),
         trace_points=spec.trace_points,
         certify_episodes=spec.certify_episodes,
+        certify_step=spec.certify_step,
         perturbed_certificate=spec.perturbed_certificate,
         monte_carlo=spec.monte_carlo,
         certify_sha256=datasets.recorded_sha256(spec.task_id, "certify") if spec.certify_episodes else "",
