@@ -156,7 +156,7 @@ committed pbb rows were made before candidate files, under their own config hash
 others have theirs."""
 COMMITTED_GRIDS = [
     *FINISHED_GRIDS, *PREREGISTERED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml", "power-dmc.toml",
-    "power-halfcheetah.toml", "variants.toml", "variants-kept.toml",
+    "power-halfcheetah.toml", "variants.toml", "variants-kept.toml", "certify-episodes.toml",
 ]  # fmt: skip
 """Every committed grid: the finished ones, then those in progress."""
 
