@@ -549,13 +549,28 @@ def test_certificates_with_their_own_protocol_keep_every_protocol_and_compute_ti
     # the same policy under another protocol with more seeds would win `one_protocol`; this section keeps both
     frame = pd.concat([board_rows, perturbed], ignore_index=True)
     text = "\n".join(certificate_protocols_section(frame))
-    row = table_row(text, "Swimmer-v0", "dnn", "default", "pert00000000", "sigma[0.1773:0.4357]z1", "kl", "3")
+    row = table_row(
+        text, "Swimmer-v0", "dnn", "default", "pert00000000", "sigma[0.1773:0.4357]z1", "kl", "–", "3"
+    )
     header = next(line for line in text.splitlines() if line.startswith("| task |"))
     values = dict(zip(cells(header), cells(row), strict=True))
     tightness = estimate_of([0.6 / 0.2, 0.6 / 0.3, 0.6 / 0.4])
     assert values["perturbed tightness"] == tightness
     assert values["perturbed bound"].startswith("0.6") and values["perturbed holds"] == "3/3"
-    assert values["fresh-episode bound"] == "–"
+    assert values["fresh-episode bound"] == "–" and values["episode step"] == "–"
+    # fresh-episode certificates under the Bernstein step: the step is named, tightness = bound / risk
+    fresh = nominal_dnn.assign(
+        protocol_hash="fresh0000000", overrides="",
+        protocol="train[config];episodes=100;envs=1;posterior_samples=100;delta=0.05;loss=sigma[0.05:2]z4"
+        ";certify_episodes=1000;certify_step=bernstein;certify_sha256=0123456789ab",
+        certify_episodes=1000, certify_risk=[0.1, 0.2, 0.4] * (len(nominal_dnn) // 3), certify_bound=0.44,
+    )  # fmt: skip
+    text = "\n".join(certificate_protocols_section(pd.concat([board_rows, fresh], ignore_index=True)))
+    row = table_row(
+        text, "Swimmer-v0", "dnn", "default", "fresh0000000", "sigma[0.05:2]z4", "kl", "bernstein"
+    )
+    values = dict(zip(cells(header), cells(row), strict=True))
+    assert values["fresh-episode tightness"] == estimate_of([0.44 / 0.1, 0.44 / 0.2, 0.44 / 0.4])
     # the fixture's valid C3 certificates are listed; its invalid C1 and C2 ones are not
     listed = "\n".join(certificate_protocols_section(board_rows))
     assert "| Swimmer-v0 | bvi | C3 |" in listed and "| Swimmer-v0 | bvi | C1 |" not in listed

@@ -423,8 +423,8 @@ def certificate_section(frame: pd.DataFrame) -> list[str]:
         "is valid, `cert holds` rows with a valid certificate and held-out risk ≤ bound, `tightness` = bound / "
         "held-out risk (1 would be exact). The `episodes` variant counts each training episode's mean loss as "
         "one draw. The fresh-episode bound (runs with `--certify-episodes N`) bounds the same loss from N fresh "
-        "certify episodes, each episode's mean loss one draw under networks drawn for it alone (the test-set "
-        "bound of the Gibbs risk): it assumes i.i.d. episodes only, and holds whatever the predictor fitted on "
+        "certify episodes, each episode's mean loss one draw under networks drawn for it alone (a bound on the "
+        "mean of i.i.d. values in [0, 1], kl⁻¹ or empirical Bernstein, of the Gibbs risk): it assumes i.i.d. episodes only, and holds whatever the predictor fitted on "
         "the training split. Beside it: the held-out test-set bound "
         "(kl⁻¹ on the validation loss, any policy with a predictive) and the paper's heuristic bound as the "
         "paper prints it (it carries λ), the validation NLL in its units and the bound's margin per λ, "
@@ -455,6 +455,7 @@ _PROTOCOL_ESTIMATES = {
     "cert tightness": "cert_tightness",
     "fresh-episode risk": "certify_risk",
     "fresh-episode bound": "certify_bound",
+    "fresh-episode tightness": "certify_tightness",
     "perturbed return": "perturbed_return_mean",
     "perturbed held-out risk": "perturbed_risk_val",
     "perturbed bound": "perturbed_bound",
@@ -473,6 +474,8 @@ def _protocol_records(rows: pd.DataFrame) -> list[dict[str, object]]:
             / pd.to_numeric(group["cert_risk_val"], errors="coerce"),
             perturbed_tightness=pd.to_numeric(group["perturbed_bound"], errors="coerce")
             / pd.to_numeric(group["perturbed_risk_val"], errors="coerce"),
+            certify_tightness=pd.to_numeric(group["certify_bound"], errors="coerce")
+            / pd.to_numeric(group["certify_risk"], errors="coerce"),
         )
         description = str(group["protocol"].iloc[0])
         loss = description.split("loss=", 1)[1].split(";", 1)[0]
@@ -484,6 +487,7 @@ def _protocol_records(rows: pd.DataFrame) -> list[dict[str, object]]:
                 "protocol": protocol_hash,
                 "loss": loss,
                 "Monte Carlo": "bernstein" if ";monte_carlo=bernstein" in description else "kl",
+                "episode step": _episode_step(description),
                 "seeds": int(group["seed"].nunique()),
                 **_estimates(group, _PROTOCOL_ESTIMATES),
                 "cert valid": _fraction(group, "cert_valid"),
@@ -491,6 +495,13 @@ def _protocol_records(rows: pd.DataFrame) -> list[dict[str, object]]:
             }
         )
     return records
+
+
+def _episode_step(description: str) -> str:
+    """The fresh-episode certificate's bound in a protocol description (`–` without one)."""
+    if ";certify_episodes=" not in description:
+        return "–"
+    return "bernstein" if ";certify_step=bernstein" in description else "kl"
 
 
 def certificate_protocols_section(everything: pd.DataFrame) -> list[str]:
@@ -516,8 +527,11 @@ def certificate_protocols_section(everything: pd.DataFrame) -> list[str]:
         "Every run with a valid certificate (`pbb`), a fresh-episode (`--certify-episodes N`) or a "
         "perturbed-network certificate (`--perturbed-certificate M`), each protocol on its own line whatever "
         "the other tables keep; nominal envs and each config's own training (no overrides) only (`protocol` is its hash, `loss` its bounded loss's σ range "
-        "and z_max, `Monte Carlo` the certificate's Monte-Carlo step). The fresh-episode bound is the test-set "
-        "bound of N fresh certify episodes (i.i.d. episodes its only assumption). The perturbed bound "
+        "and z_max, `Monte Carlo` the certificate's Monte-Carlo step). The fresh-episode bound bounds the mean "
+        "loss of N fresh certify episodes (i.i.d. episodes its only assumption) by its `episode step`: kl⁻¹, "
+        "the test-set bound, or the empirical Bernstein bound, which the episodes' small spread makes tighter; "
+        "its tightness is bound / the certify episodes' own risk, the held-out risk on the most episodes a "
+        "row has. The perturbed bound "
         "certifies the Gaussian-perturbed policy around a point network (Dziugaite & Roy 2017), not the "
         "policy itself: the prior is the same learner refitted on the first half of the training "
         "episodes, the bound is on the other half's steps (i.i.d. steps assumed), `perturbed return` "
