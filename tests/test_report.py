@@ -682,3 +682,30 @@ def test_the_demos_figure_plots_the_retained_fraction_per_number_of_demonstratio
     # a 1-demonstration fit under an override is another protocol: it is no point of the figure
     overridden = frame.assign(overrides=np.where(frame["protocol_hash"] == "p1", "epochs=300", ""))
     assert "figure omitted" in figures.demos_figure(overridden, tmp_path / "overridden.png")[-1]
+
+
+def test_one_protocol_keeps_the_shifts_grid_over_a_nominal_only_grid_of_as_many_seeds():
+    from pbvi_bench.report import frames
+
+    def rows(protocol_hash: str, envs: list[str], seeds: int, episodes: int = 100) -> pd.DataFrame:
+        return pd.DataFrame(
+            [
+                {"task": "pbvi/Swimmer-v0", "policy": "dnn", "config": "default", "config_hash": "c" * 12,
+                 "protocol_hash": protocol_hash, "protocol": f"train[config];episodes={episodes}",
+                 "episodes": episodes, "overrides": "", "seed": seed, "env": env}
+                for seed in range(seeds) for env in envs
+            ]
+        )  # fmt: skip
+
+    shifts = ["pbvi/Swimmer-v0", "pbvi/SwimmerHeavy-v0", "pbvi/SwimmerLongTorso-v0"]
+    # the fresh-episode grid's "0…" hash sorts first: only the envs criterion keeps the shifts' grid
+    grid, nominal_only = rows("f" * 12, shifts, 5), rows("0" * 12, shifts[:1], 5)
+    kept, left_out = frames.one_protocol(pd.concat([nominal_only, grid], ignore_index=True))
+    assert set(kept["protocol_hash"]) == {"f" * 12} and len(left_out) == 1
+    # more seeds still win among protocols of as many envs, and outside the reference episodes
+    more_seeds = rows("0" * 12, shifts, 6)
+    kept, _ = frames.one_protocol(pd.concat([grid, more_seeds], ignore_index=True))
+    assert set(kept["protocol_hash"]) == {"0" * 12}
+    ten = rows("0" * 12, shifts[:1], 6, episodes=10)
+    kept, _ = frames.one_protocol(pd.concat([rows("f" * 12, shifts, 5, episodes=10), ten], ignore_index=True))
+    assert set(kept["protocol_hash"]) == {"0" * 12}

@@ -127,15 +127,18 @@ def is_variant(rows: pd.DataFrame) -> pd.Series:
     return (variant["demos"] > 0) | (variant["inertia"] != "recomputed")
 
 
-def _preference(item: tuple[object, pd.DataFrame]) -> tuple[bool, bool, int, bool, str, str]:
-    """Not a variant, then the reference protocol's episodes (`protocol.DEFAULT_EPISODES`), then most
-    seeds; on a tie, the config's own values (no overrides)."""
+def _preference(item: tuple[object, pd.DataFrame]) -> tuple[bool, bool, int, int, bool, str, str]:
+    """Not a variant, then the reference protocol's episodes (`protocol.DEFAULT_EPISODES`) and, among
+    those, the most evaluated envs (a certificate's grid scores the nominal env alone: it must not
+    stand in for the grid of the shifts), then most seeds; on a tie, the config's own values (no
+    overrides)."""
     key, rows = item
     overrides = rows["overrides"].iloc[0]
     reference = (pd.to_numeric(rows["episodes"], errors="coerce") == DEFAULT_EPISODES).all()
     return (
         bool(is_variant(rows).any()),
         not reference,
+        -rows["env"].nunique() if reference else 0,
         -rows["seed"].nunique(),
         overrides != "",
         overrides,
