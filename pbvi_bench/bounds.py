@@ -559,7 +559,7 @@ def fresh_episode_bound(episode_risks: ArrayLike, delta: float = 0.05, step: str
     depend on each other. Two such bounds, fixed before the episodes are seen:
 
     - "kl": the test-set bound kl^-1(r, ln(1/delta)/n). It treats each value as if it could be
-      0 or 1, so at n = 1000 and r = 0.09 it lies 25% above r.
+      0 or 1, so at n = 1000 and r = 0.09 it lies 26% above r.
     - "bernstein": the empirical Bernstein bound (Maurer & Pontil 2009, Theorem 4),
       r + sqrt(2 V ln(2/delta)/n) + 7 ln(2/delta)/(3 (n - 1)), V the episodes' sample variance.
       An episode's mean over a thousand steps varies little from episode to episode, and then
