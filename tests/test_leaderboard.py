@@ -524,7 +524,7 @@ def test_migrating_schema_3_puts_the_certify_checksum_in_every_row_of_a_certifie
         expected = Protocol.parse(before["protocol"], envs)
         assert new["protocol_hash"] == Protocol(**{**expected.__dict__, "certify_sha256": recorded}).hash
         assert new["protocol_hash"] != before["protocol_hash"] and new["protocol"].endswith(recorded[:12])
-        unchanged = set(before) - {"schema_version", "protocol", "protocol_hash"}
+        unchanged = set(before) - {"schema_version", "protocol", "protocol_hash", "certify_sha256"}
         assert {c: new[c] for c in unchanged} == {c: before[c] for c in unchanged}
     # a row whose text does not rebuild its recorded hash, and a row without a certify split: as they were
     assert after[len(old)]["protocol_hash"] == "000000000000" and after[len(old)]["certify_sha256"] == ""

@@ -150,12 +150,15 @@ def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
 BASELINES = Path(__file__).resolve().parents[1] / "baselines"
 FINISHED_GRIDS = ["paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml"]
 """The committed grids whose every run has its row in the committed leaderboard."""
-PREREGISTERED_GRIDS = ["pbb.toml", "certify.toml"]
+PREREGISTERED_GRIDS = ["pbb.toml"]
 """The grids whose pbb runs now name their task's candidate file: those wait for rows under it (the
 committed pbb rows were made before candidate files, under their own config hashes and protocol); the
 others have theirs."""
+RECOLLECTED_GRIDS = ["certify.toml"]
+"""The grids whose certify splits were collected again since their rows (another SHA-256 in the
+manifest): every run waits, its rows being under the earlier split's protocol."""
 COMMITTED_GRIDS = [
-    *FINISHED_GRIDS, *PREREGISTERED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml", "power-dmc.toml",
+    *FINISHED_GRIDS, *PREREGISTERED_GRIDS, *RECOLLECTED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml", "power-dmc.toml",
     "power-halfcheetah.toml", "variants.toml", "variants-kept.toml", "certify-episodes.toml",
 ]  # fmt: skip
 """Every committed grid: the finished ones, then those in progress."""
@@ -207,6 +210,21 @@ def test_the_pbb_runs_of_the_preregistered_grids_wait_for_rows_under_their_candi
     specs = load_grid(BASELINES / name, leaderboard_dir=str(BASELINES.parent / "leaderboard"))
     assert pending(specs) == [spec for spec in specs if spec.policy == "pbb"]
     assert any(spec.policy == "pbb" for spec in specs)
+
+
+@pytest.mark.parametrize("name", RECOLLECTED_GRIDS)
+def test_rows_on_an_earlier_certify_split_do_not_stand_in_for_the_recollected_ones(name):
+    specs = load_grid(BASELINES / name, leaderboard_dir=str(BASELINES.parent / "leaderboard"))
+    from pbvi_bench import datasets
+
+    board = read(BASELINES.parent / "leaderboard")
+    tasks = {spec.task_id for spec in specs}
+    earlier = board[
+        board["task"].isin(tasks) & board["protocol"].str.contains(";certify_episodes=1000;certify_sha")
+    ]
+    assert len(earlier) and pending(specs) == specs  # the rows exist, under the earlier split's protocol
+    for task in tasks:
+        assert datasets.recorded_sha256(task, "certify") not in set(earlier["certify_sha256"])
 
 
 def test_sweep_logs_a_line_per_finished_run_off_a_terminal(tmp_path):
