@@ -36,7 +36,7 @@ from pbvi_bench.demonstrations import (
     write_split,
 )
 from pbvi_bench.errors import PbviError
-from pbvi_bench.provenance import package_versions
+from pbvi_bench.provenance import machine, package_versions
 from pbvi_bench.rollout import random_policy_returns, rollout
 from pbvi_bench.tasks import get_task
 
@@ -225,6 +225,7 @@ def collect(task_id: str, *, expert_dir: Path | None = None, folder: Path | None
         "random_episodes": random_episodes,
         "files": files,
         "versions": package_versions(),
+        "machine": machine(),
     }
     record_entry(task_id, entry, folder)
     return entry
@@ -380,6 +381,9 @@ def collect_certify(
     )
     record = write_split(task_id, CERTIFY_SPLIT, arrays, folder)
     record["num_episodes"] = episodes
+    # its bytes depend on these (the committed experts' last float bits do)
+    record["versions"] = package_versions()
+    record["machine"] = machine()
     if max_episode_steps is not None:
         record["max_episode_steps"] = max_episode_steps
     entry = entries[task_id]

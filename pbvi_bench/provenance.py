@@ -21,6 +21,30 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
+def machine() -> dict[str, str]:
+    """The CPU and the torch threads that computed a result: its floating point, and with it a
+    chaotic episode, can differ on another CPU or thread count under the same package versions."""
+    import torch  # lazy: slow to import, and only collection records it
+
+    return {
+        "architecture": platform.machine(),
+        "processor": _cpu_model(),
+        "torch_cpu_capability": str(torch.backends.cpu.get_cpu_capability()),
+        "torch_threads": str(torch.get_num_threads()),
+    }
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo), else what `platform` knows, else `unknown`."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 # What decides a row's numbers. Results (`leaderboard/`) are left out: a sweep rewrites them
 # while it runs, and counting them would mark every row after the first as `+dirty`.
 SOURCE_PATHS = ("pbvi_bench", "tasks", "baselines", "pyproject.toml")

@@ -48,6 +48,14 @@ def test_a_certify_split_is_fresh_episodes_recorded_with_their_checksum(collecte
     assert data.metadata["files"]["certify"]["sha256"] == record["sha256"]
     assert (TASK, "certify") in [(i.task_id, i.split) for i in datasets.list()]
     assert str(folder / "Swimmer-v0" / "certify.npz") in [path for path, _ in datasets.verify()]
+    # what its bytes depend on besides the seeds: the packages, the CPU and the thread count
+    import torch
+
+    from pbvi_bench.provenance import package_versions
+
+    assert record["versions"] == package_versions()
+    assert record["machine"]["torch_threads"] == str(torch.get_num_threads())
+    assert record["machine"]["processor"] and record["machine"]["torch_cpu_capability"]
     # The expert's Gaussian is evaluated on the recorded observations.
     validation = datasets.load(TASK, "validation")
     assert data.expert_std.shape == data.actions.shape
