@@ -709,3 +709,25 @@ def test_one_protocol_keeps_the_shifts_grid_over_a_nominal_only_grid_of_as_many_
     ten = rows("0" * 12, shifts[:1], 6, episodes=10)
     kept, _ = frames.one_protocol(pd.concat([rows("f" * 12, shifts, 5, episodes=10), ten], ignore_index=True))
     assert set(kept["protocol_hash"]) == {"0" * 12}
+
+
+def test_the_first_screen_gives_the_headline_certificate_and_whether_it_meets_its_target():
+    from pbvi_bench.report.summary import certificate_line
+
+    def row(policy, seed, risk, bound, step=";certify_step=bernstein", env="pbvi/Swimmer-v0", overrides=""):
+        return {"task": "pbvi/Swimmer-v0", "env": env, "policy": policy, "config": "default", "seed": seed,
+                "overrides": overrides, "protocol": f"train[config];certify_episodes=1000{step}",
+                "certify_episodes": 1000, "certify_risk": risk, "certify_bound": bound}  # fmt: skip
+
+    rows = [row("dnn", 0, 0.2, 0.21), row("dnn", 1, 0.2, 0.22), row("ensemble", 0, 0.1, 0.11)]
+    ignored = [
+        row("dnn", 2, 0.2, 0.4, step=""),  # the kl step: not the headline's
+        row("dnn", 3, 0.2, 0.4, env="pbvi/SwimmerHeavy-v0"),  # a shifted env
+        row("dnn", 4, 0.2, 0.4, overrides="epochs=10"),  # not the config's own training
+    ]
+    line = certificate_line(pd.DataFrame(rows + ignored))
+    assert "on 1000 episodes: Swimmer-v0 dnn 1.075 (2 seeds), Swimmer-v0 ensemble 1.1 (1 seed)" in line
+    assert line.endswith("the largest of 3 rows 1.1, met.")
+    over = certificate_line(pd.DataFrame([*rows, row("mcdropout", 0, 0.1, 0.12)]))
+    assert over.endswith("the largest of 4 rows 1.2, not met.")
+    assert certificate_line(pd.DataFrame(ignored)).endswith(": no rows yet.")

@@ -180,13 +180,15 @@ def first_screen(
     dmc_beats: Sequence[ClaimVerdict] = (),
     ladders: Sequence[str] = (),
     ways: str = "",
+    certificate: str = "",
 ) -> list[str]:
     """The report's first screen: each claim, the paper's number, ours with its interval, the verdict, why.
 
     Table 2's rows are the headline config's (`claims.HEADLINE_CONFIG`) paired difference bvi − dnn
     on each modified env; the retained fractions follow, then the aggregates over each family's
     shift ladder (`ladders`, lines of `summary.ladder_lines`), the line saying which of the original
-    code's ways bring Table 2 back (`ways`, `variants.variants_line`), then the other configs' verdicts.
+    code's ways bring Table 2 back (`ways`, `variants.variants_line`), then the other configs' verdicts,
+    Tables 1 and 3, and the headline certificate (`certificate`, `summary.certificate_line`).
     """
     records = []
     for verdict in beats:
@@ -245,4 +247,6 @@ def first_screen(
         "the certified bound below is the one that can fail.",
         f'- "{EMPHASIS}" (Table 3): {emphasis_learns(emphasis)}.',
     ]
+    if certificate:
+        lines.append(certificate)
     return lines

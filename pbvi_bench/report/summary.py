@@ -33,6 +33,7 @@ __all__ = [
     "LADDER_METHODS",
     "Deviation",
     "Measure",
+    "certificate_line",
     "deviations_section",
     "ladder_lines",
     "task_tables",
@@ -314,3 +315,44 @@ def ladder_lines(frame: pd.DataFrame, tasks: Sequence[str]) -> list[str]:
             )
         lines.append(text + ".")
     return lines
+
+
+FRESH_CERTIFICATE_TARGET = 1.15
+"""The headline certificate's target: fresh-episode bound ≤ this many times the held-out risk."""
+
+
+def certificate_line(everything: pd.DataFrame) -> str:
+    """The first screen's line on the headline certificate: per task and policy, the fresh-episode
+    bound of the Bernstein step over the certify episodes' own risk (mean over seeds, and the
+    seeds), from every row with one (nominal envs, the config's own training)."""
+    text = everything["protocol"].astype(str)
+    rows = everything[
+        text.str.contains(";certify_step=bernstein", regex=False)
+        & (everything["env"] == everything["task"])
+        & (everything["overrides"].astype(str) == "")
+    ]
+    head = (
+        "- The headline certificate (fresh expert episodes of each task that no policy trained on, the "
+        "empirical Bernstein bound over their losses; it assumes only i.i.d. episodes): bound / the certify "
+        f"episodes' own risk, target ≤ {FRESH_CERTIFICATE_TARGET:g}"
+    )
+    if rows.empty:
+        return head + ": no rows yet."
+    episodes = sorted({int(n) for n in pd.to_numeric(rows["certify_episodes"], errors="coerce").dropna()})
+    head += f", on {' or '.join(str(n) for n in episodes)} episodes"
+    rows = rows.assign(
+        tightness=pd.to_numeric(rows["certify_bound"], errors="coerce")
+        / pd.to_numeric(rows["certify_risk"], errors="coerce")
+    )
+    cells = []
+    for (task, policy, config), group in rows.groupby(["task", "policy", "config"], sort=True):
+        name = policy if config == "default" else f"{policy} {config}"
+        seeds = group["seed"].nunique()
+        cells.append(
+            f"{short(task)} {name} {format_number(group['tightness'].mean())} ({seeds} seed{'s' if seeds > 1 else ''})"
+        )
+    worst = float(rows["tightness"].max())
+    met = "met" if worst <= FRESH_CERTIFICATE_TARGET else "not met"
+    return (
+        f"{head}: " + ", ".join(cells) + f"; the largest of {len(rows)} rows {format_number(worst)}, {met}."
+    )
