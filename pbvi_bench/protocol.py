@@ -257,6 +257,21 @@ _DESCRIPTION = re.compile(
     r"(?:;candidates=(?P<candidates>[0-9a-f]{12}))?"
 )
 _SHORT_SHA256 = re.compile(r"[0-9a-f]{12}")
+VARIANT_PARTS = re.compile(r";(?:demos=\d+|inertia=\w+)")
+"""The parts of a protocol description (`describe()`) that make its rows a variant of the experiment:
+training on the first k demonstrations (`demos`), the shifted bodies' kept inertia (`inertia`)."""
+
+
+def is_variant(description: str) -> bool:
+    """Whether a protocol description is a variant's (`VARIANT_PARTS`): such rows never stand in for
+    the experiment's own where a choice of protocol is made."""
+    return VARIANT_PARTS.search(description) is not None
+
+
+def evaluated_envs(description: str) -> int:
+    """The number of envs a protocol description says its run scored (0 where it does not say)."""
+    found = re.search(r";envs=(\d+)", description)
+    return int(found.group(1)) if found else 0
 
 
 def legacy_protocol(overrides: str, episodes: int, envs: Sequence[str], *, learner: bool) -> Protocol:

@@ -608,3 +608,29 @@ def test_report_against_puts_your_rows_beside_the_reference(board, tmp_path_fact
     assert (mine / "site" / "index.html").exists()
     same = runner.invoke(app, ["report", "--leaderboard", str(board), "--against", str(board)])
     assert same.exit_code == 2 and "is the folder reported on" in same.output
+
+
+def test_score_matrix_never_keeps_a_variant_and_then_prefers_the_fuller_run():
+    def frame(protocol_hash: str, seeds, description: str) -> pd.DataFrame:
+        episodes = int(description.split("episodes=")[1].split(";")[0])
+        return pd.DataFrame(rows("dnn", "default", seeds, protocol=protocol_hash)).assign(
+            protocol=f"train[config];{description}", episodes=episodes, overrides=""
+        )
+
+    ten = frame("p1", range(5), "episodes=10;envs=4")
+    # a variant (fewer demonstrations, kept inertia) never stands in, even with more complete seeds
+    for variant in ("demos=1", "inertia=kept"):
+        other = frame("p0", range(6), f"episodes=100;envs=4;{variant}")
+        kept = ag.score_matrix(pd.concat([ten, other], ignore_index=True), task=TASK).protocols
+        assert kept["dnn default"] == {TASK: ("h", "p1")}, variant
+    # at as many complete seeds: more episodes per env win ("p1" would win by name), and more envs first
+    hundred = frame("p2", range(5), "episodes=100;envs=4")
+    kept = ag.score_matrix(pd.concat([ten, hundred], ignore_index=True), task=TASK).protocols
+    assert kept["dnn default"] == {TASK: ("h", "p2")}
+    wider = frame("p3", range(5), "episodes=10;envs=9")
+    kept = ag.score_matrix(pd.concat([hundred, wider], ignore_index=True), task=TASK).protocols
+    assert kept["dnn default"] == {TASK: ("h", "p3")}
+    # complete seeds still come first among the experiment's own protocols
+    more = frame("p0", range(6), "episodes=10;envs=4")
+    kept = ag.score_matrix(pd.concat([hundred, more], ignore_index=True), task=TASK).protocols
+    assert kept["dnn default"] == {TASK: ("h", "p0")}

@@ -22,6 +22,7 @@ from pbvi_bench import leaderboard
 from pbvi_bench.aggregates.estimators import check_matrix
 from pbvi_bench.checks import check_choice
 from pbvi_bench.errors import PbviError, unknown_name
+from pbvi_bench.protocol import evaluated_envs, is_variant
 from pbvi_bench.stats import natural_key, untrained_deterministic
 
 __all__ = ["OVER", "ScoreMatrix", "export_rliable", "score_matrix"]
@@ -76,10 +77,17 @@ def _label(policy: str, config: str, source: str | None) -> str:
 
 
 def _protocol_order(item: tuple[tuple[Any, Any], pd.DataFrame], complete: int) -> tuple:
-    """Most complete seeds first; then the config's own values (no overrides); then by name."""
+    """The experiment's own protocol before a variant's (`protocol.is_variant`: fewer demonstrations,
+    kept inertia); then most complete seeds; then the run that scored more envs, then more episodes
+    per env; then the config's own values (no overrides); then by name."""
     (config_hash, protocol_hash), rows = item
     overrides = rows["overrides"].iloc[0]
-    return (-complete, overrides != "", overrides, str(config_hash), str(protocol_hash))
+    description = str(rows["protocol"].iloc[0]) if "protocol" in rows else ""
+    episodes = pd.to_numeric(rows["episodes"], errors="coerce").max() if "episodes" in rows else 0
+    return (
+        is_variant(description), -complete, -evaluated_envs(description), -(0 if pd.isna(episodes) else episodes),
+        overrides != "", overrides, str(config_hash), str(protocol_hash),
+    )  # fmt: skip
 
 
 def _per_seed(rows: pd.DataFrame, metric: str, columns: Sequence[str]) -> pd.DataFrame:

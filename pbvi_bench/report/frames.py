@@ -17,7 +17,7 @@ import pandas as pd
 from pbvi_bench import leaderboard
 from pbvi_bench.dmc import is_dmc
 from pbvi_bench.errors import PbviError
-from pbvi_bench.protocol import DEFAULT_EPISODES
+from pbvi_bench.protocol import DEFAULT_EPISODES, VARIANT_PARTS
 from pbvi_bench.report import paper
 from pbvi_bench.tasks import get_task
 
@@ -102,7 +102,7 @@ def variant_columns(rows: pd.DataFrame) -> pd.DataFrame:
 def without_variant(rows: pd.DataFrame) -> pd.Series:
     """Each row's protocol less its variant's values (`;demos=k`, `;inertia=...`): the protocol a variant's
     rows share with the reference rows they are paired with."""
-    return rows["protocol"].astype(str).str.replace(r";(demos=\d+|inertia=\w+)", "", regex=True)
+    return rows["protocol"].astype(str).str.replace(VARIANT_PARTS, "", regex=True)
 
 
 def reference_rows(
