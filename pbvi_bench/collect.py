@@ -307,27 +307,21 @@ def calibration_episodes(
     entries = read_manifest(data_dir())["datasets"]
     if task_id not in entries:
         raise PbviError(f"{task_id!r} has no expert data in the manifest; calibrate on a task that has")
-    import torch
-    from threadpoolctl import threadpool_limits
+    from pbvi_bench.threads import pinned_threads  # lazy: torch (see the module docstring)
 
     # One thread: the bodies are chaotic, so a last-bit change in the expert's output (another
     # thread count) changes the episodes, and with them the loss's range in its third digit.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with threadpool_limits(limits=1):
-            arrays = _fresh_arrays(
-                task_id,
-                episodes,
-                CALIBRATION_FIRST_SEED,
-                expert_dir,
-                CERTIFY_CHUNK,
-                None,
-                progress,
-                "calibration",
-            )
-    finally:
-        torch.set_num_threads(threads)
+    with pinned_threads(1):
+        arrays = _fresh_arrays(
+            task_id,
+            episodes,
+            CALIBRATION_FIRST_SEED,
+            expert_dir,
+            CERTIFY_CHUNK,
+            None,
+            progress,
+            "calibration",
+        )
     steps = {name: arrays[name] for name in STEP_FIELDS}
     return Demonstrations(**steps, metadata={**entries[task_id], "split": "calibration"})
 

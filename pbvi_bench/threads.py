@@ -6,6 +6,9 @@ worker): on a shared two-core machine, two torch threads ran an epoch 4.5–34×
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import torch
 from threadpoolctl import threadpool_limits
 
@@ -21,3 +24,20 @@ def pin_threads(threads: int = 1) -> None:
     check_integer("--threads", threads, minimum=1)
     torch.set_num_threads(threads)
     threadpool_limits(limits=threads)
+
+
+@contextmanager
+def pinned_threads(threads: int = 1) -> Iterator[None]:
+    """`pin_threads` for the block only: the caller's torch and BLAS thread counts come back after it.
+
+    Raises:
+        PbviError: `threads` is not an integer >= 1.
+    """
+    check_integer("--threads", threads, minimum=1)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        with threadpool_limits(limits=threads):
+            yield
+    finally:
+        torch.set_num_threads(before)
