@@ -684,7 +684,7 @@ def test_the_demos_figure_plots_the_retained_fraction_per_number_of_demonstratio
     assert "figure omitted" in figures.demos_figure(overridden, tmp_path / "overridden.png")[-1]
 
 
-def test_one_protocol_keeps_the_shifts_grid_over_a_nominal_only_grid_of_as_many_seeds():
+def test_one_protocol_keeps_the_shifts_grid_over_a_nominal_only_grid():
     from pbvi_bench.report import frames
 
     def rows(protocol_hash: str, envs: list[str], seeds: int, episodes: int = 100) -> pd.DataFrame:
@@ -702,13 +702,20 @@ def test_one_protocol_keeps_the_shifts_grid_over_a_nominal_only_grid_of_as_many_
     grid, nominal_only = rows("f" * 12, shifts, 5), rows("0" * 12, shifts[:1], 5)
     kept, left_out = frames.one_protocol(pd.concat([nominal_only, grid], ignore_index=True))
     assert set(kept["protocol_hash"]) == {"f" * 12} and len(left_out) == 1
-    # more seeds still win among protocols of as many envs, and outside the reference episodes
+    # more seeds still win among protocols that score the paper's shift
     more_seeds = rows("0" * 12, shifts, 6)
     kept, _ = frames.one_protocol(pd.concat([grid, more_seeds], ignore_index=True))
     assert set(kept["protocol_hash"]) == {"0" * 12}
-    ten = rows("0" * 12, shifts[:1], 6, episodes=10)
-    kept, _ = frames.one_protocol(pd.concat([rows("f" * 12, shifts, 5, episodes=10), ten], ignore_index=True))
-    assert set(kept["protocol_hash"]) == {"0" * 12}
+    ten = rows("0" * 12, shifts, 6, episodes=10)
+    kept, _ = frames.one_protocol(pd.concat([grid, ten], ignore_index=True))
+    assert set(kept["protocol_hash"]) == {"f" * 12}  # the reference episodes before more seeds
+    # a nominal-only grid never displaces one that scores the paper's shift, whatever its episodes
+    # (mcdropout's 1 x 100 certificate row had taken the place of its 5 x 10 rows)
+    nominal_100 = rows("0" * 12, shifts[:1], 1)
+    kept, _ = frames.one_protocol(
+        pd.concat([rows("f" * 12, shifts, 5, episodes=10), nominal_100], ignore_index=True)
+    )
+    assert set(kept["protocol_hash"]) == {"f" * 12}
 
 
 def test_the_first_screen_gives_the_headline_certificate_and_whether_it_meets_its_target():

@@ -18,8 +18,9 @@ from pbvi_bench import leaderboard
 from pbvi_bench.dmc import is_dmc
 from pbvi_bench.errors import PbviError
 from pbvi_bench.protocol import DEFAULT_EPISODES, VARIANT_PARTS
+from pbvi_bench.protocol import is_variant as protocol_is_variant
 from pbvi_bench.report import paper
-from pbvi_bench.tasks import get_task
+from pbvi_bench.tasks import get_task, shifts_of
 
 __all__ = [
     "DMC",
@@ -122,23 +123,24 @@ def reference_rows(
 
 
 def is_variant(rows: pd.DataFrame) -> pd.Series:
-    """Rows of a variant of the experiment (`demos=k` training, `inertia=kept` physics): never a default cell."""
-    variant = variant_columns(rows)
-    return (variant["demos"] > 0) | (variant["inertia"] != "recomputed")
+    """Rows of a variant of the experiment (`demos=k` training, `inertia=kept` physics): never a default
+    cell (`protocol.is_variant` of each row's protocol)."""
+    return rows["protocol"].astype(str).map(protocol_is_variant).astype(bool)
 
 
-def _preference(item: tuple[object, pd.DataFrame]) -> tuple[bool, bool, int, int, bool, str, str]:
-    """Not a variant, then the reference protocol's episodes (`protocol.DEFAULT_EPISODES`) and, among
-    those, the most evaluated envs (a certificate's grid scores the nominal env alone: it must not
-    stand in for the grid of the shifts), then most seeds; on a tie, the config's own values (no
-    overrides)."""
+def _preference(item: tuple[object, pd.DataFrame]) -> tuple[bool, bool, bool, int, bool, str, str]:
+    """Not a variant; then a protocol that scores the task's paper shifts (a certificate's grid scores
+    the nominal env alone: it must not stand in for the one whose cells hold the modified return);
+    then the reference protocol's episodes (`protocol.DEFAULT_EPISODES`); then most seeds; on a tie,
+    the config's own values (no overrides)."""
     key, rows = item
     overrides = rows["overrides"].iloc[0]
     reference = (pd.to_numeric(rows["episodes"], errors="coerce") == DEFAULT_EPISODES).all()
+    paper_shifts = {t.id for t in shifts_of(str(rows["task"].iloc[0])) if t.role == "paper-shift"}
     return (
         bool(is_variant(rows).any()),
+        not paper_shifts <= set(rows["env"]),
         not reference,
-        -rows["env"].nunique() if reference else 0,
         -rows["seed"].nunique(),
         overrides != "",
         overrides,
@@ -149,8 +151,10 @@ def _preference(item: tuple[object, pd.DataFrame]) -> tuple[bool, bool, int, int
 def one_protocol(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[LeftOut]]:
     """Keep one protocol (config hash and protocol hash) per (task, policy, config), so no cell pools two.
 
-    The kept one is the reference protocol's where it has rows, else the one with the most seeds;
-    a variant's rows (`is_variant`) are kept only where nothing else is.
+    The kept one scores the task's paper shifts where any does (a nominal-only grid, a certificate's,
+    keeps no cell of the modified env from the rows that have one), then is the reference
+    protocol's where it has rows, else the one with the most seeds; a variant's rows
+    (`is_variant`) are kept only where nothing else is.
 
     Returns:
         The kept rows, in their order, and the protocols left out, by (task, policy, config).

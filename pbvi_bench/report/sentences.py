@@ -64,8 +64,9 @@ def provenance(frame: pd.DataFrame, left_out: Sequence[LeftOut] = ()) -> list[st
     if left_out:
         lines += [
             "",
-            "Every cell below pools one protocol: per (task, policy, config) the one with the most seeds "
-            "(on a tie, the config's own values). Left out here (they stay in the CSVs and in "
+            "Every cell below pools one protocol: per (task, policy, config) one that is not a variant and "
+            "scores the paper's shift, the reference protocol's where it has rows, else the one with the most "
+            "seeds (on a tie, the config's own values). Left out here (they stay in the CSVs and in "
             "`pbvi-bench leaderboard`): " + "; ".join(map(_left_out, left_out)) + ".",
         ]
     if versions or commits:
