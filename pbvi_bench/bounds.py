@@ -35,6 +35,7 @@ __all__ = [
     "PaperBoundComparison",
     "certified_bound",
     "compare_paper_bound",
+    "effective_sample_size",
     "gaussian_kl",
     "kl_bernoulli",
     "kl_inverse",
@@ -582,3 +583,58 @@ def fresh_episode_bound(episode_risks: ArrayLike, delta: float = 0.05, step: str
         return _empirical_bernstein(episode_risks, delta, "episodes")
     risks = _risks(episode_risks)
     return test_set_bound(float(risks.mean()), int(risks.shape[0]), delta)
+
+
+def effective_sample_size(step_losses: ArrayLike, episode_ids: ArrayLike) -> float:
+    """How many i.i.d. steps the per-step certificate's n steps are worth: n / τ.
+
+    The per-step certificate assumes its n steps are i.i.d.; consecutive steps of an episode are
+    not. τ = 1 + 2 Σ_k ρ_k is the integrated autocorrelation time of the per-step loss, ρ_k its
+    lag-k autocorrelation within episodes (pairs never span two episodes; one mean and variance
+    over all steps, so a shift of one episode's level counts as dependence, which it is), summed
+    by Geyer's (1992) initial monotone sequence: pairs ρ_{2m} + ρ_{2m+1} while positive, each no
+    larger than the one before. A sequence of i.i.d. steps gives ≈ n; an AR(1) with coefficient
+    φ gives ≈ n (1 − φ) / (1 + φ). It is a diagnostic beside the certificate, not a correction
+    of it: the certificate stays the one its assumption states.
+
+    Args:
+        step_losses: (n,) the per-step losses, in episode order within each episode.
+        episode_ids: (n,) the episode of each step (equal ids together or not: each id's steps
+            are taken in the order they appear).
+
+    Returns:
+        n / τ, in (0, n] for a positively correlated sequence (larger than n when the steps are
+        anti-correlated); n for a constant sequence, whose mean has no variance to estimate.
+
+    Raises:
+        PbviError: arrays of different lengths, non-finite losses or fewer than 2 steps.
+    """
+    values = finite_array("step_losses", step_losses, ndim=1, min_length=2)
+    ids = np.asarray(episode_ids)
+    if ids.shape != values.shape:
+        raise PbviError(
+            f"episode_ids must have one id per step: shape {ids.shape}, step_losses shape {values.shape}"
+        )
+    n = values.shape[0]
+    if np.ptp(values) == 0.0:
+        return float(n)
+    centred = values - values.mean()
+    variance = float(np.dot(centred, centred)) / n
+    _, inverse = np.unique(ids, return_inverse=True)
+    episodes = [centred[inverse == e] for e in range(int(inverse.max()) + 1)]
+    longest = max(len(e) for e in episodes)
+    # autocovariance of every lag within episodes, by FFT (zero padding keeps lags from wrapping)
+    size = 1 << int(np.ceil(np.log2(2 * longest)))
+    covariance = np.zeros(longest)
+    for episode in episodes:
+        spectrum = np.fft.rfft(episode, size)
+        covariance[: len(episode)] += np.fft.irfft(spectrum * np.conj(spectrum), size)[: len(episode)]
+    rho = covariance / n / variance
+    tau, previous = -1.0, math.inf
+    for m in range(longest // 2):
+        pair = rho[2 * m] + rho[2 * m + 1]
+        if pair <= 0.0:
+            break
+        previous = min(previous, pair)
+        tau += 2.0 * previous
+    return float(n / tau) if tau > 0.0 else float(n)

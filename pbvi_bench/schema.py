@@ -6,10 +6,11 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 """The leaderboard schema written by this version (1: before protocol identity; 2: before the
 paper bound's λ, the certificate's validity and the fresh-episode certificate; 3: before the
-certify split's checksum and the perturbed-network certificate)."""
+certify split's checksum and the perturbed-network certificate; 4: before the per-step
+certificate's effective sample size)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -79,6 +80,8 @@ class ScoreResult:
     cert_gap: float | None = None
     cert_kl: float | None = None
     cert_assumption: str | None = None
+    # how many i.i.d. steps the certified steps are worth (`bounds.effective_sample_size`)
+    cert_effective_steps: float | None = None
     heldout_bound: float | None = None
     # the fresh-episode certificate: the task's certify split, one draw per episode (KL 0)
     certify_episodes: int | None = None
@@ -123,10 +126,12 @@ _ADDED_IN_4 = {
     "certify_sha256", "perturbed_bound", "perturbed_risk_train", "perturbed_risk_val", "perturbed_bound_holds",
     "perturbed_kl", "perturbed_prior_std", "perturbed_return_mean",
 }  # fmt: skip
+_ADDED_IN_5 = {"cert_effective_steps"}
 SCHEMAS: dict[int, tuple[str, ...]] = {
-    1: tuple(c for c in COLUMNS if c not in _ADDED_IN_2 | _ADDED_IN_3 | _ADDED_IN_4),
-    2: tuple(c for c in COLUMNS if c not in _ADDED_IN_3 | _ADDED_IN_4),
-    3: tuple(c for c in COLUMNS if c not in _ADDED_IN_4),
+    1: tuple(c for c in COLUMNS if c not in _ADDED_IN_2 | _ADDED_IN_3 | _ADDED_IN_4 | _ADDED_IN_5),
+    2: tuple(c for c in COLUMNS if c not in _ADDED_IN_3 | _ADDED_IN_4 | _ADDED_IN_5),
+    3: tuple(c for c in COLUMNS if c not in _ADDED_IN_4 | _ADDED_IN_5),
+    4: tuple(c for c in COLUMNS if c not in _ADDED_IN_5),
     SCHEMA_VERSION: COLUMNS,
 }
 """The columns of every schema version this reader accepts."""

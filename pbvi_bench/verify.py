@@ -31,7 +31,7 @@ __all__ = ["COMPARED", "Difference", "Verification", "spec_of", "verify_run"]
 
 COMPARED = (
     "return_mean", "returns", "failed_episodes", "nll_gibbs", "nll_predictive", "action_rmse", "paper_bound",
-    "cert_bound", "cert_risk_val", "heldout_bound",
+    "cert_bound", "cert_effective_steps", "cert_risk_val", "heldout_bound",
 )  # fmt: skip
 """The scored columns compared (those the recorded row has)."""
 _VERSIONS = {"gymnasium": "gymnasium_version", "mujoco": "mujoco_version", "torch": "torch_version"}

@@ -759,3 +759,52 @@ def test_the_empirical_bernstein_step_by_hand_and_where_it_beats_kl():
         PbviError, match="monte_carlo must be one of \\['kl', 'bernstein'\\], got 'hoeffding'"
     ):
         bounds.certified_bound(tight, 1.0, 5000, monte_carlo="hoeffding")
+
+
+def _ar1_episodes(phi: float, episodes: int, length: int, seed: int) -> np.ndarray:
+    """`episodes` independent stationary AR(1) series of coefficient phi, concatenated."""
+    rng = np.random.default_rng(seed)
+    series = np.empty((episodes, length))
+    series[:, 0] = rng.normal(size=episodes) / math.sqrt(1 - phi**2)
+    for t in range(1, length):
+        series[:, t] = phi * series[:, t - 1] + rng.normal(size=episodes)
+    return series.ravel()
+
+
+EPISODE_IDS = np.repeat(np.arange(40), 500)
+
+
+def test_the_effective_sample_size_of_iid_steps_is_their_number():
+    steps = np.random.default_rng(3).normal(size=EPISODE_IDS.size)
+    assert bounds.effective_sample_size(steps, EPISODE_IDS) == pytest.approx(EPISODE_IDS.size, rel=0.1)
+
+
+@pytest.mark.parametrize("phi", [0.5, 0.8])
+def test_the_effective_sample_size_of_an_ar1_is_n_times_its_known_factor(phi):
+    # tau = (1 + phi) / (1 - phi): 3 at 0.5, 9 at 0.8; a tau without the factor 2 gives 2 and 5
+    steps = _ar1_episodes(phi, 40, 500, seed=int(phi * 10))
+    expected = EPISODE_IDS.size * (1 - phi) / (1 + phi)
+    assert bounds.effective_sample_size(steps, EPISODE_IDS) == pytest.approx(expected, rel=0.15)
+
+
+def test_the_effective_sample_size_pairs_steps_within_episodes_only():
+    steps = _ar1_episodes(0.8, 40, 500, seed=4)
+    shuffled = np.random.default_rng(5).permutation(40)
+    reordered = steps.reshape(40, 500)[shuffled].ravel()
+    # the episodes' order cannot matter, and ids interleaved keep each episode's steps in order
+    first = bounds.effective_sample_size(steps, EPISODE_IDS)
+    assert bounds.effective_sample_size(reordered, EPISODE_IDS) == pytest.approx(first, rel=1e-9)
+    # a level shared by each episode's steps is dependence: 40 levels, ~40 effective steps
+    levels = np.repeat(np.random.default_rng(6).normal(size=40), 500)
+    noisy = levels + 0.01 * np.random.default_rng(7).normal(size=levels.size)
+    assert 20 < bounds.effective_sample_size(noisy, EPISODE_IDS) < 80
+    # the same steps as 20000 one-step episodes have no lag to correlate: every step counts
+    assert bounds.effective_sample_size(noisy, np.arange(levels.size)) == pytest.approx(levels.size)
+
+
+def test_the_effective_sample_size_refuses_what_it_cannot_measure():
+    assert bounds.effective_sample_size(np.full(10, 0.3), np.zeros(10)) == 10.0
+    with pytest.raises(PbviError, match=r"one id per step: shape \(9,\), step_losses shape \(10,\)"):
+        bounds.effective_sample_size(np.arange(10.0), np.zeros(9))
+    with pytest.raises(PbviError, match="step_losses"):
+        bounds.effective_sample_size([0.1, float("nan")], [0, 0])

@@ -80,13 +80,17 @@ def test_nll_metrics_match_a_hand_computation(data):
 def test_certificate_bounds_the_training_risk_and_names_its_assumption(data):
     policy = GaussianPosteriorPolicy(np.asarray(data.metadata["weights"]), std=0.2, weight_std=0.05)
     spec = RunSpec("pbvi/Swimmer-v0", "dnn", posterior_samples=50)
-    per_step, per_episode = certificate(policy, data, spec)
+    per_step, per_episode, effective = certificate(policy, data, spec)
     assert 0 <= per_step.empirical_risk <= per_step.risk_upper <= per_step.bound <= 1
     assert per_episode.n == 4 and per_step.n == 400
     assert per_episode.bound > per_step.bound  # 4 episodes certify less than 400 steps
     assert per_step.kl == pytest.approx(policy.kl_divergence())
     assert "i.i.d." in per_step.assumption
     assert per_step.delta == 0.05
+    # the effective sample size is that of the sampled networks' mean loss at each step
+    losses = scoring.sample_risks(policy, data, spec.loss, num_samples=50, seed=scoring.CERT_SEED)
+    assert effective == bounds.effective_sample_size(losses.mean(axis=0), data.episode_ids)
+    assert 0 < effective <= 1.5 * per_step.n
 
 
 class DataFreePosteriorPolicy(GaussianPosteriorPolicy):

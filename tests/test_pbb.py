@@ -310,7 +310,7 @@ def test_the_certificate_uses_the_certificate_split_only_and_4000_samples(data, 
     policy.calls = []
     monkeypatch.setattr(scoring, "CERTIFICATE_BLOCK", 4000 * 2 * 25)  # 25 steps per call
     spec = RunSpec("pbvi/Swimmer-v0", "pbb", posterior_samples=20)
-    per_step, per_episode = certificate(policy, data, spec)
+    per_step, per_episode, _ = certificate(policy, data, spec)
     certified = data.observations[data.episode_ids >= 2]
     seen = np.concatenate([observations for observations, _ in policy.calls])
     np.testing.assert_array_equal(seen, certified)  # every certified step once, nothing else
@@ -412,6 +412,9 @@ def test_a_quick_run_has_a_valid_certificate_that_is_checked(tmp_path, config, c
     metrics = json.loads((run_dir / "seed0" / "metrics.json").read_text())
     per_step, per_episode = metrics["certificate"]
     assert (per_step["n"], per_step["num_samples"], per_episode["n"]) == (5000, 4000, 5)
+    # the effective steps of the certified steps, beside the steps bound, in the row and the record
+    assert row["cert_effective_steps"] == pytest.approx(metrics["certificate_effective_steps"], rel=1e-12)
+    assert 0 < row["cert_effective_steps"] < 1.5 * 5000
     assert "cert_monitor" in (run_dir / "seed0" / "trace.csv").read_text().splitlines()[0].split(",")
 
 
@@ -528,7 +531,7 @@ def test_ln_k_of_a_reference_candidate_file_enters_the_certificate_in_full(data,
     closed_form = bounds.gaussian_kl(*arrays, policy.config.prior_std)
     assert policy.kl_divergence() == pytest.approx(closed_form + math.log(num_candidates), rel=1e-12)
     spec = RunSpec("pbvi/Swimmer-v0", "pbb", posterior_samples=20)
-    per_step, per_episode = certificate(policy, data, spec)
+    per_step, per_episode, _ = certificate(policy, data, spec)
     assert per_step.kl == per_episode.kl == pytest.approx(closed_form + math.log(num_candidates), rel=1e-12)
 
 

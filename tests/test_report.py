@@ -125,6 +125,8 @@ def fixture_rows(task: str) -> list[dict]:
                         cert_gap=bound - risk,
                         cert_kl=120.0,
                         cert_assumption=ASSUMPTION,
+                        # as if C1's and C2's rows predated the column
+                        cert_effective_steps=900.0 + 100 * seed if config == "C3" else None,
                         heldout_bound=risk + 0.05,
                         trace_r_paper=1.0,
                     )
@@ -427,17 +429,18 @@ def test_certificate_section_quotes_the_assumption_and_shows_dashes_without_post
     dnn = cells(table_row(cert, "Swimmer-v0", "Swimmer-v0", "dnn", "default"))
     assert dnn[4] == "3" and set(dnn[5:]) == {"–"}
     nominal = cells(table_row(cert, "Swimmer-v0", "Swimmer-v0", "bvi", "C3"))
-    assert nominal[5].startswith("0.51 [") and nominal[7] == "0.3 [0.3, 0.3]"
-    assert nominal[9] == "1.7 [1.667, 1.733]"  # tightness: bound (0.50-0.52) / held-out risk (0.3)
-    assert (nominal[10], nominal[11]) == ("3/3", "3/3")  # valid, and held
-    assert (nominal[12], nominal[13]) == ("–", "–")  # no fresh-episode certificate in the fixture
-    assert nominal[17] == "0.5 [0.5, 0.5]"  # the paper bound's margin per λ
+    assert nominal[5].startswith("0.51 [") and nominal[8] == "0.3 [0.3, 0.3]"
+    assert nominal[6].startswith("1000 [")  # effective steps, beside the steps bound
+    assert nominal[10] == "1.7 [1.667, 1.733]"  # tightness: bound (0.50-0.52) / held-out risk (0.3)
+    assert (nominal[11], nominal[12]) == ("3/3", "3/3")  # valid, and held
+    assert (nominal[13], nominal[14]) == ("–", "–")  # no fresh-episode certificate in the fixture
+    assert nominal[18] == "0.5 [0.5, 0.5]"  # the paper bound's margin per λ
     assert nominal[-1] == "yes"
     shifted = cells(table_row(cert, "Swimmer-v0", "SwimmerHeavy-v0", "bvi", "C3"))
-    assert shifted[11] == "0/3" and shifted[-1] == "no (shifted env)"
+    assert shifted[12] == "0/3" and shifted[-1] == "no (shifted env)"
     invalid = cells(table_row(cert, "Swimmer-v0", "Swimmer-v0", "bvi", "C1"))
-    assert (invalid[10], invalid[11]) == ("0/3", "–")  # not valid: no verdict, the numbers stay
-    assert invalid[5].startswith("0.51 [")
+    assert (invalid[11], invalid[12]) == ("0/3", "–")  # not valid: no verdict, the numbers stay
+    assert invalid[5].startswith("0.51 [") and invalid[6] == "–"  # a row before effective steps
     assert f'"{REASON}" (48 rows)' in cert  # C1 and C2: 2 tasks, 3 seeds, 4 envs
     assert "Of the 72 rows with a certified bound, 24 have a valid one" in cert
     assert "assumes the validation steps are i.i.d. draws" in cert

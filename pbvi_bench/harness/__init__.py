@@ -24,6 +24,7 @@ from pbvi_bench.harness.runner import (
 )
 from pbvi_bench.harness.scoring import (
     CERT_SEED,
+    Certificate,
     certificate,
     env_columns,
     has_posterior,
@@ -45,6 +46,7 @@ from pbvi_bench.rollout import EVAL_SEED, RolloutResult, rollout
 
 __all__ = [
     "CERT_SEED",
+    "Certificate",
     "DEFAULT_LEADERBOARD",
     "EVAL_SEED",
     "RolloutResult",

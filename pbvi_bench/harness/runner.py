@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pbvi_bench import bounds, datasets, policies
+from pbvi_bench import datasets, policies
 from pbvi_bench.demonstrations import Demonstrations
 from pbvi_bench.errors import PbviError
 from pbvi_bench.harness.certify import certify_columns, certify_split
@@ -28,7 +28,14 @@ from pbvi_bench.harness.perturbed import (
     perturbed_columns,
 )
 from pbvi_bench.harness.registration import Registration, checkpoint_reasons, register
-from pbvi_bench.harness.scoring import certificate, env_columns, has_posterior, paper_terms, validation_split
+from pbvi_bench.harness.scoring import (
+    Certificate,
+    certificate,
+    env_columns,
+    has_posterior,
+    paper_terms,
+    validation_split,
+)
 from pbvi_bench.harness.spec import RunSpec, identify, protocol_of
 from pbvi_bench.harness.trace import (
     finish_trace,
@@ -308,7 +315,7 @@ def score_seed(
 def _write_metrics(
     seed_dir: Path,
     results: list[ScoreResult],
-    cert: tuple[bounds.BoundResult, bounds.BoundResult] | None,
+    cert: Certificate | None,
     identity: PolicyIdentity,
     protocol: Protocol,
     registration: Registration,
@@ -317,7 +324,8 @@ def _write_metrics(
     record = {
         "rows": [r.to_dict() for r in results],
         "returns": {r.env: [float(v) for v in r.returns.split(";")] for r in results},
-        "certificate": [c.to_dict() for c in cert] if cert else None,
+        "certificate": [cert.per_step.to_dict(), cert.per_episode.to_dict()] if cert else None,
+        "certificate_effective_steps": cert.effective_steps if cert else None,
         "registration": registration.record(),
         "identity": identity.record(),
         "protocol": protocol.to_dict(),

@@ -6,7 +6,7 @@ Each group is a function of the policy, the run's settings and the data, returni
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -125,16 +125,30 @@ def episode_means(losses: np.ndarray, episode_ids: np.ndarray) -> np.ndarray:
     return sums / counts
 
 
-def certificate(
-    policy: Any, train: Demonstrations, spec: RunSpec
-) -> tuple[bounds.BoundResult, bounds.BoundResult]:
+class Certificate(NamedTuple):
+    """The training-split certificate of a run (`certificate`).
+
+    Attributes:
+        per_step: the bound with n = certified steps, assuming i.i.d. steps.
+        per_episode: the bound with n = certified episodes, each episode's mean loss one draw.
+        effective_steps: how many i.i.d. steps the certified steps are worth
+            (`bounds.effective_sample_size` of Q's per-step loss), beside `per_step`.
+    """
+
+    per_step: bounds.BoundResult
+    per_episode: bounds.BoundResult
+    effective_steps: float
+
+
+def certificate(policy: Any, train: Demonstrations, spec: RunSpec) -> Certificate:
     """The certified bound with n = certified steps, and with n = certified episodes.
 
     Both use the closed-form KL of the posterior to the prior; the episode version treats each
     episode's mean bounded loss as one i.i.d. draw. The certified steps are the training split,
     or the part of it a `HasCertificateSplit` policy names (`certificate_split`), and the
     Monte-Carlo step draws `certificate_samples(policy, spec)` networks: `spec.posterior_samples`,
-    or more where such a policy asks for more.
+    or more where such a policy asks for more. The effective sample size is that of the sampled
+    networks' mean loss per step, the Gibbs loss the per-step bound is about.
     """
     kl = float(policy.kl_divergence())
     data = certificate_split(policy, train)
@@ -159,7 +173,8 @@ def certificate(
         loss_description=description + "; unit: one episode's mean loss, episodes i.i.d.",
         monte_carlo=spec.monte_carlo,
     )
-    return per_step, per_episode
+    effective = bounds.effective_sample_size(losses.mean(axis=0), data.episode_ids)
+    return Certificate(per_step, per_episode, effective)
 
 
 def paper_terms(policy: Any, train: Demonstrations) -> dict[str, float] | None:
@@ -270,7 +285,7 @@ def certificate_columns(
     policy: Any,
     validation: Demonstrations,
     spec: RunSpec,
-    cert: tuple[bounds.BoundResult, bounds.BoundResult],
+    cert: Certificate,
     unregistered: Sequence[str] = (),
 ) -> dict[str, Any]:
     """The certificate (computed on the certified steps) against the bounded risk on held-out episodes.
@@ -281,7 +296,7 @@ def certificate_columns(
     false, the caveats and reasons are `cert_invalid_reason` and `cert_bound_holds` is empty:
     the numbers stay, as diagnostics.
     """
-    per_step, per_episode = cert
+    per_step, per_episode, effective_steps = cert
     caveats = [*caveats_of(policy), *unregistered]
     risk_val = float(
         sample_risks(
@@ -299,6 +314,7 @@ def certificate_columns(
         "cert_gap": per_step.bound - risk_val,
         "cert_kl": per_step.kl,
         "cert_assumption": per_step.assumption,
+        "cert_effective_steps": effective_steps,
     }
 
 
@@ -307,7 +323,7 @@ def env_columns(
     env: TaskSpec,
     spec: RunSpec,
     paper: dict[str, Any] | None,
-    cert: tuple[bounds.BoundResult, bounds.BoundResult] | None,
+    cert: Certificate | None,
     validation: Demonstrations | None,
     unregistered: Sequence[str] = (),
 ) -> dict[str, Any]:

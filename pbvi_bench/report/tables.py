@@ -319,6 +319,7 @@ _CERT_COLUMNS = (
 )
 _CERT_ESTIMATES = {
     "cert bound (steps)": "cert_bound",
+    "effective steps": "cert_effective_steps",
     "cert bound (episodes)": "cert_bound_episodes",
     "held-out risk": "cert_risk_val",
     "gap": "cert_gap",
@@ -421,8 +422,10 @@ def certificate_section(frame: pd.DataFrame) -> list[str]:
         "confidence 1 − δ) bounds the expected bounded NLL, a loss in [0, 1]; `held-out risk` is the same loss "
         "on the held-out episodes, `gap` = bound − held-out risk, `cert valid` counts rows whose certificate "
         "is valid, `cert holds` rows with a valid certificate and held-out risk ≤ bound, `tightness` = bound / "
-        "held-out risk (1 would be exact). The `episodes` variant counts each training episode's mean loss as "
-        "one draw. The fresh-episode bound (runs with `--certify-episodes N`) bounds the same loss from N fresh "
+        "held-out risk (1 would be exact). The steps bound assumes i.i.d. steps; `effective steps` is how many "
+        "i.i.d. steps its certified steps are worth, n/τ with τ the integrated autocorrelation time of the "
+        "posterior's per-step loss within episodes (`–`: a row made before it was recorded). The `episodes` "
+        "variant counts each training episode's mean loss as one draw. The fresh-episode bound (runs with `--certify-episodes N`) bounds the same loss from N fresh "
         "certify episodes, each episode's mean loss one draw under networks drawn for it alone (a bound on the "
         "mean of i.i.d. values in [0, 1], kl⁻¹ or empirical Bernstein, of the Gibbs risk): it assumes i.i.d. episodes only, and holds whatever the predictor fitted on "
         "the training split. Beside it: the held-out test-set bound "
