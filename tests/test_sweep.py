@@ -206,10 +206,20 @@ def test_committed_grids_find_their_committed_rows(name):
 
 
 @pytest.mark.parametrize("name", PREREGISTERED_GRIDS)
-def test_the_pbb_runs_of_the_preregistered_grids_wait_for_rows_under_their_candidate_files(name):
+def test_the_pbb_runs_of_the_preregistered_grids_wait_or_have_valid_rows_under_their_candidate_files(name):
+    from pbvi_bench import datasets
+
     specs = load_grid(BASELINES / name, leaderboard_dir=str(BASELINES.parent / "leaderboard"))
-    assert pending(specs) == [spec for spec in specs if spec.policy == "pbb"]
-    assert any(spec.policy == "pbb" for spec in specs)
+    waiting = pending(specs)
+    assert all(spec.policy == "pbb" for spec in waiting) and any(spec.policy == "pbb" for spec in specs)
+    board = read(BASELINES.parent / "leaderboard")
+    for spec in (spec for spec in specs if spec not in waiting):
+        rows = board[(board["task"] == spec.task_id) & (board["policy"] == "pbb") & (board["seed"] == spec.seed)
+                     & board["protocol"].str.contains(";candidates=", regex=False)
+                     & (board["config"] == spec.config)]  # fmt: skip
+        # each config is its file's pre-registered choice, scored on the manifest's certify split
+        assert len(rows) and rows["cert_valid"].eq(True).all(), (spec.task_id, spec.seed)
+        assert set(rows["certify_sha256"].dropna()) == {datasets.recorded_sha256(spec.task_id, "certify")}
 
 
 @pytest.mark.parametrize("name", RECOLLECTED_GRIDS)
