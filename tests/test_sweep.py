@@ -214,11 +214,13 @@ def test_the_pbb_runs_of_the_preregistered_grids_wait_or_have_valid_rows_under_t
     assert all(spec.policy == "pbb" for spec in waiting) and any(spec.policy == "pbb" for spec in specs)
     board = read(BASELINES.parent / "leaderboard")
     for spec in (spec for spec in specs if spec not in waiting):
-        rows = board[(board["task"] == spec.task_id) & (board["policy"] == "pbb") & (board["seed"] == spec.seed)
+        rows = board[(board["task"] == spec.task_id) & (board["policy"] == "pbb") & board["seed"].isin(spec.seeds)
                      & board["protocol"].str.contains(";candidates=", regex=False)
                      & (board["config"] == spec.config)]  # fmt: skip
-        # each config is its file's pre-registered choice, scored on the manifest's certify split
-        assert len(rows) and rows["cert_valid"].eq(True).all(), (spec.task_id, spec.seed)
+        # each config is its file's pre-registered choice (the envs with validation episodes carry
+        # the certificate), scored on the manifest's certify split
+        certified = rows[rows["cert_bound"].notna()]
+        assert len(certified) and certified["cert_valid"].eq(True).all(), (spec.task_id, spec.seeds)
         assert set(rows["certify_sha256"].dropna()) == {datasets.recorded_sha256(spec.task_id, "certify")}
 
 
