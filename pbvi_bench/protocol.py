@@ -194,22 +194,34 @@ class Protocol:
         return ";".join(parts)
 
     @classmethod
-    def parse(cls, description: str, envs: Sequence[str]) -> Protocol:
+    def parse(cls, description: str, envs: Sequence[str], *, certify_sha256: str = "") -> Protocol:
         """The protocol that `describe()` wrote as `description`, its envs given (the text has their count).
 
-        `certify_sha256` cannot be recovered (the text holds 12 of its hex digits): compare the
-        result's hash with the recorded one before relying on it.
+        The text holds 12 hex digits of a certify split's SHA-256: a description with them needs
+        the full checksum as `certify_sha256` (a row's `certify_sha256` column), which must begin
+        with them. Compare the result's hash with the recorded one before relying on it.
 
         Raises:
-            PbviError: text that `describe()` cannot have written, or another number of envs.
+            PbviError: text that `describe()` cannot have written, another number of envs, or a
+                certify split's digits without the checksum they begin (or a checksum without them).
         """
         match = _DESCRIPTION.fullmatch(description)
-        if match is None or "certify_sha256=" in description:
+        if match is None:
             raise PbviError(f"not a protocol description pbvi-bench can parse: {description!r}")
         fields = match.groupdict()
         if int(fields["envs"]) != len(envs):
             raise PbviError(
                 f"protocol {description!r} has {fields['envs']} envs, got {len(envs)}: {list(envs)!r}"
+            )
+        short = fields["certify_sha256"] or ""
+        if short and not certify_sha256.startswith(short):
+            raise PbviError(
+                f"protocol {description!r} names certify split {short}: give the SHA-256 that begins with it "
+                f"(the row's certify_sha256), got {certify_sha256!r}"
+            )
+        if certify_sha256 and not short:
+            raise PbviError(
+                f"protocol {description!r} names no certify split, got certify_sha256={certify_sha256!r}"
             )
         return cls(
             training="" if fields["training"] == "config" else fields["training"],
@@ -229,6 +241,7 @@ class Protocol:
             inertia=fields["inertia"] or "recomputed",
             eval_seed=int(fields["eval_seed"] or EVAL_SEED),
             candidates=fields["candidates"] or "",
+            certify_sha256=certify_sha256,
         )
 
 
@@ -254,7 +267,7 @@ _DESCRIPTION = re.compile(
     rf"(?:;certify_episodes=(?P<certify_episodes>\d+))?(?:;certify_step=(?P<certify_step>[a-z]+))?"
     rf"(?:;perturbed_certificate=(?P<perturbed_certificate>\d+))?"
     r"(?:;monte_carlo=(?P<monte_carlo>[a-z]+))?(?:;demos=(?P<demos>\d+))?(?:;inertia=(?P<inertia>[a-z]+))?"
-    r"(?:;candidates=(?P<candidates>[0-9a-f]{12}))?"
+    r"(?:;candidates=(?P<candidates>[0-9a-f]{12}))?(?:;certify_sha256=(?P<certify_sha256>[0-9a-f]{12}))?"
 )
 _SHORT_SHA256 = re.compile(r"[0-9a-f]{12}")
 VARIANT_PARTS = re.compile(r";(?:demos=\d+|inertia=\w+)")

@@ -114,7 +114,10 @@ def spec_of(rows: pd.DataFrame, *, out_dir: str) -> RunSpec:
         raise PbviError("spec_of needs the rows of one (run, seed)")
     row = rows.iloc[0]
     envs = [str(env) for env in rows["env"]]
-    protocol = Protocol.parse(str(row["protocol"]), envs)
+    checksum = row.get("certify_sha256")
+    protocol = Protocol.parse(
+        str(row["protocol"]), envs, certify_sha256="" if pd.isna(checksum) else str(checksum)
+    )
     config = None if str(row["config"]) in ("", "default", "nan") else str(row["config"])
     spec = RunSpec(
         task_id=str(row["task"]),

@@ -105,12 +105,28 @@ def test_a_described_protocol_parses_back_to_itself(protocol):
     assert Protocol.parse(protocol.describe(), protocol.envs) == protocol
 
 
+def test_a_protocol_with_a_certify_split_parses_back_with_its_checksum():
+    protocol = Protocol(envs=("a", "b"), certify_episodes=1000, certify_step="bernstein", monte_carlo="bernstein",
+                        candidates="0123456789ab", certify_sha256="d7f011b294a3" + "0" * 52)  # fmt: skip
+    assert (
+        Protocol.parse(protocol.describe(), protocol.envs, certify_sha256=protocol.certify_sha256) == protocol
+    )
+    with pytest.raises(
+        PbviError, match="names certify split d7f011b294a3: give the SHA-256 that begins with it"
+    ):
+        Protocol.parse(protocol.describe(), protocol.envs, certify_sha256="e" * 64)
+    with pytest.raises(PbviError, match="names no certify split, got certify_sha256='eee"):
+        Protocol.parse(Protocol(envs=("a",)).describe(), ("a",), certify_sha256="e" * 64)
+
+
 def test_every_committed_row_reproduces_its_protocol_hash_from_its_text():
     rows = read(REPO / "leaderboard")
-    rows = rows[~rows["protocol"].str.contains("certify_sha256=", regex=False)]
+    assert rows["protocol"].str.contains("certify_sha256=", regex=False).any()
     for (_, _), run in rows.groupby(["run_id", "seed"], sort=False):
-        for description, recorded in zip(run["protocol"], run["protocol_hash"], strict=True):
-            assert Protocol.parse(description, list(run["env"])).hash == recorded
+        for description, recorded, checksum in zip(
+            run["protocol"], run["protocol_hash"], run["certify_sha256"].fillna(""), strict=True
+        ):
+            assert Protocol.parse(description, list(run["env"]), certify_sha256=checksum).hash == recorded
 
 
 @pytest.mark.parametrize(
@@ -121,7 +137,7 @@ def test_every_committed_row_reproduces_its_protocol_hash_from_its_text():
         (
             Protocol(envs=("a",), certify_episodes=5, certify_sha256="f" * 64).describe(),
             ("a",),
-            "not a protocol",
+            "names certify split ffffffffffff: give the SHA-256",
         ),
     ],
 )
