@@ -148,7 +148,9 @@ def test_ray_local_mode_writes_the_same_rows_as_the_local_executor(tmp_path):
 
 
 BASELINES = Path(__file__).resolve().parents[1] / "baselines"
-FINISHED_GRIDS = ["paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml"]
+FINISHED_GRIDS = [
+    "paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml", "variants-kept.toml",
+]  # fmt: skip
 """The committed grids whose every run has its row in the committed leaderboard."""
 PREREGISTERED_GRIDS = ["pbb.toml"]
 """The grids whose pbb runs now name their task's candidate file: those wait for rows under it (the
@@ -159,7 +161,7 @@ RECOLLECTED_GRIDS = ["certify.toml"]
 manifest): every run waits, its rows being under the earlier split's protocol."""
 COMMITTED_GRIDS = [
     *FINISHED_GRIDS, *PREREGISTERED_GRIDS, *RECOLLECTED_GRIDS, "dmc.toml", "perturbed.toml", "power-swimmer.toml", "power-dmc.toml",
-    "power-halfcheetah.toml", "variants.toml", "variants-kept.toml", "certify-episodes.toml",
+    "power-halfcheetah.toml", "variants.toml", "certify-episodes.toml",
 ]  # fmt: skip
 """Every committed grid: the finished ones, then those in progress."""
 
