@@ -542,7 +542,7 @@ def test_report_without_shifted_scores_omits_the_profile(tmp_path):
     append_rows(tmp_path, TASK, rows("dnn", "default", range(3), envs=(TASK,)))
     (tmp_path / FIGURE_FILES["profile"]).write_bytes(b"stale")
     text = write_report(tmp_path).read_text(encoding="utf-8")
-    assert "No task has normalized scores on a shifted env: figure omitted." in text
+    assert "No task has normalized scores of the figure's series on a shifted env: figure omitted." in text
     assert not (tmp_path / FIGURE_FILES["profile"]).exists()
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from pbvi_bench.report import (
     REPORT_FILE,
     Estimate,
     claims,
+    figures,
     format_estimate,
     format_number,
     frames,
@@ -475,6 +477,55 @@ def test_regenerating_gives_identical_bytes(built, tmp_path):
     assert {name: (path.parent / name).read_bytes() for name in names} == before
     elsewhere = write_report(make_leaderboard(tmp_path / "copy"))
     assert {name: (elsewhere.parent / name).read_bytes() for name in names} == before
+
+
+def _drawn(monkeypatch) -> list:
+    """The figures the report's figure functions draw, kept instead of saved."""
+    kept: list = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: kept.append(fig))
+    return kept
+
+
+def _legend(axis) -> list[str]:
+    return [text.get_text() for text in axis.get_legend().get_texts()]
+
+
+def test_the_certificate_figure_has_a_readable_panel_per_task(monkeypatch):
+    # 3 tasks x 14 configs: one legend of 42 entries collapsed the old single panel's axes to nothing
+    rows = [
+        {"task": f"pbvi/{task}-v0", "env": f"pbvi/{task}-v0", "policy": "pbb" if k else "bvi",
+         "config": f"c{k}", "cert_bound": 0.3 + 0.01 * k, "cert_risk_val": 0.25, "cert_valid": bool(k)}
+        for task in ("Swimmer", "Hopper", "Ant") for k in range(14)
+    ]  # fmt: skip
+    rows.append({**rows[1], "env": "pbvi/SwimmerHeavy-v0", "cert_valid": False})  # pbb c1: 1 of 2 valid
+    kept = _drawn(monkeypatch)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # matplotlib warns when the layout collapses
+        lines = figures.certificate_figure(pd.DataFrame(rows), Path("unused.png"))
+        (fig,) = kept
+        fig.draw_without_rendering()  # the layout runs at draw time
+    assert "](unused.png)" in "\n".join(lines)
+    panels = [axis for axis in fig.axes if axis.axison]
+    assert [axis.get_title() for axis in panels] == ["Ant-v0", "Hopper-v0", "Swimmer-v0"]
+    assert len(fig.axes) == figures.CERTIFICATE_COLUMNS  # one row of three panels, none spare
+    swimmer = _legend(panels[2])
+    assert "bvi c0 (not valid)" in swimmer and "pbb c1 (1 of 2 valid)" in swimmer and "pbb c13" in swimmer
+    assert "shifted env (outside the assumption)" in swimmer and len(swimmer) == 1 + 14 + 1
+    assert all(axis.bbox.width > 100 and axis.bbox.height > 100 for axis in panels)
+    colors = [tuple(handle.get_color()) for handle in panels[2].get_legend().legend_handles[1:15]]
+    assert len(set(colors)) == 14  # each config its own colour
+
+
+def test_the_profile_figure_draws_only_the_figure_series(board_rows, monkeypatch):
+    kept = _drawn(monkeypatch)
+    figures.profile_figure(board_rows, Path("unused.png"))
+    (fig,) = kept
+    labels = {label.split(" (")[0] for axis in fig.axes for label in _legend(axis)}
+    assert labels == {"dnn default", "bvi C3"}  # bvi C1 and C2 have rows, but are not among the six
+    assert {("dnn", "default"), ("bvi", "C3")} <= set(figures.FIGURE_SERIES)
+    assert ("bvi", "C1") not in figures.FIGURE_SERIES
+    only_other = board_rows[board_rows["config"].isin(["C1", "C2"])]
+    assert "figure omitted" in figures.profile_figure(only_other, Path("unused.png"))[-1]
 
 
 def test_missing_traces_omit_that_figure_with_a_note(tmp_path):

@@ -51,11 +51,12 @@ FIGURE_FILES = MappingProxyType(
 )
 """Figure name -> PNG file written beside the report."""
 _MARKERS = ("s", "D", "^", "v", "P", "X")
-GENERALIZATION_SERIES = (
+FIGURE_SERIES = (
     ("expert", "default"), ("dnn", "default"), ("bvi", "C3"), ("bvi", "original"), ("ensemble", "default"),
     ("mcdropout", "default"),
 )  # fmt: skip
-"""The (policy, config) series of the generalization figure, in legend order: six, each its own colour."""
+"""The (policy, config) series of the generalization and profile figures, in legend order: six, each its own
+colour (the other configs are in the tables per task)."""
 
 
 def _save(fig: Figure, path: Path) -> None:
@@ -74,8 +75,9 @@ def _figure(width: float, height: float) -> Figure:
 def _colors(number: int) -> list[tuple[float, float, float, float]]:
     from matplotlib import colormaps
 
-    palette = colormaps["tab10"]
-    return [palette(i % 10) for i in range(number)]
+    name, size = ("tab10", 10) if number <= 10 else ("tab20", 20)  # distinct colours for up to 20 series
+    palette = colormaps[name]
+    return [palette(i % size) for i in range(number)]
 
 
 def _line(**style: object) -> Line2D:
@@ -273,7 +275,7 @@ def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") 
     if not panels:
         return [*heading, "No rows on a shifted env with a known shift axis: figure omitted."]
     present = set(zip(frame["policy"], frame["config"], strict=True))
-    series = [key for key in GENERALIZATION_SERIES if key in present]
+    series = [key for key in FIGURE_SERIES if key in present]
     if not series:
         return [*heading, "No rows of the figure's policies on a shifted env: figure omitted."]
     colors = dict(zip(series, _colors(len(series)), strict=True))
@@ -283,13 +285,13 @@ def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") 
         in_panel = [t == task and (e == t or shift_axis(e, t) == axis_name) for t, e in pairs]
         _generalization_panel(axis, frame[np.array(in_panel, dtype=bool)], task, axis_name, colors)
     _save(fig, path)
-    names = ", ".join(f"{policy} {config}" for policy, config in GENERALIZATION_SERIES)
+    names = ", ".join(f"{policy} {config}" for policy, config in FIGURE_SERIES)
     return [
         *heading,
         f"![Return against the shift value, each policy a colour, the paper's points as stars and crosses]({path.name})",
         "",
         "Return (mean and 95% CI across seeds) against the shift's value, one panel per (task, shift axis), "
-        f"at most {len(GENERALIZATION_SERIES)} series ({names}; the other configs are in the tables per task); "
+        f"at most {len(FIGURE_SERIES)} series ({names}; the other configs are in the tables per task); "
         "the nominal env sits at 1 (dotted line), ladder envs are joined by lines, the paper's modified tasks "
         "are the hollow markers, and the paper's own Table 2 returns are the stars (ours) and crosses (DNN).",
     ]
@@ -350,8 +352,8 @@ def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
         axis.set_xscale("log")
         axis.set_xticks([1, 2, 5, 10], labels=["1", "2", "5", "10"])
         axis.set_xlabel("training episodes (demonstrations)")
-        axis.set_ylabel(f"retained: {short(env)} / {short(row.task)} return")
-        axis.set_title(short(env), fontsize=10)
+        axis.set_ylabel("retained: modified / nominal return")
+        axis.set_title(f"{short(env)} / {short(row.task)}", fontsize=10)
         axis.legend(fontsize=7)
     _save(fig, path)
     return [
@@ -373,6 +375,8 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
     from pbvi_bench.aggregates import PROFILE_REPS, performance_profile, performance_profile_ci, score_matrix
 
     heading = ["", "### Performance profiles over the shifts", ""]
+    keys = pd.Series(list(zip(frame["policy"], frame["config"], strict=True)), index=frame.index)
+    frame = frame[keys.isin(FIGURE_SERIES)]
     panels = []
     for task in sorted(set(frame["task"]), key=natural_key):
         try:
@@ -380,15 +384,24 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
         except PbviError:
             continue  # no normalized score on a shifted env of this task
     if not panels:
-        return [*heading, "No task has normalized scores on a shifted env: figure omitted."]
-    series = sorted({label for _, scores in panels for label in scores}, key=natural_key)
+        return [
+            *heading,
+            "No task has normalized scores of the figure's series on a shifted env: figure omitted.",
+        ]
+    order = {f"{policy} {config}": index for index, (policy, config) in enumerate(FIGURE_SERIES)}
+    # The generalization figure's order, so a series has its colour there when all six have rows.
+    series = sorted(
+        {label for _, scores in panels for label in scores},
+        key=lambda label: (order[label.split(" (", 1)[0]], natural_key(label)),
+    )
     colors = dict(zip(series, _colors(len(series)), strict=True))
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (task, scores) in zip(axes, panels, strict=True):
         values = np.concatenate([matrix.ravel() for matrix in scores.values()])
         taus = np.linspace(math.floor(values.min()), math.ceil(values.max()), 101)
-        for label, matrix in scores.items():
+        for label in (label for label in series if label in scores):
+            matrix = scores[label]
             low, high = performance_profile_ci(matrix, taus, seed=BOOTSTRAP_SEED)
             axis.fill_between(taus, low, high, color=colors[label], alpha=0.2, linewidth=0)
             axis.plot(taus, performance_profile(matrix, taus), color=colors[label],
@@ -403,9 +416,10 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
         *heading,
         f"![Performance profiles of normalized score over the shifts]({path.name})",
         "",
-        "Per task, the fraction of each policy's (seed, shifted env) scores above each normalized score τ "
-        "(rliable's performance profile, `aggregates.performance_profile`), shaded: its 95% stratified-bootstrap "
-        f"band ({PROFILE_REPS:,} resamples); a curve above another scores higher across the shifts.",
+        f"Per task, rliable's performance profile (`aggregates.performance_profile`) of each of the generalization "
+        f"figure's {len(FIGURE_SERIES)} series: the fraction of its (seed, shifted env) scores above each normalized "
+        f"score τ, shaded: its 95% stratified-bootstrap band ({PROFILE_REPS:,} resamples); a curve above another "
+        "scores higher across the shifts.",
     ]
 
 
@@ -413,40 +427,32 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
 # Certified bound against held-out risk
 
 
-def _certificate_points(axis: Axes, rows: pd.DataFrame) -> list[Line2D]:
-    """A point per row, filled on the nominal env and hollow on a shifted one; the legend entries."""
-    series = sorted(set(zip(rows["task"], rows["policy"], rows["config"], strict=True)))
-    colors = dict(zip(series, _colors(len(series)), strict=True))
-    handles = []
-    for key in series:
-        group = select(rows, task=key[0], policy=key[1], config=key[2])
-        for on_nominal in (True, False):
-            part = group[(group["env"] == group["task"]) == on_nominal]
-            if part.empty:
-                continue
-            axis.scatter(part["cert_risk_val"].to_numpy(dtype=float), part["cert_bound"].to_numpy(dtype=float),
-                         s=22, color=colors[key] if on_nominal else "none", edgecolors=colors[key])  # fmt: skip
-        label = f"{short(key[0])} {key[1]} {key[2]}"
-        handles.append(_line(color=colors[key], marker="o", linestyle="none", label=label))
-    return handles
+CERTIFICATE_COLUMNS = 3
+"""Panels per row of the certificate figure (one panel per task)."""
 
 
-def certificate_figure(frame: pd.DataFrame, path: Path) -> list[str]:
-    """The certified bound against the held-out risk, one point per row; above y = x the bound is above the risk."""
-    heading = ["", "### Certified bound against held-out risk", ""]
-    rows = frame[frame["cert_bound"].notna() & frame["cert_risk_val"].notna()]
-    if rows.empty:
-        return [*heading, "No row has both a certified bound and a held-out risk: figure omitted."]
-    fig = _figure(5.5, 4.5)
-    axis = fig.subplots()
+def _certificate_panel(axis: Axes, rows: pd.DataFrame, task: str) -> None:
+    """One task's rows: a colour per (policy, config), filled on the nominal env, hollow on a shifted one."""
     values = np.concatenate(
         [rows["cert_bound"].to_numpy(dtype=float), rows["cert_risk_val"].to_numpy(dtype=float)]
     )
     pad = 0.05 * max(float(values.max() - values.min()), 0.05)
-    low, high = max(0.0, float(values.min()) - pad), min(1.0, float(values.max()) + pad)
-    axis.plot([low, high], [low, high], color="black", linewidth=1, label="y = x")
+    low, high = max(0.0, float(values.min()) - pad), min(1.02, float(values.max()) + pad)
+    axis.plot([low, high], [low, high], color="black", linewidth=1)
     handles = [_line(color="black", linewidth=1, label="y = x (above: bound > held-out risk)")]
-    handles += _certificate_points(axis, rows)
+    series = sorted(
+        set(zip(rows["policy"], rows["config"], strict=True)), key=lambda key: natural_key(" ".join(key))
+    )
+    for (policy, config), color in zip(series, _colors(len(series)), strict=True):
+        group = select(rows, policy=policy, config=config)
+        on_nominal = (group["env"] == group["task"]).to_numpy()
+        for part, face in ((group[on_nominal], color), (group[~on_nominal], "none")):
+            axis.scatter(part["cert_risk_val"].to_numpy(dtype=float), part["cert_bound"].to_numpy(dtype=float),
+                         s=18, color=face, edgecolors=color)  # fmt: skip
+        valid = int(sum(value is True for value in group["cert_valid"]))
+        label = f"{policy} {config}" + ("" if valid == len(group) else " (not valid)" if valid == 0
+                                        else f" ({valid} of {len(group)} valid)")  # fmt: skip
+        handles.append(_line(color=color, marker="o", linestyle="none", label=label))
     if (rows["env"] != rows["task"]).any():
         handles.append(_line(color="grey", marker="o", fillstyle="none", linestyle="none",
                              label="shifted env (outside the assumption)"))  # fmt: skip
@@ -454,15 +460,35 @@ def certificate_figure(frame: pd.DataFrame, path: Path) -> list[str]:
     axis.set_ylim(low, high)
     axis.set_xlabel("held-out bounded risk (cert_risk_val)")
     axis.set_ylabel("certified bound (cert_bound)")
-    axis.set_title("Certified bound against held-out risk", fontsize=10)
-    axis.legend(handles=handles, fontsize=7)
+    axis.set_title(short(task), fontsize=10)
+    # Bounds lie above y = x, so the lower right is where the legend hides no point that holds.
+    axis.legend(handles=handles, fontsize=6, loc="lower right")
+
+
+def certificate_figure(frame: pd.DataFrame, path: Path) -> list[str]:
+    """The certified bound against the held-out risk, one panel per task and one point per row; above y = x
+    the bound is above the risk."""
+    heading = ["", "### Certified bound against held-out risk", ""]
+    rows = frame[frame["cert_bound"].notna() & frame["cert_risk_val"].notna()]
+    if rows.empty:
+        return [*heading, "No row has both a certified bound and a held-out risk: figure omitted."]
+    tasks = sorted(set(rows["task"]), key=natural_key)
+    columns = min(CERTIFICATE_COLUMNS, len(tasks))
+    lines = math.ceil(len(tasks) / columns)
+    fig = _figure(4.6 * columns, 4.6 * lines)
+    axes = fig.subplots(lines, columns, squeeze=False).ravel()
+    for axis, task in zip(axes, tasks, strict=False):
+        _certificate_panel(axis, select(rows, task=task), task)
+    for axis in axes[len(tasks) :]:
+        axis.set_axis_off()
     _save(fig, path)
     return [
         *heading,
         f"![Certified bound against held-out risk]({path.name})",
         "",
-        "One point per leaderboard row (run, seed, env); filled: the nominal env, hollow: a shifted env, outside "
-        "the certificate's assumption. Points above the line are rows where the bound lies above the held-out "
+        "One panel per task, one point per leaderboard row (run, seed, env), a colour per (policy, config); "
+        "filled: the nominal env, hollow: a shifted env, outside the certificate's assumption; `(not valid)`: "
+        "a config none of whose rows has a valid certificate (`cert_valid`), `(k of n valid)` where some have. Points above the line are rows where the bound lies above the held-out "
         "risk; only a valid certificate (`cert_valid`) makes that a bound that held, and the section above "
         "says how many are.",
     ]
