@@ -33,6 +33,7 @@ __all__ = [
     "FIGURE_FILES",
     "certificate_figure",
     "demos_figure",
+    "distinct_colors",
     "generalization_figure",
     "plot_trace",
     "profile_figure",
@@ -72,10 +73,11 @@ def _figure(width: float, height: float) -> Figure:
     return Figure(figsize=(width, height), layout="constrained")
 
 
-def _colors(number: int) -> list[tuple[float, float, float, float]]:
+def distinct_colors(number: int) -> list[tuple[float, float, float, float]]:
+    """`number` colours, each its own for up to 20 (tab10, then tab20); the report's and the site's figures."""
     from matplotlib import colormaps
 
-    name, size = ("tab10", 10) if number <= 10 else ("tab20", 20)  # distinct colours for up to 20 series
+    name, size = ("tab10", 10) if number <= 10 else ("tab20", 20)
     palette = colormaps[name]
     return [palette(i % size) for i in range(number)]
 
@@ -278,7 +280,7 @@ def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") 
     series = [key for key in FIGURE_SERIES if key in present]
     if not series:
         return [*heading, "No rows of the figure's policies on a shifted env: figure omitted."]
-    colors = dict(zip(series, _colors(len(series)), strict=True))
+    colors = dict(zip(series, distinct_colors(len(series)), strict=True))
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (task, axis_name) in zip(axes, panels, strict=True):
@@ -332,7 +334,7 @@ def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
             panels.append((row, env, points))
     if not panels:
         return [*heading, "No policy has rows for two numbers of demonstrations yet: figure omitted."]
-    colors = dict(zip(DEMOS_SERIES, _colors(len(DEMOS_SERIES)), strict=True))
+    colors = dict(zip(DEMOS_SERIES, distinct_colors(len(DEMOS_SERIES)), strict=True))
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (row, env, points) in zip(axes, panels, strict=True):
@@ -394,7 +396,7 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
         {label for _, scores in panels for label in scores},
         key=lambda label: (order[label.split(" (", 1)[0]], natural_key(label)),
     )
-    colors = dict(zip(series, _colors(len(series)), strict=True))
+    colors = dict(zip(series, distinct_colors(len(series)), strict=True))
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (task, scores) in zip(axes, panels, strict=True):
@@ -443,7 +445,7 @@ def _certificate_panel(axis: Axes, rows: pd.DataFrame, task: str) -> None:
     series = sorted(
         set(zip(rows["policy"], rows["config"], strict=True)), key=lambda key: natural_key(" ".join(key))
     )
-    for (policy, config), color in zip(series, _colors(len(series)), strict=True):
+    for (policy, config), color in zip(series, distinct_colors(len(series)), strict=True):
         group = select(rows, policy=policy, config=config)
         on_nominal = (group["env"] == group["task"]).to_numpy()
         for part, face in ((group[on_nominal], color), (group[~on_nominal], "none")):

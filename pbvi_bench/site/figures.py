@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from pbvi_bench.report.figures import distinct_colors
 from pbvi_bench.report.frames import one_protocol, select, shift_axis, shift_value
 from pbvi_bench.report.stats import estimate
 from pbvi_bench.report.text import short
@@ -44,10 +45,7 @@ def _figure(width: float, height: float) -> Figure:
 
 
 def _colors(keys: list[tuple[str, ...]]) -> dict[tuple[str, ...], tuple]:
-    from matplotlib import colormaps
-
-    palette = colormaps["tab10"]
-    return {key: palette(index % 10) for index, key in enumerate(keys)}
+    return dict(zip(keys, distinct_colors(len(keys)), strict=True))
 
 
 def _legend(fig: Figure) -> None:
