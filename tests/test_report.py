@@ -528,6 +528,25 @@ def test_the_profile_figure_draws_only_the_figure_series(board_rows, monkeypatch
     assert "figure omitted" in figures.profile_figure(only_other, Path("unused.png"))[-1]
 
 
+def test_a_series_keeps_its_colour_whichever_series_have_rows(board_rows, monkeypatch):
+    def c3_colors(rows: pd.DataFrame) -> set:
+        kept = _drawn(monkeypatch)
+        figures.generalization_figure(rows, Path("unused.png"))
+        figures.profile_figure(rows, Path("unused.png"))
+        colors = set()
+        for fig in kept:
+            for axis in fig.axes:
+                legend = axis.get_legend()
+                colors |= {tuple(handle.get_color()) for handle, text in
+                           zip(legend.legend_handles, legend.get_texts(), strict=True)
+                           if text.get_text().startswith("bvi C3")}  # fmt: skip
+        return colors
+
+    both = c3_colors(board_rows)
+    alone = c3_colors(board_rows[board_rows["policy"] == "bvi"])
+    assert len(both) == 1 and both == alone  # one colour, in both figures, with dnn beside it or not
+
+
 def test_missing_traces_omit_that_figure_with_a_note(tmp_path):
     folder = make_leaderboard(tmp_path / "board", traces=False)
     (folder / FIGURE_FILES["trace"]).write_bytes(b"stale")

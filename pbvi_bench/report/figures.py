@@ -82,6 +82,11 @@ def distinct_colors(number: int) -> list[tuple[float, float, float, float]]:
     return [palette(i % size) for i in range(number)]
 
 
+def _series_colors() -> dict[tuple[str, str], tuple[float, float, float, float]]:
+    """Each of `FIGURE_SERIES` its fixed colour, the same in every figure whichever series have rows."""
+    return dict(zip(FIGURE_SERIES, distinct_colors(len(FIGURE_SERIES)), strict=True))
+
+
 def _line(**style: object) -> Line2D:
     """A legend entry without data."""
     from matplotlib.lines import Line2D
@@ -280,7 +285,7 @@ def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") 
     series = [key for key in FIGURE_SERIES if key in present]
     if not series:
         return [*heading, "No rows of the figure's policies on a shifted env: figure omitted."]
-    colors = dict(zip(series, distinct_colors(len(series)), strict=True))
+    colors = _series_colors()
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (task, axis_name) in zip(axes, panels, strict=True):
@@ -334,7 +339,7 @@ def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
             panels.append((row, env, points))
     if not panels:
         return [*heading, "No policy has rows for two numbers of demonstrations yet: figure omitted."]
-    colors = dict(zip(DEMOS_SERIES, distinct_colors(len(DEMOS_SERIES)), strict=True))
+    colors = _series_colors()
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (row, env, points) in zip(axes, panels, strict=True):
@@ -390,13 +395,17 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
             *heading,
             "No task has normalized scores of the figure's series on a shifted env: figure omitted.",
         ]
-    order = {f"{policy} {config}": index for index, (policy, config) in enumerate(FIGURE_SERIES)}
-    # The generalization figure's order, so a series has its colour there when all six have rows.
+    # Each series in its colour of the generalization figure; a second folder's rows (`--against`) dashed.
+    by_name = {f"{policy} {config}": color for (policy, config), color in _series_colors().items()}
+    order = list(by_name)
     series = sorted(
         {label for _, scores in panels for label in scores},
-        key=lambda label: (order[label.split(" (", 1)[0]], natural_key(label)),
+        key=lambda label: (order.index(label.split(" (", 1)[0]), natural_key(label)),
     )
-    colors = dict(zip(series, distinct_colors(len(series)), strict=True))
+    first = {}
+    for label in series:
+        first.setdefault(label.split(" (", 1)[0], label)
+    styles = {label: "-" if first[label.split(" (", 1)[0]] == label else "--" for label in series}
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (task, scores) in zip(axes, panels, strict=True):
@@ -405,8 +414,9 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
         for label in (label for label in series if label in scores):
             matrix = scores[label]
             low, high = performance_profile_ci(matrix, taus, seed=BOOTSTRAP_SEED)
-            axis.fill_between(taus, low, high, color=colors[label], alpha=0.2, linewidth=0)
-            axis.plot(taus, performance_profile(matrix, taus), color=colors[label],
+            color = by_name[label.split(" (", 1)[0]]
+            axis.fill_between(taus, low, high, color=color, alpha=0.2, linewidth=0)
+            axis.plot(taus, performance_profile(matrix, taus), color=color, linestyle=styles[label],
                       label=f"{label} ({count(matrix.shape[0], 'run')})")  # fmt: skip
         axis.set_ylim(0, 1.02)
         axis.set_xlabel("normalized score τ (random = 0, expert = 100)")
