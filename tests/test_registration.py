@@ -8,6 +8,7 @@ import math
 import tomllib
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from candidate_files import candidate_text
 from typer.testing import CliRunner
@@ -155,11 +156,19 @@ def test_the_candidate_files_hash_enters_the_protocol_and_changes_with_the_file(
 
 
 def test_the_committed_pbb_rows_keep_their_protocol_hashes():
+    # rows before candidate files keep the hash they were written with; pre-registered rows name their file
     frame = read(BOARD, "pbvi/Walker2d-v0")
     rows = frame[frame["policy"] == "pbb"]
+    before = 0
     for run_id, group in rows.groupby("run_id"):
-        protocol = Protocol.parse(str(group["protocol"].iloc[0]), list(group["env"]))
-        assert protocol.candidates == "" and protocol.hash == group["protocol_hash"].iloc[0], run_id
+        text, checksum = str(group["protocol"].iloc[0]), group["certify_sha256"].iloc[0]
+        protocol = Protocol.parse(
+            text, list(group["env"]), certify_sha256="" if pd.isna(checksum) else checksum
+        )
+        assert protocol.hash == group["protocol_hash"].iloc[0], run_id
+        assert (protocol.candidates == "") == ("candidates=" not in text), run_id
+        before += protocol.candidates == ""
+    assert before >= 5  # the rows before candidate files are still there, under their own protocol
 
 
 def test_the_rules_choice_is_kept_and_read_back_by_content(tmp_path, commit_candidates, train, monkeypatch):
