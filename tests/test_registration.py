@@ -8,7 +8,6 @@ import math
 import tomllib
 from pathlib import Path
 
-import pandas as pd
 import pytest
 from candidate_files import candidate_text
 from typer.testing import CliRunner
@@ -161,10 +160,8 @@ def test_the_committed_pbb_rows_keep_their_protocol_hashes():
     rows = frame[frame["policy"] == "pbb"]
     before = 0
     for run_id, group in rows.groupby("run_id"):
-        text, checksum = str(group["protocol"].iloc[0]), group["certify_sha256"].iloc[0]
-        protocol = Protocol.parse(
-            text, list(group["env"]), certify_sha256="" if pd.isna(checksum) else checksum
-        )
+        text, checksum = str(group["protocol"].iloc[0]), group["certify_sha256"].fillna("").iloc[0]
+        protocol = Protocol.parse(text, list(group["env"]), certify_sha256=checksum)
         assert protocol.hash == group["protocol_hash"].iloc[0], run_id
         assert (protocol.candidates == "") == ("candidates=" not in text), run_id
         before += protocol.candidates == ""

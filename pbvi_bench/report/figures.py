@@ -308,7 +308,8 @@ def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") 
 # Retained fraction against the number of demonstrations
 
 DEMOS_SERIES = (("dnn", "default"), ("bvi", "C3"), ("ensemble", "default"))
-"""The (policy, config) series of the demonstrations figure (the `demos` grid's)."""
+"""The (policy, config) series of the demonstrations figure (the `demos` grid's), each one of `FIGURE_SERIES`
+(its colour there)."""
 
 
 def _demos_of(rows: pd.DataFrame) -> pd.Series:
@@ -398,14 +399,9 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
     # Each series in its colour of the generalization figure; a second folder's rows (`--against`) dashed.
     by_name = {f"{policy} {config}": color for (policy, config), color in _series_colors().items()}
     order = list(by_name)
-    series = sorted(
-        {label for _, scores in panels for label in scores},
-        key=lambda label: (order.index(label.split(" (", 1)[0]), natural_key(label)),
-    )
-    first = {}
-    for label in series:
-        first.setdefault(label.split(" (", 1)[0], label)
-    styles = {label: "-" if first[label.split(" (", 1)[0]] == label else "--" for label in series}
+    base = {label: label.split(" (", 1)[0] for _, scores in panels for label in scores}  # less its folder
+    series = sorted(base, key=lambda label: (order.index(base[label]), natural_key(label)))
+    firsts = {base[label]: label for label in reversed(series)}  # the first label of each (policy, config)
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (task, scores) in zip(axes, panels, strict=True):
@@ -414,9 +410,9 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
         for label in (label for label in series if label in scores):
             matrix = scores[label]
             low, high = performance_profile_ci(matrix, taus, seed=BOOTSTRAP_SEED)
-            color = by_name[label.split(" (", 1)[0]]
+            color, style = by_name[base[label]], "-" if firsts[base[label]] == label else "--"
             axis.fill_between(taus, low, high, color=color, alpha=0.2, linewidth=0)
-            axis.plot(taus, performance_profile(matrix, taus), color=color, linestyle=styles[label],
+            axis.plot(taus, performance_profile(matrix, taus), color=color, linestyle=style,
                       label=f"{label} ({count(matrix.shape[0], 'run')})")  # fmt: skip
         axis.set_ylim(0, 1.02)
         axis.set_xlabel("normalized score τ (random = 0, expert = 100)")
@@ -500,7 +496,7 @@ def certificate_figure(frame: pd.DataFrame, path: Path) -> list[str]:
         "",
         "One panel per task, one point per leaderboard row (run, seed, env), a colour per (policy, config); "
         "filled: the nominal env, hollow: a shifted env, outside the certificate's assumption; `(not valid)`: "
-        "a config none of whose rows has a valid certificate (`cert_valid`), `(k of n valid)` where some have. Points above the line are rows where the bound lies above the held-out "
-        "risk; only a valid certificate (`cert_valid`) makes that a bound that held, and the section above "
-        "says how many are.",
+        "a config none of whose rows has a valid certificate (`cert_valid`), `(k of n valid)` where some have. "
+        "Points above the line are rows where the bound lies above the held-out risk; only a valid certificate "
+        "(`cert_valid`) makes that a bound that held, and the section above says how many are.",
     ]
