@@ -287,6 +287,31 @@ def evaluated_envs(description: str) -> int:
     return int(found.group(1)) if found else 0
 
 
+def preference(
+    description: str, *, covers: bool, seeds: int, reference: bool, episodes: int, overrides: str
+) -> tuple[bool, bool, bool, int, int, int, bool, str]:
+    """The key that orders one (task, policy, config)'s protocols where one of them is kept (smallest first).
+
+    The one rule of the report (`report.frames.one_protocol`) and the score matrices
+    (`aggregates.score_matrix`): the experiment's own protocol before a variant's (`is_variant`);
+    then one that `covers` the envs asked for; then the reference protocol's episodes (`reference`:
+    `DEFAULT_EPISODES` on every row); then most `seeds`; then the run that scored more envs, then
+    more `episodes` per env; then the config's own values (no `overrides`), then the overrides' text.
+
+    Args:
+        description: the protocol's description (`Protocol.describe()`).
+        covers: whether its rows score every env the caller needs (a task's paper shifts; a matrix's columns).
+        seeds: its seeds (complete ones, where the caller counts them so).
+        reference: whether every row scored `DEFAULT_EPISODES` episodes per env.
+        episodes: its episodes per env (the most of any row).
+        overrides: its rows' overrides (`format_overrides`), `""` for the config's own values.
+    """
+    return (
+        is_variant(description), not covers, not reference, -seeds,
+        -evaluated_envs(description), -episodes, overrides != "", overrides,
+    )  # fmt: skip
+
+
 def legacy_protocol(overrides: str, episodes: int, envs: Sequence[str], *, learner: bool) -> Protocol:
     """The protocol of a schema-1 row, which recorded only `overrides` and `episodes`.
 

@@ -623,14 +623,46 @@ def test_score_matrix_never_keeps_a_variant_and_then_prefers_the_fuller_run():
         other = frame("p0", range(6), f"episodes=100;envs=4;{variant}")
         kept = ag.score_matrix(pd.concat([ten, other], ignore_index=True), task=TASK).protocols
         assert kept["dnn default"] == {TASK: ("h", "p1")}, variant
-    # at as many complete seeds: more episodes per env win ("p1" would win by name), and more envs first
+    # the reference protocol's episodes per env come first ("p1" would win by name), before more seeds
     hundred = frame("p2", range(5), "episodes=100;envs=4")
     kept = ag.score_matrix(pd.concat([ten, hundred], ignore_index=True), task=TASK).protocols
     assert kept["dnn default"] == {TASK: ("h", "p2")}
-    wider = frame("p3", range(5), "episodes=10;envs=9")
-    kept = ag.score_matrix(pd.concat([hundred, wider], ignore_index=True), task=TASK).protocols
-    assert kept["dnn default"] == {TASK: ("h", "p3")}
-    # complete seeds still come first among the experiment's own protocols
     more = frame("p0", range(6), "episodes=10;envs=4")
     kept = ag.score_matrix(pd.concat([hundred, more], ignore_index=True), task=TASK).protocols
+    assert kept["dnn default"] == {TASK: ("h", "p2")}
+    # among other protocols: most complete seeds, then more envs, then more episodes per env
+    kept = ag.score_matrix(pd.concat([ten, more], ignore_index=True), task=TASK).protocols
     assert kept["dnn default"] == {TASK: ("h", "p0")}
+    wider = frame("p3", range(5), "episodes=10;envs=9")
+    kept = ag.score_matrix(pd.concat([ten, wider], ignore_index=True), task=TASK).protocols
+    assert kept["dnn default"] == {TASK: ("h", "p3")}
+    twenty = frame("p4", range(5), "episodes=20;envs=4")
+    kept = ag.score_matrix(pd.concat([ten, twenty], ignore_index=True), task=TASK).protocols
+    assert kept["dnn default"] == {TASK: ("h", "p4")}
+
+
+def test_the_report_and_the_score_matrix_keep_the_same_protocol():
+    from pbvi_bench.report import frames
+
+    def frame(protocol_hash: str, seeds, episodes: int, envs: int, extra: str = "") -> pd.DataFrame:
+        return pd.DataFrame(rows("dnn", "default", seeds, protocol=protocol_hash)).assign(
+            protocol=f"train[config];episodes={episodes};envs={envs}{extra}", episodes=episodes, overrides=""
+        )
+
+    candidates = [
+        frame("p0", range(6), 10, 4),
+        frame("p1", range(5), 100, 4),
+        frame("p2", range(7), 100, 4, ";demos=1"),
+        frame("p3", range(3), 10, 9),
+    ]
+    for chosen in range(len(candidates)):
+        # each subset that holds the rule's winner and one other protocol
+        for other in range(len(candidates)):
+            if other == chosen:
+                continue
+            pair = pd.concat([candidates[chosen], candidates[other]], ignore_index=True)
+            matrix = ag.score_matrix(pair, task=TASK).protocols["dnn default"][TASK][1]
+            report = set(frames.one_protocol(pair.assign(task=TASK))[0]["protocol_hash"])
+            assert report == {matrix}, (chosen, other)
+    both = pd.concat(candidates, ignore_index=True)
+    assert ag.score_matrix(both, task=TASK).protocols["dnn default"][TASK] == ("h", "p1")

@@ -22,7 +22,7 @@ from pbvi_bench import leaderboard
 from pbvi_bench.aggregates.estimators import check_matrix
 from pbvi_bench.checks import check_choice
 from pbvi_bench.errors import PbviError, unknown_name
-from pbvi_bench.protocol import evaluated_envs, is_variant
+from pbvi_bench.protocol import DEFAULT_EPISODES, preference
 from pbvi_bench.stats import natural_key, untrained_deterministic
 
 __all__ = ["OVER", "ScoreMatrix", "export_rliable", "score_matrix"]
@@ -77,17 +77,22 @@ def _label(policy: str, config: str, source: str | None) -> str:
 
 
 def _protocol_order(item: tuple[tuple[Any, Any], pd.DataFrame], complete: int) -> tuple:
-    """The experiment's own protocol before a variant's (`protocol.is_variant`: fewer demonstrations,
-    kept inertia); then most complete seeds; then the run that scored more envs, then more episodes
-    per env; then the config's own values (no overrides); then by name."""
+    """`protocol.preference` of one protocol's rows: it covers the matrix's columns where it has a
+    complete seed, and its seeds are its complete ones; on a full tie, by its (config hash, protocol hash)."""
     (config_hash, protocol_hash), rows = item
-    overrides = rows["overrides"].iloc[0]
-    description = str(rows["protocol"].iloc[0]) if "protocol" in rows else ""
-    episodes = pd.to_numeric(rows["episodes"], errors="coerce").max() if "episodes" in rows else 0
+    episodes = pd.to_numeric(rows["episodes"], errors="coerce") if "episodes" in rows else pd.Series([np.nan])
     return (
-        is_variant(description), -complete, -evaluated_envs(description), -(0 if pd.isna(episodes) else episodes),
-        overrides != "", overrides, str(config_hash), str(protocol_hash),
-    )  # fmt: skip
+        *preference(
+            str(rows["protocol"].iloc[0]) if "protocol" in rows else "",
+            covers=complete > 0,
+            seeds=complete,
+            reference=bool((episodes == DEFAULT_EPISODES).all()),
+            episodes=int(episodes.max()) if episodes.notna().any() else 0,
+            overrides=str(rows["overrides"].iloc[0]),
+        ),
+        str(config_hash),
+        str(protocol_hash),
+    )
 
 
 def _per_seed(rows: pd.DataFrame, metric: str, columns: Sequence[str]) -> pd.DataFrame:
@@ -175,7 +180,7 @@ class _Choice:
 
 
 def _choose_protocol(label: str, rows: pd.DataFrame, envs: Sequence[str], metric: str, task: str) -> _Choice:
-    """Of a method's (config_hash, protocol_hash) groups on one task, the one with most complete seeds."""
+    """Of a method's (config_hash, protocol_hash) groups on one task, the one first by `_protocol_order`."""
     groups = []
     for key, group in rows.groupby(["config_hash", "protocol_hash"], sort=True, dropna=False):
         table = _per_seed(group, metric, envs)
@@ -248,9 +253,10 @@ def score_matrix(
     Methods are `"policy config"` labels (a missing config is `default`); rows of several
     folders (a `source` column, `leaderboard.read_many`) get the folder in parentheses,
     `"dnn default (reference:leaderboard)"`, and never pool. One method has one protocol per
-    task: of its (config_hash, protocol_hash) groups on a task, the one with the most seeds that
-    have a value on every column of that task is kept (on a tie, the one without overrides, then
-    by name), and each group left out is named in `notes`. Rows of schema 1 get the protocol
+    task: of its (config_hash, protocol_hash) groups on a task, the one first by `protocol.preference`,
+    the report's rule, is kept (the experiment's own before a variant's; then the reference
+    protocol's episodes; then most seeds with a value on every column of that task; on a tie, more
+    envs, more episodes, no overrides, then by name), and each group left out is named in `notes`. Rows of schema 1 get the protocol
     they determine (`leaderboard.fill_legacy`).
 
     Runs are seeds: each seed's value on a column is the mean of its rows there (as in

@@ -17,7 +17,7 @@ import pandas as pd
 from pbvi_bench import leaderboard
 from pbvi_bench.dmc import is_dmc
 from pbvi_bench.errors import PbviError
-from pbvi_bench.protocol import DEFAULT_EPISODES, VARIANT_PARTS
+from pbvi_bench.protocol import DEFAULT_EPISODES, VARIANT_PARTS, preference
 from pbvi_bench.protocol import is_variant as protocol_is_variant
 from pbvi_bench.report import paper
 from pbvi_bench.tasks import get_task, shifts_of
@@ -128,22 +128,22 @@ def is_variant(rows: pd.DataFrame) -> pd.Series:
     return rows["protocol"].astype(str).map(protocol_is_variant).astype(bool)
 
 
-def _preference(item: tuple[object, pd.DataFrame]) -> tuple[bool, bool, bool, int, bool, str, str]:
-    """Not a variant; then a protocol that scores the task's paper shifts (a certificate's grid scores
-    the nominal env alone: it must not stand in for the one whose cells hold the modified return);
-    then the reference protocol's episodes (`protocol.DEFAULT_EPISODES`); then most seeds; on a tie,
-    the config's own values (no overrides)."""
+def _preference(item: tuple[object, pd.DataFrame]) -> tuple:
+    """`protocol.preference` of one protocol's rows: it covers the task's paper shifts (a certificate's
+    grid scores the nominal env alone: it must not stand in for the one whose cells hold the modified
+    return), its seeds are all it has; on a full tie, by its (config hash, protocol hash)."""
     key, rows = item
-    overrides = rows["overrides"].iloc[0]
-    reference = (pd.to_numeric(rows["episodes"], errors="coerce") == DEFAULT_EPISODES).all()
     paper_shifts = {t.id for t in shifts_of(str(rows["task"].iloc[0])) if t.role == "paper-shift"}
+    episodes = pd.to_numeric(rows["episodes"], errors="coerce")
     return (
-        bool(is_variant(rows).any()),
-        not paper_shifts <= set(rows["env"]),
-        not reference,
-        -rows["seed"].nunique(),
-        overrides != "",
-        overrides,
+        *preference(
+            str(rows["protocol"].iloc[0]),
+            covers=paper_shifts <= set(rows["env"]),
+            seeds=int(rows["seed"].nunique()),
+            reference=bool((episodes == DEFAULT_EPISODES).all()),
+            episodes=int(episodes.max()) if episodes.notna().any() else 0,
+            overrides=str(rows["overrides"].iloc[0]),
+        ),
         str(key),
     )
 
@@ -151,10 +151,10 @@ def _preference(item: tuple[object, pd.DataFrame]) -> tuple[bool, bool, bool, in
 def one_protocol(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[LeftOut]]:
     """Keep one protocol (config hash and protocol hash) per (task, policy, config), so no cell pools two.
 
-    The kept one scores the task's paper shifts where any does (a nominal-only grid, a certificate's,
-    keeps no cell of the modified env from the rows that have one), then is the reference
-    protocol's where it has rows, else the one with the most seeds; a variant's rows
-    (`is_variant`) are kept only where nothing else is.
+    The kept one is first by `protocol.preference`, the rule the score matrices keep theirs by: a
+    variant's rows (`is_variant`) only where nothing else is; then one that scores the task's paper
+    shifts (a nominal-only grid, a certificate's, keeps no cell of the modified env from the rows
+    that have one); then the reference protocol's where it has rows, else the one with most seeds.
 
     Returns:
         The kept rows, in their order, and the protocols left out, by (task, policy, config).

@@ -85,8 +85,8 @@ def _generalization_panel(axis: Axes, rows: pd.DataFrame, title: str, colors: di
 def generalization_svg(rows: pd.DataFrame, task: str, path: Path) -> bool:
     """Return against the shift's value, one panel per shift axis, a line per (source, policy, config).
 
-    Each (source, policy, config) shows its protocol with the most seeds (`frames.one_protocol`,
-    the report's rule), so one line never pools two protocols.
+    Each (source, policy, config) shows the protocol the report keeps (`frames.one_protocol`), so
+    one line never pools two protocols.
 
     Args:
         rows: a task's rows (`methods.read_rows`).

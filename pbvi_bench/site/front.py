@@ -2,7 +2,7 @@
 
 The only module of the site that reads `report.claims`: it calls the public verdict functions
 (`bound_always_holds`, `beats_dnn_everywhere`, `emphasis_learns_everywhere`) on the rows the
-report judges (`frames.one_protocol`: per (task, policy, config) the protocol with the most seeds)
+report judges (`frames.one_protocol`: per (task, policy, config) the protocol `protocol.preference` keeps)
 and turns each `ClaimVerdict` into a `ClaimLine` from its fields alone.
 """
 

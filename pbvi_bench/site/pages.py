@@ -112,8 +112,8 @@ def front_page(
         "95% percentile-bootstrap interval, <code>mean [low, high]</code>, as <code>pbvi-bench leaderboard</code> "
         "and <code>REPORT.md</code> compute them.</p>",
         "<h2>The paper's claims</h2>",
-        "<p>Checked on the reference rows, per (task, policy, config) the protocol with the most seeds "
-        "(the report's rule).</p>",
+        "<p>Checked on the reference rows, per (task, policy, config) the reference protocol where it has "
+        "rows, else the one with the most seeds (the report's rule).</p>",
         '<ul class="claims">',
         *items,
         "</ul>",
@@ -229,7 +229,7 @@ def task_page(
             f"{short(task)}: the return of each policy and config (mean and 95% interval across seeds) plotted "
             "against the shift's value, one panel per shift axis, the nominal body at 1.",
             "Return against the shift's value (nominal = 1, dotted), a line per policy and config (dashed: your "
-            "rows), each with its protocol of most seeds.",
+            "rows), each with the protocol the report keeps.",
             "No row on a shifted env with a known shift axis: no generalization figure.",
         ),
         _figure(
