@@ -495,3 +495,29 @@ def test_pages_fit_a_phones_width(browser, site):
             assert width == [390, 390], (page, width)  # wide tables scroll inside their box, not the page
     finally:
         browser.execute_cdp_cmd("Emulation.clearDeviceMetricsOverride", {})
+
+
+def test_the_certificate_svg_is_the_reports_panel_with_a_series_per_source(tmp_path):
+    from pbvi_bench.site.figures import certificate_svg
+
+    def row(source, policy, valid, risk, bound, env="pbvi/Swimmer-v0"):
+        return {"source": source, "task": "pbvi/Swimmer-v0", "env": env, "policy": policy, "config": "default",
+                "cert_valid": valid, "cert_risk_val": risk, "cert_bound": bound}  # fmt: skip
+
+    rows = pd.DataFrame(
+        [
+            row("reference:leaderboard", "pbb", True, 0.20, 0.25),
+            row("reference:leaderboard", "pbb", True, 0.30, 0.35, env="pbvi/SwimmerHeavy-v0"),
+            row("mine", "pbb", False, 0.22, 0.24),
+            row("mine", "dnn", True, 0.40, 0.50),
+            row("mine", "dnn", False, 0.41, 0.52),
+        ]
+    )
+    path = tmp_path / "certificate.svg"
+    assert certificate_svg(rows, "pbvi/Swimmer-v0", path)
+    text = path.read_text(encoding="utf-8")
+    # the labels of the report's panel: validity per series, yours apart from the reference
+    for label in ("pbb default<", "pbb default (yours) (not valid)", "dnn default (yours) (1 of 2 valid)",
+                  "shifted env (outside the assumption)", "Swimmer-v0: certified bound against held-out risk"):  # fmt: skip
+        assert label in text, label
+    assert not certificate_svg(rows.assign(cert_bound=float("nan")), "pbvi/Swimmer-v0", tmp_path / "none.svg")

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
 __all__ = [
     "FIGURE_FILES",
     "certificate_figure",
+    "certificate_panel",
     "demos_figure",
     "distinct_colors",
     "generalization_figure",
@@ -439,8 +440,20 @@ CERTIFICATE_COLUMNS = 3
 """Panels per row of the certificate figure (one panel per task)."""
 
 
-def _certificate_panel(axis: Axes, rows: pd.DataFrame, task: str) -> None:
-    """One task's rows: a colour per (policy, config), filled on the nominal env, hollow on a shifted one."""
+def certificate_panel(axis: Axes, rows: pd.DataFrame, title: str, labels: pd.Series | None = None) -> None:
+    """One task's certified bound against its held-out risk, a point per row: a colour per series,
+    filled on the nominal env, hollow on a shifted one; each label says how many rows are valid.
+
+    The report's certificate figure and the site's task pages draw their panels with it.
+
+    Args:
+        axis: the panel.
+        rows: one task's rows with a `cert_bound` and a `cert_risk_val`.
+        title: the panel's title.
+        labels: each row's series (aligned with `rows`); `"policy config"` when not given.
+    """
+    if labels is None:
+        labels = rows["policy"].astype(str) + " " + rows["config"].astype(str)
     values = np.concatenate(
         [rows["cert_bound"].to_numpy(dtype=float), rows["cert_risk_val"].to_numpy(dtype=float)]
     )
@@ -448,18 +461,16 @@ def _certificate_panel(axis: Axes, rows: pd.DataFrame, task: str) -> None:
     low, high = max(0.0, float(values.min()) - pad), min(1.02, float(values.max()) + pad)
     axis.plot([low, high], [low, high], color="black", linewidth=1)
     handles = [_line(color="black", linewidth=1, label="y = x (above: bound > held-out risk)")]
-    series = sorted(
-        set(zip(rows["policy"], rows["config"], strict=True)), key=lambda key: natural_key(" ".join(key))
-    )
-    for (policy, config), color in zip(series, distinct_colors(len(series)), strict=True):
-        group = select(rows, policy=policy, config=config)
+    series = sorted(set(labels), key=natural_key)
+    for name, color in zip(series, distinct_colors(len(series)), strict=True):
+        group = rows[(labels == name).to_numpy()]
         on_nominal = (group["env"] == group["task"]).to_numpy()
         for part, face in ((group[on_nominal], color), (group[~on_nominal], "none")):
             axis.scatter(part["cert_risk_val"].to_numpy(dtype=float), part["cert_bound"].to_numpy(dtype=float),
                          s=18, color=face, edgecolors=color)  # fmt: skip
         valid = int(sum(value is True for value in group["cert_valid"]))
-        label = f"{policy} {config}" + ("" if valid == len(group) else " (not valid)" if valid == 0
-                                        else f" ({valid} of {len(group)} valid)")  # fmt: skip
+        label = name + ("" if valid == len(group) else " (not valid)" if valid == 0
+                        else f" ({valid} of {len(group)} valid)")  # fmt: skip
         handles.append(_line(color=color, marker="o", linestyle="none", label=label))
     if (rows["env"] != rows["task"]).any():
         handles.append(_line(color="grey", marker="o", fillstyle="none", linestyle="none",
@@ -468,7 +479,7 @@ def _certificate_panel(axis: Axes, rows: pd.DataFrame, task: str) -> None:
     axis.set_ylim(low, high)
     axis.set_xlabel("held-out bounded risk (cert_risk_val)")
     axis.set_ylabel("certified bound (cert_bound)")
-    axis.set_title(short(task), fontsize=10)
+    axis.set_title(title, fontsize=10)
     # Bounds lie above y = x, so the lower right is where the legend hides no point that holds.
     axis.legend(handles=handles, fontsize=6, loc="lower right")
 
@@ -486,7 +497,7 @@ def certificate_figure(frame: pd.DataFrame, path: Path) -> list[str]:
     fig = _figure(4.6 * columns, 4.6 * lines)
     axes = fig.subplots(lines, columns, squeeze=False).ravel()
     for axis, task in zip(axes, tasks, strict=False):
-        _certificate_panel(axis, select(rows, task=task), task)
+        certificate_panel(axis, select(rows, task=task), short(task))
     for axis in axes[len(tasks) :]:
         axis.set_axis_off()
     _save(fig, path)

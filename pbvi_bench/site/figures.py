@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from pbvi_bench.report.figures import distinct_colors
+from pbvi_bench.report.figures import certificate_panel, distinct_colors
 from pbvi_bench.report.frames import one_protocol, select, shift_axis, shift_value
 from pbvi_bench.report.stats import estimate
 from pbvi_bench.report.text import short
@@ -117,7 +117,8 @@ def generalization_svg(rows: pd.DataFrame, task: str, path: Path) -> bool:
 
 
 def certificate_svg(rows: pd.DataFrame, task: str, path: Path) -> bool:
-    """The certified bound against the held-out risk, a point per row; filled: nominal env, hollow: shifted.
+    """The certified bound against the held-out risk, a point per row: the report's panel
+    (`report.figures.certificate_panel`), a series per (source, policy, config).
 
     Returns:
         Whether a figure was written (False: no row has both a certified bound and a held-out risk).
@@ -125,30 +126,9 @@ def certificate_svg(rows: pd.DataFrame, task: str, path: Path) -> bool:
     rows = rows[rows["cert_bound"].notna() & rows["cert_risk_val"].notna()]
     if rows.empty:
         return False
-    series = sorted(set(zip(rows["source"], rows["policy"], rows["config"], strict=True)),
-                    key=lambda k: (not k[0].startswith(REFERENCE_PREFIX), k[0], k[1], natural_key(k[2])))  # fmt: skip
-    colors = _colors(series)
-    fig = _figure(6.5, 4.2)
-    axis = fig.subplots()
-    values = np.concatenate([rows["cert_bound"].to_numpy(float), rows["cert_risk_val"].to_numpy(float)])
-    pad = 0.05 * max(float(values.max() - values.min()), 0.05)
-    low, high = max(0.0, float(values.min()) - pad), min(1.0, float(values.max()) + pad)
-    axis.plot([low, high], [low, high], color="black", linewidth=1, label="y = x")
-    for key, color in colors.items():
-        group = select(rows, source=key[0], policy=key[1], config=key[2])
-        nominal = (group["env"] == task).to_numpy()
-        for filled in (True, False):
-            part = group[nominal == filled]
-            if part.empty:
-                continue
-            axis.scatter(part["cert_risk_val"].to_numpy(float), part["cert_bound"].to_numpy(float), s=18,
-                         color=color if filled else "none", edgecolors=color,
-                         label=_label(*key) if filled or not nominal.any() else None)  # fmt: skip
-    axis.set_xlim(low, high)
-    axis.set_ylim(low, high)
-    axis.set_xlabel("held-out bounded risk (cert_risk_val)")
-    axis.set_ylabel("certified bound (cert_bound)")
-    axis.set_title(f"{short(task)}: certified bound against held-out risk", fontsize=10)
-    _legend(fig)
+    labels = pd.Series([_label(*key) for key in zip(rows["source"], rows["policy"], rows["config"], strict=True)],
+                       index=rows.index)  # fmt: skip
+    fig = _figure(6.5, 4.6)
+    certificate_panel(fig.subplots(), rows, f"{short(task)}: certified bound against held-out risk", labels)
     _save_svg(fig, path)
     return True
