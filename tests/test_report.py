@@ -228,6 +228,16 @@ def test_report_has_every_section(built):
         assert heading in text, heading
     first_screen = text[: text.index("## Per task")].splitlines()
     assert first_screen[0] == "# pbvi-bench report" and len(first_screen) <= 50
+    # the other configs' Table 2 verdicts: a table of their own, a row per (modified env, config)
+    beside = "\n".join(
+        first_screen[first_screen.index("| where | here: bvi − dnn (seeds × episodes) | verdict | why |") :]
+    )
+    assert (
+        cells(table_row(beside, "SwimmerHeavy-v0", "bvi C2 − dnn: +120 [+120, +120] (3 × 10)"))[2]
+        == "reproduced"
+    )
+    assert cells(table_row(beside, "HalfCheetahLight-v0", "bvi C1 − dnn: –"))[2] == "not tested"
+    assert "bvi C3" not in beside  # the headline's config is the table above
     assert text.index("## Provenance") > text.index("## Figures")  # provenance last
 
 

@@ -188,8 +188,9 @@ def first_screen(
     Table 2's rows are the headline config's (`claims.HEADLINE_CONFIG`) paired difference bvi − dnn
     on each modified env; the retained fractions follow, then the aggregates over each family's
     shift ladder (`ladders`, lines of `summary.ladder_lines`), the line saying which of the original
-    code's ways bring Table 2 back (`ways`, `variants.variants_line`), then the other configs' verdicts,
-    Tables 1 and 3, and the headline certificate (`certificate`, `summary.certificate_line`).
+    code's ways bring Table 2 back (`ways`, `variants.variants_line`), Tables 1 and 3, the headline
+    certificate (`certificate`, `summary.certificate_line`), and last the other configs' Table 2
+    verdicts, a table of their own.
     """
     records = []
     for verdict in beats:
@@ -233,13 +234,6 @@ def first_screen(
     lines += list(ladders)
     if ways:
         lines.append(ways)
-    beside = [
-        f"{short(str(v.scope.env))}: " + "; ".join(_one_config(p) for p in v.parts) for v in beats if v.parts
-    ]
-    if beside:
-        lines.append(
-            "- Other bvi configs, beside the headline (not pooled into it): " + " | ".join(beside) + "."
-        )
     lines += [
         f'- "{bound.claim}" (Table 1): {bound_always_holds(bound)}. With the paper\'s likelihood variance of '
         f"{paper.LIKELIHOOD_VARIANCE:g} the NLL is nearly the constant {paper.NLL_CONSTANT_PER_DIM:.3f} nats "
@@ -250,4 +244,21 @@ def first_screen(
     ]
     if certificate:
         lines.append(certificate)
+    beside = [
+        {
+            "where": short(str(verdict.scope.env)),
+            "here: bvi − dnn (seeds × episodes)": f"bvi {part.scope.configs[0]} − dnn: {_table2_ours(part)}",
+            "verdict": part.verdict,
+            "why": part.reason,
+        }
+        for verdict in beats
+        for part in verdict.parts
+    ]
+    if beside:
+        lines += [
+            "",
+            "Table 2's claim on the other bvi configs, beside the headline (not pooled into it):",
+            "",
+        ]
+        lines.append(markdown(beside, list(beside[0])))
     return lines
