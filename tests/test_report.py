@@ -821,3 +821,23 @@ def test_the_first_screen_gives_the_headline_certificate_and_whether_it_meets_it
     over = certificate_line(pd.DataFrame([*rows, row("mcdropout", 0, 0.1, 0.12)]))
     assert over.endswith("the largest of 4 rows 1.2, not met.")
     assert certificate_line(pd.DataFrame(ignored)).endswith(": no rows yet.")
+
+
+def test_the_leaderboard_section_ranks_the_nominal_and_the_papers_modified_envs_only(built, board_rows):
+    _, text = built
+    board = section(text, "## Leaderboard per task")
+    shown = {
+        line.split(" | ")[0].lstrip("| ")
+        for line in board.splitlines()
+        if line.startswith("| ") and "---" not in line
+    }
+    assert shown == {"env", "Swimmer-v0", "SwimmerHeavy-v0", "HalfCheetah-v0", "HalfCheetahLight-v0"}
+    for task in ("pbvi/Swimmer-v0", "pbvi/HalfCheetah-v0"):
+        rows = board_rows[board_rows["task"] == task]
+        ladder = rows.loc[(rows["env"] != task) & ~rows["env"].str.contains("Heavy|Light"), "env"].nunique()
+        assert (
+            ladder > 0
+            and f"The ladders' other {ladder} envs: `pbvi-bench leaderboard --task {task}`." in board
+        )
+    # the ranks within an env are those of all its rows: the dnn ranks 3rd of 4 on the modified env
+    assert cells(table_row(board, "SwimmerHeavy-v0", "dnn", "default"))[6] == "3"

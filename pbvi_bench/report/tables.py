@@ -17,6 +17,7 @@ from pbvi_bench.report.frames import action_dims, configs, nominal, original_or,
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate, from_aggregate, ratio_estimate
 from pbvi_bench.report.text import DASH, count, format_estimate, format_number, format_paper, markdown, short
 from pbvi_bench.stats import GROUP_KEYS, aggregate
+from pbvi_bench.tasks import shifts_of
 
 __all__ = [
     "PBB_RETURN_TARGET", "PBB_TIGHTNESS_TARGET", "certificate_protocols_section", "certificate_section",
@@ -667,17 +668,29 @@ def _leaderboard_records(group: pd.DataFrame) -> list[dict[str, object]]:
     return records
 
 
+def _paper_envs(task: str) -> set[str]:
+    """The task's nominal env and its paper shifts (`role == "paper-shift"`)."""
+    return {task, *(env.id for env in shifts_of(task) if env.role == "paper-shift")}
+
+
 def leaderboard_section(frame: pd.DataFrame) -> list[str]:
-    """Per task, return and validation NLL of every (env, policy, config) with their ranks."""
+    """Per task, return and validation NLL of every (policy, config) with their ranks on the nominal env
+    and the paper's modified envs; the ladders' other envs are counted and left to `pbvi-bench leaderboard`
+    and the site, where each has its table."""
     # the report's rows already carry their protocol (`frames.load` fills in schema-1 rows)
+    shown = frame["env"].astype(str).isin(set().union(*map(_paper_envs, frame["task"].astype(str).unique())))
+    others = frame.loc[~shown].groupby("task")["env"].nunique()
+    frame = frame[shown]
     returns = aggregate(frame, "return_mean", seed=BOOTSTRAP_SEED)
     nlls = aggregate(frame, "nll_gibbs", seed=BOOTSTRAP_SEED)
     lines = [
         "",
         "## Leaderboard per task",
         "",
-        "Per (env, policy, config): episode return and the validation Gibbs NLL (nats per step, action units), "
-        "each `mean [95% CI]` with its rank within the env (1 = best).",
+        "Per (env, policy, config) on each task's nominal env and the paper's modified envs: episode return and "
+        "the validation Gibbs NLL (nats per step, action units), each `mean [95% CI]` with its rank within the "
+        "env (1 = best). The ladders' other envs, counted under each task, are ranked by "
+        "`pbvi-bench leaderboard --task ID --leaderboard leaderboard` and on the site's task and method pages.",
     ]
     keys = [*GROUP_KEYS, "overrides", "protocol"]
     merged = returns.merge(nlls, on=keys, how="outer", suffixes=("_return", "_nll"))
@@ -688,4 +701,9 @@ def leaderboard_section(frame: pd.DataFrame) -> list[str]:
     for task, group in merged.groupby("task", sort=True):
         records = _leaderboard_records(group)
         lines += ["", f"### {short(task)}", "", markdown(records, list(records[0]))]
+        if others.get(task, 0):
+            lines += [
+                "",
+                f"The ladders' other {count(int(others[task]), 'env')}: `pbvi-bench leaderboard --task {task}`.",
+            ]
     return lines
