@@ -617,28 +617,23 @@ def test_score_matrix_never_keeps_a_variant_and_then_prefers_the_fuller_run():
             protocol=f"train[config];{description}", episodes=episodes, overrides=""
         )
 
+    def kept(*frames: pd.DataFrame) -> str:
+        """The protocol hash the score matrix keeps of these frames' rows."""
+        protocols = ag.score_matrix(pd.concat(frames, ignore_index=True), task=TASK).protocols
+        return protocols["dnn default"][TASK][1]
+
     ten = frame("p1", range(5), "episodes=10;envs=4")
     # a variant (fewer demonstrations, kept inertia) never stands in, even with more complete seeds
     for variant in ("demos=1", "inertia=kept"):
-        other = frame("p0", range(6), f"episodes=100;envs=4;{variant}")
-        kept = ag.score_matrix(pd.concat([ten, other], ignore_index=True), task=TASK).protocols
-        assert kept["dnn default"] == {TASK: ("h", "p1")}, variant
+        assert kept(ten, frame("p0", range(6), f"episodes=100;envs=4;{variant}")) == "p1", variant
     # the reference protocol's episodes per env come first ("p1" would win by name), before more seeds
     hundred = frame("p2", range(5), "episodes=100;envs=4")
-    kept = ag.score_matrix(pd.concat([ten, hundred], ignore_index=True), task=TASK).protocols
-    assert kept["dnn default"] == {TASK: ("h", "p2")}
     more = frame("p0", range(6), "episodes=10;envs=4")
-    kept = ag.score_matrix(pd.concat([hundred, more], ignore_index=True), task=TASK).protocols
-    assert kept["dnn default"] == {TASK: ("h", "p2")}
+    assert kept(ten, hundred) == "p2" and kept(hundred, more) == "p2"
     # among other protocols: most complete seeds, then more envs, then more episodes per env
-    kept = ag.score_matrix(pd.concat([ten, more], ignore_index=True), task=TASK).protocols
-    assert kept["dnn default"] == {TASK: ("h", "p0")}
-    wider = frame("p3", range(5), "episodes=10;envs=9")
-    kept = ag.score_matrix(pd.concat([ten, wider], ignore_index=True), task=TASK).protocols
-    assert kept["dnn default"] == {TASK: ("h", "p3")}
-    twenty = frame("p4", range(5), "episodes=20;envs=4")
-    kept = ag.score_matrix(pd.concat([ten, twenty], ignore_index=True), task=TASK).protocols
-    assert kept["dnn default"] == {TASK: ("h", "p4")}
+    assert kept(ten, more) == "p0"
+    assert kept(ten, frame("p3", range(5), "episodes=10;envs=9")) == "p3"
+    assert kept(ten, frame("p4", range(5), "episodes=20;envs=4")) == "p4"
 
 
 def test_the_report_and_the_score_matrix_keep_the_same_protocol():
