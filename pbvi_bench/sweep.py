@@ -145,6 +145,36 @@ def pending(specs: list[RunSpec]) -> list[RunSpec]:
     return remaining
 
 
+@dataclasses.dataclass(frozen=True)
+class GridProgress:
+    """One (task, policy, config, variant) of a grid: its seeds, and those already in the leaderboard."""
+
+    task_id: str
+    policy: str
+    config: str
+    variant: str
+    seeds: tuple[int, ...]
+    done: tuple[int, ...]
+
+
+def grid_progress(specs: list[RunSpec]) -> list[GridProgress]:
+    """Per (task, policy, config, variant) of the grid, in the grid's order: which seeds have rows
+    (`pending` of each), the variant being `demos=k` and `inertia=kept` where set (`-` where neither is)."""
+    todo = {id(spec) for spec in pending(specs)}
+    cells: dict[tuple[str, str, str, str], tuple[list[int], list[int]]] = {}
+    for spec in specs:
+        variant = ";".join(
+            part for part in (f"demos={spec.demos}" if spec.demos else "",
+                              "inertia=kept" if spec.inertia == "kept" else "") if part
+        )  # fmt: skip
+        key = (spec.task_id, str(spec.policy), spec.config or "-", variant or "-")
+        seeds, done = cells.setdefault(key, ([], []))
+        seeds.extend(spec.seeds)
+        if id(spec) not in todo:
+            done.extend(spec.seeds)
+    return [GridProgress(*key, tuple(seeds), tuple(done)) for key, (seeds, done) in cells.items()]
+
+
 def run_one(spec: RunSpec) -> list[ScoreResult]:
     """Worker body: one run with one torch thread and one BLAS thread, rows returned instead of written."""
     import pbvi_bench  # noqa: F401  (registers the envs in this process: a Ray worker starts bare)

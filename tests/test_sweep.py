@@ -316,3 +316,43 @@ def test_a_file_given_as_the_sweeps_leaderboard_or_out_is_refused_before_any_run
     assert not (tmp_path / "runs").exists() and not (tmp_path / "b").exists()
     with pytest.raises(PbviError, match="--leaderboard .* lies under the file"):
         load_grid(write_grid(tmp_path), leaderboard_dir=str(taken / "board"))
+
+
+def test_dry_run_shows_each_cells_seeds_done_and_runs_nothing(tmp_path):
+    from typer.testing import CliRunner
+
+    from pbvi_bench.cli import app
+    from pbvi_bench.sweep import grid_progress
+
+    grid = write_grid(
+        tmp_path, GRID + '\n[[runs]]\npolicy = "dnn"\nset = { epochs = 2 }\ndemos = 1\nseeds = [3]\n'
+    )
+    specs = load_grid(grid, out_dir=str(tmp_path / "runs"), leaderboard_dir=str(tmp_path / "b"))
+    run_sweep([spec for spec in specs if spec.seeds == (1,)], executor="local", workers=1)
+    cells = grid_progress(specs)
+    assert [(c.policy, c.config, c.variant, c.seeds, c.done) for c in cells] == [
+        ("dnn", "-", "-", (0, 1), (1,)),
+        ("dnn", "-", "demos=1", (3,), ()),
+    ]
+    before = (tmp_path / "b" / "Swimmer-v0.csv").read_bytes()
+    runs = sorted((tmp_path / "runs").iterdir())
+    args = [
+        "sweep",
+        str(grid),
+        "--out",
+        str(tmp_path / "runs"),
+        "--leaderboard",
+        str(tmp_path / "b"),
+        "--dry-run",
+    ]
+    result = CliRunner().invoke(app, args, env={"COLUMNS": "120"})
+    assert result.exit_code == 0, result.output
+    assert "3 runs in the grid, 1 already in the leaderboard, 2 to run" in result.output
+    lines = [
+        line.split() for line in result.output.splitlines() if line.strip().startswith("pbvi/Swimmer-v0")
+    ]
+    assert lines == [["pbvi/Swimmer-v0", "dnn", "-", "-", "1", "of", "2", "0"],
+                     ["pbvi/Swimmer-v0", "dnn", "-", "demos=1", "0", "of", "1", "3"]]  # fmt: skip
+    # nothing ran: the leaderboard and the runs folder are as they were
+    assert (tmp_path / "b" / "Swimmer-v0.csv").read_bytes() == before
+    assert sorted((tmp_path / "runs").iterdir()) == runs

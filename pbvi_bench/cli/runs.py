@@ -328,6 +328,19 @@ def _clock(seconds: float) -> str:
     return f"{minutes // 60}:{minutes % 60:02d}:{seconds:02d}"
 
 
+def _print_grid_progress(specs: list[RunSpec]) -> None:
+    """The grid's (task, policy, config, variant) cells: seeds done of all, and the seeds to run."""
+    from pbvi_bench.sweep import grid_progress
+
+    rows = [
+        [cell.task_id, cell.policy, cell.config, cell.variant, f"{len(cell.done)} of {len(cell.seeds)}",
+         ",".join(str(seed) for seed in cell.seeds if seed not in cell.done) or "-"]
+        for cell in grid_progress(specs)
+    ]  # fmt: skip
+    _print_table("grid", ["task", "policy", "config", "variant", "seeds done", "to run"], rows,
+                 numeric=("seeds done",))  # fmt: skip
+
+
 def sweep(
     grid: Annotated[Path, typer.Argument(help="Grid TOML, e.g. baselines/paper.toml.")],
     executor: Annotated[str, typer.Option(help="local (process pool) | ray")] = "local",
@@ -346,6 +359,13 @@ def sweep(
             )
         ),
     ] = Path(DEFAULT_LEADERBOARD),
+    dry_run: Annotated[
+        bool,
+        typer.Option(
+            "--dry-run",
+            help="Print per (task, policy, config, variant) the seeds done and to run; run nothing.",
+        ),
+    ] = False,
 ) -> None:
     """Run a grid of (task × policy × config × seed); runs already in the leaderboard are skipped."""
     from pbvi_bench.checks import check_integer
@@ -359,6 +379,9 @@ def sweep(
         console.print(
             f"{len(specs)} runs in the grid, {len(specs) - todo} already in the leaderboard, {todo} to run"
         )
+        if dry_run:
+            _print_grid_progress(specs)
+            return
         columns = (
             "{task.description}",
             BarColumn(),
