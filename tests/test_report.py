@@ -841,3 +841,36 @@ def test_the_leaderboard_section_ranks_the_nominal_and_the_papers_modified_envs_
         )
     # the ranks within an env are those of all its rows: the dnn ranks 3rd of 4 on the modified env
     assert cells(table_row(board, "SwimmerHeavy-v0", "dnn", "default"))[6] == "3"
+
+
+def test_the_figures_draw_the_six_series_and_every_one_of_yours(board_rows, monkeypatch):
+    # your folder's rows beside the reference (`report --against`), and a plug-in of your own
+    mine = board_rows[board_rows["policy"].isin(["dnn", "bvi"])].assign(
+        policy=lambda rows: rows["policy"] + " (mine)"
+    )
+    plugin = board_rows[board_rows["policy"] == "dnn"].assign(policy="mypkg:Policy")
+    rows = pd.concat([board_rows, mine, plugin], ignore_index=True)
+    styles = figures.series_styles(rows)
+    fixed = dict(zip(figures.FIGURE_SERIES, figures.distinct_colors(len(figures.FIGURE_SERIES)), strict=True))
+    assert ("bvi", "C1") not in styles  # the reference's other configs are in the tables
+    assert styles[("dnn (mine)", "default")] == figures.SeriesStyle(fixed[("dnn", "default")], dashed=True)
+    assert styles[("bvi (mine)", "C1")].dashed and styles[("bvi (mine)", "C1")].color not in fixed.values()
+    assert styles[("bvi (mine)", "C3")].color == fixed[("bvi", "C3")]
+    plugin_style = styles[("mypkg:Policy", "default")]
+    assert not plugin_style.dashed and plugin_style.color not in fixed.values()
+    assert plugin_style.color != styles[("bvi (mine)", "C1")].color
+    assert list(styles)[:2] == [("dnn", "default"), ("bvi", "C3")]  # the six first, in their order
+
+    kept = _drawn(monkeypatch)
+    figures.generalization_figure(rows, Path("unused.png"))
+    figures.profile_figure(rows, Path("unused.png"))
+    generalization, profile = kept
+    for fig in (generalization, profile):
+        labels = [label for axis in fig.axes for label in _legend(axis)]
+        for label in ("dnn (mine) default", "bvi (mine) C1", "mypkg:Policy default", "bvi C3"):
+            assert any(text.startswith(label) for text in labels), (label, labels)
+    # yours dashed, the reference's solid
+    drawn = {line.get_label().rsplit(" (", 1)[0]: line.get_linestyle()
+             for axis in profile.axes for line in axis.get_lines()}  # fmt: skip
+    assert drawn["dnn (mine) default"] == "--" and drawn["dnn default"] == "-"
+    assert drawn["mypkg:Policy default"] == "-"

@@ -521,3 +521,38 @@ def test_the_certificate_svg_is_the_reports_panel_with_a_series_per_source(tmp_p
                   "shifted env (outside the assumption)", "Swimmer-v0: certified bound against held-out risk"):  # fmt: skip
         assert label in text, label
     assert not certificate_svg(rows.assign(cert_bound=float("nan")), "pbvi/Swimmer-v0", tmp_path / "none.svg")
+
+
+def test_the_generalization_svg_is_the_reports_panel_with_your_series_dashed(tmp_path):
+    from pbvi_bench.site.figures import generalization_svg
+
+    envs = {"pbvi/Swimmer-v0": ("nominal", None), "pbvi/SwimmerTorso2-v0": ("ladder", 2.0),
+            "pbvi/SwimmerHeavy-v0": ("paper-shift", 4.0)}  # fmt: skip
+    rows = pd.DataFrame(
+        [
+            {"source": source, "task": "pbvi/Swimmer-v0", "env": env, "env_role": role, "shift_value": value,
+             "policy": policy,
+             "config": config, "config_hash": "c" * 12, "protocol_hash": "p" * 12,
+             "protocol": "train[config];episodes=100", "episodes": 100, "overrides": "", "seed": seed,
+             "return_mean": 300.0 - 100 * (env != "pbvi/Swimmer-v0") + seed}
+            for source in ("reference:leaderboard", "mine")
+            for policy, config in (("dnn", "default"), ("bvi", "C1"))
+            for env, (role, value) in envs.items()
+            for seed in range(3)
+        ]
+    )  # fmt: skip
+    path = tmp_path / "generalization.svg"
+    assert generalization_svg(rows, "pbvi/Swimmer-v0", path)
+    text = path.read_text(encoding="utf-8")
+    # the reference's six series (bvi C1 is not one), every one of yours, the paper's points
+    for label in (
+        "dnn default<",
+        "dnn (yours) default<",
+        "bvi (yours) C1<",
+        "paper: ours",
+        "SwimmerHeavy-v0",
+    ):
+        assert label in text, label
+    assert "bvi C1<" not in text
+    no_shift = rows[rows["env"] == "pbvi/Swimmer-v0"]
+    assert not generalization_svg(no_shift, "pbvi/Swimmer-v0", tmp_path / "none.svg")

@@ -8,6 +8,7 @@ does; the harness uses it for each seed's `trace.png`.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING
@@ -31,13 +32,16 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FIGURE_FILES",
+    "SeriesStyle",
     "certificate_figure",
     "certificate_panel",
     "demos_figure",
     "distinct_colors",
     "generalization_figure",
+    "generalization_panel",
     "plot_trace",
     "profile_figure",
+    "series_styles",
     "trace_figure",
 ]
 
@@ -86,6 +90,44 @@ def distinct_colors(number: int) -> list[tuple[float, float, float, float]]:
 def _series_colors() -> dict[tuple[str, str], tuple[float, float, float, float]]:
     """Each of `FIGURE_SERIES` its fixed colour, the same in every figure whichever series have rows."""
     return dict(zip(FIGURE_SERIES, distinct_colors(len(FIGURE_SERIES)), strict=True))
+
+
+@dataclass(frozen=True)
+class SeriesStyle:
+    """How a figure draws one (policy, config) series."""
+
+    color: tuple[float, float, float, float]
+    dashed: bool
+
+
+def _base_policy(policy: str) -> str:
+    """The policy less the folder its rows came from (`report --against`: `mcdropout (mine)`)."""
+    return policy.split(" (", 1)[0]
+
+
+def series_styles(frame: pd.DataFrame) -> dict[tuple[str, str], SeriesStyle]:
+    """The (policy, config) series a figure draws of these rows, in legend order, with their styles.
+
+    Each of `FIGURE_SERIES` with rows, in its fixed colour; then every series that is not a built-in
+    policy's: a plug-in's, and each of a folder's set beside the reference (`report --against`, whose
+    policies read `<policy> (<folder>)`), dashed, in the colour of its base series where that is one
+    of the six, else in one of its own. The built-ins' other configs are left to the tables.
+    """
+    from pbvi_bench.policies import available
+
+    fixed = _series_colors()
+    built_in = {*available(), "expert"}
+    present = sorted(set(zip(frame["policy"].astype(str), frame["config"].astype(str), strict=True)),
+                     key=lambda key: natural_key(" ".join(key)))  # fmt: skip
+    styles = {key: SeriesStyle(fixed[key], dashed=False) for key in FIGURE_SERIES if key in present}
+    # tab10's last four, then tab20's light shades: none is one of the six series' colours
+    spare = iter([*distinct_colors(10)[len(FIGURE_SERIES) :], *distinct_colors(20)[1::2]] * 2)
+    for policy, config in present:
+        base = (_base_policy(policy), config)
+        if policy in built_in:
+            continue  # the reference's: its six are drawn, its other configs are in the tables
+        styles[(policy, config)] = SeriesStyle(fixed.get(base) or next(spare), dashed=policy != base[0])
+    return styles
 
 
 def _line(**style: object) -> Line2D:
@@ -213,13 +255,22 @@ def trace_figure(frame: pd.DataFrame, folder: Path, traces_dir: Path, path: Path
 # Reward against the shift
 
 
-def _generalization_panel(
-    axis: Axes, rows: pd.DataFrame, task: str, axis_name: str, colors: dict[tuple[str, str], tuple]
+def generalization_panel(
+    axis: Axes, rows: pd.DataFrame, task: str, axis_name: str, styles: dict[tuple[str, str], SeriesStyle]
 ) -> None:
-    """One (task, shift axis): a line per (policy, config) over the ladder, hollow markers for the paper's shifts."""
+    """One (task, shift axis): a line per series over the ladder, hollow markers for the paper's shifts,
+    and the paper's own Table 2 returns; the report's generalization figure and the site's draw it.
+
+    Args:
+        axis: the panel.
+        rows: the task's rows on its nominal env and on the envs of this shift axis.
+        task: the nominal task.
+        axis_name: the shift axis (`frames.shift_axis`).
+        styles: the series to draw, in legend order (`series_styles`).
+    """
     special = sorted(rows.loc[rows["env_role"] == "paper-shift", "env"].unique())
     handles = []
-    for key in colors:
+    for key, style in styles.items():
         group = select(rows, policy=key[0], config=key[1])
         if group.empty:
             continue
@@ -231,19 +282,21 @@ def _generalization_panel(
             point = (shift_value(env_rows), value.mean, value.mean - value.low, value.high - value.mean, env)
             (special_points if env in special else line_points).append(point)
         line_points.sort()
+        linestyle = "--" if style.dashed else "-"
         if line_points:
             xs, ys, below, above, _ = zip(*line_points, strict=True)
-            axis.errorbar(xs, ys, yerr=[below, above], fmt="o-", color=colors[key], capsize=3, markersize=4)
+            axis.errorbar(xs, ys, yerr=[below, above], fmt=f"o{linestyle}", color=style.color, capsize=3,
+                          markersize=4)  # fmt: skip
         for x, y, below, above, env in special_points:
             axis.errorbar([x], [y], yerr=[[below], [above]], fmt=_MARKERS[special.index(env) % len(_MARKERS)],
-                          color=colors[key], capsize=3, markersize=6, fillstyle="none")  # fmt: skip
-        handles.append(_line(color=colors[key], marker="o", label=f"{key[0]} {key[1]}"))
+                          color=style.color, capsize=3, markersize=6, fillstyle="none")  # fmt: skip
+        handles.append(_line(color=style.color, marker="o", linestyle=linestyle, label=f"{key[0]} {key[1]}"))
     for index, env in enumerate(special):
         handles.append(_line(color="grey", marker=_MARKERS[index % len(_MARKERS)], linestyle="none",
                              fillstyle="none", label=short(env)))  # fmt: skip
     axis.axvline(1.0, color="grey", linestyle=":", linewidth=1)
     axis.set_xlabel(f"{axis_name} (nominal = 1)")
-    handles += _paper_points(axis, task, axis_name, colors)
+    handles += _paper_points(axis, task, axis_name, {key: style.color for key, style in styles.items()})
     axis.set_ylabel("return (mean, 95% CI)")
     axis.set_title(f"{short(task)}: {axis_name}", fontsize=10)
     axis.legend(handles=handles, fontsize=7)
@@ -282,16 +335,14 @@ def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") 
     panels = sorted({(t, a) for t, e in pairs if (a := shift_axis(e, t)) is not None})
     if not panels:
         return [*heading, "No rows on a shifted env with a known shift axis: figure omitted."]
-    present = set(zip(frame["policy"], frame["config"], strict=True))
-    series = [key for key in FIGURE_SERIES if key in present]
-    if not series:
+    styles = series_styles(frame)
+    if not styles:
         return [*heading, "No rows of the figure's policies on a shifted env: figure omitted."]
-    colors = _series_colors()
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (task, axis_name) in zip(axes, panels, strict=True):
         in_panel = [t == task and (e == t or shift_axis(e, t) == axis_name) for t, e in pairs]
-        _generalization_panel(axis, frame[np.array(in_panel, dtype=bool)], task, axis_name, colors)
+        generalization_panel(axis, frame[np.array(in_panel, dtype=bool)], task, axis_name, styles)
     _save(fig, path)
     names = ", ".join(f"{policy} {config}" for policy, config in FIGURE_SERIES)
     return [
@@ -299,7 +350,8 @@ def generalization_figure(frame: pd.DataFrame, path: Path, *, family: str = "") 
         f"![Return against the shift value, each policy a colour, the paper's points as stars and crosses]({path.name})",
         "",
         "Return (mean and 95% CI across seeds) against the shift's value, one panel per (task, shift axis), "
-        f"at most {len(FIGURE_SERIES)} series ({names}; the other configs are in the tables per task); "
+        f"the reference's {len(FIGURE_SERIES)} series ({names}; the other configs are in the tables per task) "
+        "and each of a plug-in's or of your folder's (`--against`: dashed); "
         "the nominal env sits at 1 (dotted line), ladder envs are joined by lines, the paper's modified tasks "
         "are the hollow markers, and the paper's own Table 2 returns are the stars (ours) and crosses (DNN).",
     ]
@@ -384,8 +436,9 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
     from pbvi_bench.aggregates import PROFILE_REPS, performance_profile, performance_profile_ci, score_matrix
 
     heading = ["", "### Performance profiles over the shifts", ""]
+    styles = series_styles(frame)
     keys = pd.Series(list(zip(frame["policy"], frame["config"], strict=True)), index=frame.index)
-    frame = frame[keys.isin(FIGURE_SERIES)]
+    frame = frame[keys.isin(list(styles))]
     panels = []
     for task in sorted(set(frame["task"]), key=natural_key):
         try:
@@ -397,24 +450,19 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
             *heading,
             "No task has normalized scores of the figure's series on a shifted env: figure omitted.",
         ]
-    # Each series in its colour of the generalization figure; a second folder's rows (`--against`) dashed.
-    by_name = {f"{policy} {config}": color for (policy, config), color in _series_colors().items()}
-    order = list(by_name)
-    base = {label: label.split(" (", 1)[0] for _, scores in panels for label in scores}  # less its folder
-    series = sorted(base, key=lambda label: (order.index(base[label]), natural_key(label)))
-    firsts = {base[label]: label for label in reversed(series)}  # the first label of each (policy, config)
+    # Each series in its style of the generalization figure (`series_styles`).
+    by_label = {f"{policy} {config}": style for (policy, config), style in styles.items()}
     fig = _figure(5.5 * len(panels), 4.0)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for axis, (task, scores) in zip(axes, panels, strict=True):
         values = np.concatenate([matrix.ravel() for matrix in scores.values()])
         taus = np.linspace(math.floor(values.min()), math.ceil(values.max()), 101)
-        for label in (label for label in series if label in scores):
-            matrix = scores[label]
+        for label in (label for label in by_label if label in scores):
+            matrix, style = scores[label], by_label[label]
             low, high = performance_profile_ci(matrix, taus, seed=BOOTSTRAP_SEED)
-            color, style = by_name[base[label]], "-" if firsts[base[label]] == label else "--"
-            axis.fill_between(taus, low, high, color=color, alpha=0.2, linewidth=0)
-            axis.plot(taus, performance_profile(matrix, taus), color=color, linestyle=style,
-                      label=f"{label} ({count(matrix.shape[0], 'run')})")  # fmt: skip
+            axis.fill_between(taus, low, high, color=style.color, alpha=0.2, linewidth=0)
+            axis.plot(taus, performance_profile(matrix, taus), color=style.color,
+                      linestyle="--" if style.dashed else "-", label=f"{label} ({count(matrix.shape[0], 'run')})")  # fmt: skip
         axis.set_ylim(0, 1.02)
         axis.set_xlabel("normalized score τ (random = 0, expert = 100)")
         axis.set_ylabel("fraction of seeds × shifts with score > τ")
@@ -425,8 +473,8 @@ def profile_figure(frame: pd.DataFrame, path: Path) -> list[str]:
         *heading,
         f"![Performance profiles of normalized score over the shifts]({path.name})",
         "",
-        f"Per task, rliable's performance profile (`aggregates.performance_profile`) of each of the generalization "
-        f"figure's {len(FIGURE_SERIES)} series: the fraction of its (seed, shifted env) scores above each normalized "
+        "Per task, rliable's performance profile (`aggregates.performance_profile`) of each of the generalization "
+        "figure's series: the fraction of its (seed, shifted env) scores above each normalized "
         f"score τ, shaded: its 95% stratified-bootstrap band ({PROFILE_REPS:,} resamples); a curve above another "
         "scores higher across the shifts.",
     ]

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import pandas as pd
 
+from pbvi_bench.report.figures import FIGURE_SERIES
 from pbvi_bench.report.text import DASH, count, format_number, short
 from pbvi_bench.site.front import ClaimLine
 from pbvi_bench.site.html import Cell, esc, estimate_cell, number_cell, page, table, text_cell
@@ -226,11 +227,14 @@ def task_page(
         "<h2>Figures</h2>",
         _figure(
             generalization,
-            f"{short(task)}: the return of each policy and config (mean and 95% interval across seeds) plotted "
-            "against the shift's value, one panel per shift axis, the nominal body at 1.",
-            "Return against the shift's value (nominal = 1, dotted), a line per policy and config (dashed: your "
-            "rows), each with the protocol the report keeps.",
-            "No row on a shifted env with a known shift axis: no generalization figure.",
+            f"{short(task)}: the return of the report's six series and of each of yours (mean and 95% interval "
+            "across seeds) plotted against the shift's value, one panel per shift axis, the nominal body at 1.",
+            "Return against the shift's value (nominal = 1, dotted): the report's six series ("
+            + ", ".join(f"{policy} {config}" for policy, config in FIGURE_SERIES)
+            + "; the other configs are in the table above) and each of yours, "
+            "dashed, each with the protocol the report keeps; hollow markers: the paper's modified tasks; stars "
+            "and crosses: the paper's own returns.",
+            "No row of these series on a shifted env with a known shift axis: no generalization figure.",
         ),
         _figure(
             certificate,
