@@ -616,7 +616,7 @@ def test_a_second_protocol_is_left_out_of_the_tables_and_named(tmp_path):
 
 
 def test_certificates_with_their_own_protocol_keep_every_protocol_and_compute_tightness(board_rows):
-    from pbvi_bench.report.tables import certificate_protocols_section
+    from pbvi_bench.report.certificates import certificate_protocols_section
 
     nominal_dnn = board_rows[(board_rows["policy"] == "dnn") & (board_rows["env"] == board_rows["task"])]
     perturbed = nominal_dnn.assign(
@@ -680,7 +680,7 @@ def _pbb_rows(board_rows: pd.DataFrame, bound: list[float], returns: list[float]
 
 
 def test_pbb_targets_are_checked_per_seed_against_dnn(board_rows):
-    from pbvi_bench.report.tables import pbb_targets_section
+    from pbvi_bench.report.certificates import pbb_targets_section
     from pbvi_bench.report.text import format_number
     from pbvi_bench.stats import ratio_ci
 
@@ -721,7 +721,7 @@ def test_pbb_targets_are_checked_per_seed_against_dnn(board_rows):
 
 def test_pbb_targets_are_judged_on_the_lowest_five_seeds_of_pbb_and_of_dnn(board_rows):
     """Seeds added later (here a sixth, where dnn's is poor) are shown beside the verdict, never in it."""
-    from pbvi_bench.report.tables import PBB_TARGET_SEEDS, pbb_targets_section
+    from pbvi_bench.report.certificates import PBB_TARGET_SEEDS, pbb_targets_section
     from pbvi_bench.report.text import format_number
 
     assert PBB_TARGET_SEEDS == 5

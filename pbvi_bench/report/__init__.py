@@ -15,7 +15,8 @@ Our numbers are the mean across seeds with a 95% percentile-bootstrap interval o
 written `mean [low, high]`; a cell without data is `–`.
 
 Modules: `paper` (the paper's numbers), `stats` (the estimate), `frames` (the rows read),
-`claims` (the verdicts), `sentences`, `tables` and `figures` (rendering), `traces` (trace files).
+`claims` (the verdicts), `variants` (the original code's ways), `sentences`, `summary`, `tables`,
+`certificates` and `figures` (rendering), `text` (formatting), `traces` (trace files).
 """
 
 from __future__ import annotations
@@ -24,7 +25,17 @@ from pathlib import Path
 
 import pandas as pd
 
-from pbvi_bench.report import claims, figures, frames, paper, sentences, summary, tables, variants
+from pbvi_bench.report import (
+    certificates,
+    claims,
+    figures,
+    frames,
+    paper,
+    sentences,
+    summary,
+    tables,
+    variants,
+)
 from pbvi_bench.report.figures import FIGURE_FILES, plot_trace
 from pbvi_bench.report.paper import NLL_CONSTANT_PER_DIM
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate
@@ -129,9 +140,9 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
         *tables.table2(frame, beats),
         *tables.table3(frame, emphasis),
         *tables.dmc_section(frame, (beats, emphasis), (dmc_beats, dmc_emphasis)),
-        *tables.certificate_section(frame),
-        *tables.certificate_protocols_section(everything),
-        *tables.pbb_targets_section(frame),
+        *certificates.certificate_section(frame),
+        *certificates.certificate_protocols_section(everything),
+        *certificates.pbb_targets_section(frame),
         *tables.leaderboard_section(frame),
         *figure_lines,
         *sentences.provenance(everything, left_out),

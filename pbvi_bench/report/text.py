@@ -21,6 +21,7 @@ __all__ = [
     "format_paper",
     "markdown",
     "short",
+    "true_of_set",
 ]
 
 DASH = "–"
@@ -90,3 +91,11 @@ def count(number: int, noun: str) -> str:
 def markdown(records: Sequence[dict[str, object]], columns: Sequence[str]) -> str:
     """A Markdown table of `records` (one dict per row) with these columns, in this order."""
     return leaderboard.markdown_table(pd.DataFrame(list(records), columns=list(columns)))
+
+
+def true_of_set(rows: pd.DataFrame, column: str) -> str:
+    """`k/n`: rows where a boolean column is true, of those where it is set; `–` if none is."""
+    values = rows[column].dropna()
+    if values.empty:
+        return DASH
+    return f"{int(sum(bool(v) for v in values))}/{len(values)}"
