@@ -189,7 +189,8 @@ def ratio_ci(
     both samples of at most 6 values the bootstrap distribution is enumerated exactly (every
     pair of multisets, with the product of their probabilities) and the interval follows
     `bootstrap_ci`'s rule; otherwise `scipy.stats.bootstrap` (`method="percentile"`, `reps`
-    resamples from `np.random.default_rng(seed)`).
+    resamples from `np.random.default_rng(seed)`), where a sample of one value stays fixed and
+    the other is resampled alone.
 
     Args:
         numerator: (N,) float64, e.g. a policy's return per seed.
@@ -223,6 +224,16 @@ def ratio_ci(
         ratios = numerator[rows_n].mean(axis=1)[:, None] / denominator[rows_m].mean(axis=1)[None, :]
         ways = ways_n[:, None] * ways_m[None, :]
         return _percentile_interval(ratios.ravel(), ways.ravel(), n**n * m**m, level)
+    # A single value does not vary under resampling (and scipy refuses a one-value sample): the
+    # other sample alone is resampled.
+    if n == 1:
+        return _monte_carlo_percentile_ci(
+            (denominator,), lambda b, axis=-1: numerator[0] / b.mean(axis=axis), level, reps, seed
+        )
+    if m == 1:
+        return _monte_carlo_percentile_ci(
+            (numerator,), lambda a, axis=-1: a.mean(axis=axis) / denominator[0], level, reps, seed
+        )
     return _monte_carlo_percentile_ci(
         (numerator, denominator),
         lambda a, b, axis=-1: a.mean(axis=axis) / b.mean(axis=axis),

@@ -368,6 +368,15 @@ def test_ratio_ci_monte_carlo_branch_matches_a_large_two_sample_bootstrap():
     assert ratio_ci(a, b, seed=1) == ratio_ci(a[::-1], b[::-1], seed=1)
 
 
+def test_ratio_ci_with_one_value_beside_a_large_sample_resamples_the_other_alone():
+    # pbb's first seed on Ant against dnn's ten: the Monte-Carlo branch, with one sample of one value
+    rng = np.random.default_rng(14)
+    many = rng.uniform(1000.0, 2000.0, size=10)
+    low, high = bootstrap_ci(many, seed=3)  # the same resamples of the same sample, sorted as ratio_ci sorts
+    assert ratio_ci([700.0], many, seed=3) == pytest.approx((700.0 / high, 700.0 / low), rel=2e-3)
+    assert ratio_ci(many, [1500.0], seed=3) == pytest.approx((low / 1500.0, high / 1500.0), rel=1e-12)
+
+
 def test_ratio_ci_single_values_and_bad_input():
     assert all(math.isnan(end) for end in ratio_ci([2.0], [4.0]))
     assert ratio_ci([2.0], [1.0, 2.0], level=0.5) == pytest.approx((1.0, 2.0), rel=1e-15)

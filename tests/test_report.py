@@ -31,6 +31,8 @@ from pbvi_bench.report import (
 )
 from pbvi_bench.tasks import get_task
 
+COMMITTED = Path(__file__).resolve().parents[1] / "leaderboard"
+
 # A fixture leaderboard: two tasks, bvi C1-C3 and dnn, 3 seeds, nominal + modified + two ladder envs.
 FIXTURE_TASKS = {
     "pbvi/Swimmer-v0": {
@@ -874,3 +876,15 @@ def test_the_figures_draw_the_six_series_and_every_one_of_yours(board_rows, monk
              for axis in profile.axes for line in axis.get_lines()}  # fmt: skip
     assert drawn["dnn (mine) default"] == "--" and drawn["dnn default"] == "-"
     assert drawn["mypkg:Policy default"] == "-"
+
+
+@pytest.mark.slow
+def test_the_committed_report_is_the_one_its_rows_give(tmp_path):
+    # a row that the report cannot take (it once raised on one pbb seed beside dnn's ten) fails here
+    for csv_path in COMMITTED.glob("*.csv"):
+        shutil.copy(csv_path, tmp_path / csv_path.name)
+    path = write_report(tmp_path, traces_dir=COMMITTED / "traces")
+    assert path.read_text(encoding="utf-8") == (COMMITTED / REPORT_FILE).read_text(encoding="utf-8"), (
+        "leaderboard/REPORT.md is not the report of the committed rows: regenerate it with "
+        "`pbvi-bench report --leaderboard leaderboard`"
+    )
