@@ -288,27 +288,28 @@ def evaluated_envs(description: str) -> int:
 
 
 def preference(
-    description: str, *, covers: bool, seeds: int, reference: bool, episodes: int, overrides: str
-) -> tuple[bool, bool, bool, int, int, int, bool, str]:
+    description: str, *, covers: bool, seeds: int, episodes: Sequence[float], overrides: str
+) -> tuple[bool, bool, bool, int, int, float, bool, str]:
     """The key that orders one (task, policy, config)'s protocols where one of them is kept (smallest first).
 
     The one rule of the report (`report.frames.one_protocol`) and the score matrices
     (`aggregates.score_matrix`): the experiment's own protocol before a variant's (`is_variant`);
-    then one that `covers` the envs asked for; then the reference protocol's episodes (`reference`:
-    `DEFAULT_EPISODES` on every row); then most `seeds`; then the run that scored more envs, then
-    more `episodes` per env; then the config's own values (no `overrides`), then the overrides' text.
+    then one that `covers` the envs asked for; then the reference protocol's episodes
+    (`DEFAULT_EPISODES` on every row); then most `seeds`; then the run that scored more envs, then
+    more episodes per env; then the config's own values (no `overrides`), then the overrides' text.
 
     Args:
         description: the protocol's description (`Protocol.describe()`).
         covers: whether its rows score every env the caller needs (a task's paper shifts; a matrix's columns).
         seeds: its seeds (complete ones, where the caller counts them so).
-        reference: whether every row scored `DEFAULT_EPISODES` episodes per env.
-        episodes: its episodes per env (the most of any row).
+        episodes: each row's episodes per env (NaN where a row has none; empty where no row says).
         overrides: its rows' overrides (`format_overrides`), `""` for the config's own values.
     """
+    known = [float(value) for value in episodes if value == value]  # NaN != NaN
+    reference = len(known) == len(episodes) > 0 and all(value == DEFAULT_EPISODES for value in known)
     return (
         is_variant(description), not covers, not reference, -seeds,
-        -evaluated_envs(description), -episodes, overrides != "", overrides,
+        -evaluated_envs(description), -max(known, default=0.0), overrides != "", overrides,
     )  # fmt: skip
 
 

@@ -22,7 +22,7 @@ from pbvi_bench import leaderboard
 from pbvi_bench.aggregates.estimators import check_matrix
 from pbvi_bench.checks import check_choice
 from pbvi_bench.errors import PbviError, unknown_name
-from pbvi_bench.protocol import DEFAULT_EPISODES, preference
+from pbvi_bench.protocol import preference
 from pbvi_bench.stats import natural_key, untrained_deterministic
 
 __all__ = ["OVER", "ScoreMatrix", "export_rliable", "score_matrix"]
@@ -80,14 +80,12 @@ def _protocol_order(item: tuple[tuple[Any, Any], pd.DataFrame], complete: int) -
     """`protocol.preference` of one protocol's rows: it covers the matrix's columns where it has a
     complete seed, and its seeds are its complete ones; on a full tie, by its (config hash, protocol hash)."""
     (config_hash, protocol_hash), rows = item
-    episodes = pd.to_numeric(rows["episodes"], errors="coerce") if "episodes" in rows else pd.Series([np.nan])
     return (
         *preference(
             str(rows["protocol"].iloc[0]) if "protocol" in rows else "",
             covers=complete > 0,
             seeds=complete,
-            reference=bool((episodes == DEFAULT_EPISODES).all()),
-            episodes=int(episodes.max()) if episodes.notna().any() else 0,
+            episodes=pd.to_numeric(rows["episodes"], errors="coerce").tolist() if "episodes" in rows else [],
             overrides=str(rows["overrides"].iloc[0]),
         ),
         str(config_hash),

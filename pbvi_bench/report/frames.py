@@ -128,20 +128,22 @@ def is_variant(rows: pd.DataFrame) -> pd.Series:
     return rows["protocol"].astype(str).map(protocol_is_variant).astype(bool)
 
 
+def paper_shifts(task: str) -> list[str]:
+    """The task's paper shifts (its modified tasks of the paper, `role == "paper-shift"`), by id."""
+    return sorted(env.id for env in shifts_of(task) if env.role == "paper-shift")
+
+
 def _preference(item: tuple[object, pd.DataFrame]) -> tuple:
     """`protocol.preference` of one protocol's rows: it covers the task's paper shifts (a certificate's
     grid scores the nominal env alone: it must not stand in for the one whose cells hold the modified
     return), its seeds are all it has; on a full tie, by its (config hash, protocol hash)."""
     key, rows = item
-    paper_shifts = {t.id for t in shifts_of(str(rows["task"].iloc[0])) if t.role == "paper-shift"}
-    episodes = pd.to_numeric(rows["episodes"], errors="coerce")
     return (
         *preference(
             str(rows["protocol"].iloc[0]),
-            covers=paper_shifts <= set(rows["env"]),
+            covers=set(paper_shifts(str(rows["task"].iloc[0]))) <= set(rows["env"]),
             seeds=int(rows["seed"].nunique()),
-            reference=bool((episodes == DEFAULT_EPISODES).all()),
-            episodes=int(episodes.max()) if episodes.notna().any() else 0,
+            episodes=pd.to_numeric(rows["episodes"], errors="coerce").tolist(),
             overrides=str(rows["overrides"].iloc[0]),
         ),
         str(key),

@@ -14,7 +14,7 @@ import pandas as pd
 from pbvi_bench.errors import PbviError
 from pbvi_bench.paired import paired_difference
 from pbvi_bench.report import claims
-from pbvi_bench.report.frames import reference_rows, select, without_variant
+from pbvi_bench.report.frames import paper_shifts, reference_rows, select, without_variant
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate, estimate
 from pbvi_bench.report.text import (
     DASH,
@@ -26,7 +26,6 @@ from pbvi_bench.report.text import (
     short,
 )
 from pbvi_bench.stats import natural_key
-from pbvi_bench.tasks import shifts_of
 
 __all__ = [
     "DEVIATIONS",
@@ -42,7 +41,7 @@ __all__ = [
 
 def _modified_env(task: str) -> str | None:
     """The task's paper-shift env (the first, by id), else None."""
-    shifted = sorted(env.id for env in shifts_of(task) if env.role == "paper-shift")
+    shifted = paper_shifts(task)
     return shifted[0] if shifted else None
 
 

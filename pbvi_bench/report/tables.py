@@ -14,7 +14,7 @@ import pandas as pd
 
 from pbvi_bench.report import paper, sentences
 from pbvi_bench.report.claims import BEATS_DNN, EMPHASIS, FAILS_BELOW, LEARNS_ABOVE, ClaimVerdict
-from pbvi_bench.report.frames import action_dims, configs, nominal, original_or, select
+from pbvi_bench.report.frames import action_dims, configs, nominal, original_or, paper_shifts, select
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate, from_aggregate
 from pbvi_bench.report.text import (
     DASH,
@@ -27,7 +27,6 @@ from pbvi_bench.report.text import (
     true_of_set,
 )  # fmt: skip
 from pbvi_bench.stats import GROUP_KEYS, aggregate
-from pbvi_bench.tasks import shifts_of
 
 __all__ = ["dmc_section", "leaderboard_section", "table1", "table2", "table3"]
 
@@ -331,8 +330,8 @@ def _leaderboard_records(group: pd.DataFrame) -> list[dict[str, object]]:
 
 
 def _paper_envs(task: str) -> set[str]:
-    """The task's nominal env and its paper shifts (`role == "paper-shift"`)."""
-    return {task, *(env.id for env in shifts_of(task) if env.role == "paper-shift")}
+    """The task's nominal env and its paper shifts."""
+    return {task, *paper_shifts(task)}
 
 
 def leaderboard_section(frame: pd.DataFrame) -> list[str]:
