@@ -517,7 +517,7 @@ def test_the_certificate_svg_is_the_reports_panel_with_a_series_per_source(tmp_p
     assert certificate_svg(rows, "pbvi/Swimmer-v0", path)
     text = path.read_text(encoding="utf-8")
     # the labels of the report's panel: validity per series, yours apart from the reference
-    for label in ("pbb default<", "pbb default (yours) (not valid)", "dnn default (yours) (1 of 2 valid)",
+    for label in ("pbb default<", "pbb (yours) default (not valid)", "dnn (yours) default (1 of 2 valid)",
                   "shifted env (outside the assumption)", "Swimmer-v0: certified bound against held-out risk"):  # fmt: skip
         assert label in text, label
     assert not certificate_svg(rows.assign(cert_bound=float("nan")), "pbvi/Swimmer-v0", tmp_path / "none.svg")

@@ -7,6 +7,7 @@ does; the harness uses it for each seed's `trace.png`.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,11 +122,11 @@ def series_styles(frame: pd.DataFrame) -> dict[tuple[str, str], SeriesStyle]:
                      key=lambda key: natural_key(" ".join(key)))  # fmt: skip
     styles = {key: SeriesStyle(fixed[key], dashed=False) for key in FIGURE_SERIES if key in present}
     # tab10's last four, then tab20's light shades: none is one of the six series' colours
-    spare = iter([*distinct_colors(10)[len(FIGURE_SERIES) :], *distinct_colors(20)[1::2]] * 2)
+    spare = itertools.cycle([*distinct_colors(10)[len(FIGURE_SERIES) :], *distinct_colors(20)[1::2]])
     for policy, config in present:
-        base = (_base_policy(policy), config)
         if policy in built_in:
             continue  # the reference's: its six are drawn, its other configs are in the tables
+        base = (_base_policy(policy), config)
         styles[(policy, config)] = SeriesStyle(fixed.get(base) or next(spare), dashed=policy != base[0])
     return styles
 
@@ -488,7 +489,7 @@ CERTIFICATE_COLUMNS = 3
 """Panels per row of the certificate figure (one panel per task)."""
 
 
-def certificate_panel(axis: Axes, rows: pd.DataFrame, title: str, labels: pd.Series | None = None) -> None:
+def certificate_panel(axis: Axes, rows: pd.DataFrame, title: str) -> None:
     """One task's certified bound against its held-out risk, a point per row: a colour per series,
     filled on the nominal env, hollow on a shifted one; each label says how many rows are valid.
 
@@ -498,10 +499,8 @@ def certificate_panel(axis: Axes, rows: pd.DataFrame, title: str, labels: pd.Ser
         axis: the panel.
         rows: one task's rows with a `cert_bound` and a `cert_risk_val`.
         title: the panel's title.
-        labels: each row's series (aligned with `rows`); `"policy config"` when not given.
     """
-    if labels is None:
-        labels = rows["policy"].astype(str) + " " + rows["config"].astype(str)
+    labels = rows["policy"].astype(str) + " " + rows["config"].astype(str)
     values = np.concatenate(
         [rows["cert_bound"].to_numpy(dtype=float), rows["cert_risk_val"].to_numpy(dtype=float)]
     )

@@ -40,8 +40,12 @@ def _figure(width: float, height: float) -> Figure:
     return Figure(figsize=(width, height), layout="constrained")
 
 
-def _label(source: str, policy: str, config: str) -> str:
-    return f"{policy} {config}" + ("" if source.startswith(REFERENCE_PREFIX) else " (yours)")
+def _yours_marked(rows: pd.DataFrame) -> pd.DataFrame:
+    """The rows with the policy of yours (any source but the reference) read `<policy> (yours)`, as
+    `report --against` marks a folder's rows: a series of its own in the report's panels."""
+    policy = rows["policy"].astype(str)
+    yours = ~rows["source"].astype(str).str.startswith(REFERENCE_PREFIX)
+    return rows.assign(policy=policy.where(~yours, policy + " (yours)"))
 
 
 def generalization_svg(rows: pd.DataFrame, task: str, path: Path) -> bool:
@@ -62,11 +66,7 @@ def generalization_svg(rows: pd.DataFrame, task: str, path: Path) -> bool:
         known shift axis).
     """
     rows = rows[rows["return_mean"].notna()]
-    kept = pd.concat([one_protocol(part)[0] for _, part in rows.groupby("source", sort=True)])
-    yours = ~kept["source"].astype(str).str.startswith(REFERENCE_PREFIX)
-    kept = kept.assign(
-        policy=kept["policy"].astype(str).where(~yours, kept["policy"].astype(str) + " (yours)")
-    )
+    kept = _yours_marked(pd.concat([one_protocol(part)[0] for _, part in rows.groupby("source", sort=True)]))
     axes_of = {env: shift_axis(env, task) for env in kept["env"].unique()}
     panels = sorted({a for a in axes_of.values() if a is not None})
     styles = series_styles(kept)
@@ -83,7 +83,7 @@ def generalization_svg(rows: pd.DataFrame, task: str, path: Path) -> bool:
 
 def certificate_svg(rows: pd.DataFrame, task: str, path: Path) -> bool:
     """The certified bound against the held-out risk, a point per row: the report's panel
-    (`report.figures.certificate_panel`), a series per (source, policy, config).
+    (`report.figures.certificate_panel`), a series per (policy, config), yours labelled `<policy> (yours)`.
 
     Returns:
         Whether a figure was written (False: no row has both a certified bound and a held-out risk).
@@ -91,9 +91,9 @@ def certificate_svg(rows: pd.DataFrame, task: str, path: Path) -> bool:
     rows = rows[rows["cert_bound"].notna() & rows["cert_risk_val"].notna()]
     if rows.empty:
         return False
-    labels = pd.Series([_label(*key) for key in zip(rows["source"], rows["policy"], rows["config"], strict=True)],
-                       index=rows.index)  # fmt: skip
     fig = _figure(6.5, 4.6)
-    certificate_panel(fig.subplots(), rows, f"{short(task)}: certified bound against held-out risk", labels)
+    certificate_panel(
+        fig.subplots(), _yours_marked(rows), f"{short(task)}: certified bound against held-out risk"
+    )
     _save_svg(fig, path)
     return True
