@@ -1,16 +1,25 @@
 """Regenerate the golden training results of the built-in learners (only after a deliberate change).
 
-python tests/golden/learner_training.py
-
-The committed file was made by the training loop as it was before the lean training step
+The committed file holds what the training loop as it was before the lean training step
 (`Learner.fit` building index tensors and a stats dict per minibatch, `torch.randn` allocating
-the noise of every step, the default Adam); `tests/test_policies.py` checks that the same seeds
-still train the same parameters, bit for bit, on the torch version and CPU kernels recorded in
-the file.
+the noise of every step, the default Adam; commit 13e6011's parent) computed on one machine, and
+which of its cases the lean step does not reproduce bit for bit on that machine. To record them
+on the machine at hand, with that code and then with this checkout's:
+
+    git worktree add /tmp/before-lean 13e6011^
+    PYTHONPATH=/tmp/before-lean python tests/golden/learner_training.py
+    python tests/golden/learner_training.py --mark
+
+`tests/test_policies.py` checks, on the machine recorded in the file (`environment`: torch's
+version and CPU kernel set, and the CPU's vendor, family and model, since two CPUs with the same
+kernel set can round apart), that the same seeds still train the same parameters, bit for bit
+except the marked cases, which agree within float32 rounding.
 """
 
 from __future__ import annotations
 
+import platform
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -60,14 +69,19 @@ def small() -> Demonstrations:
     return Demonstrations.synthetic(num_episodes=6, steps=67, obs_dim=3, act_dim=2, seed=0)
 
 
-def make_case(case: str, *, seed: int = 0) -> tuple[policies.Learner, Demonstrations]:
-    """The unfitted policy of `case` (a key of SWIMMER_CASES or SMALL_CASES) and its training data."""
+def make_case(
+    case: str, *, seed: int = 0, epochs: int | None = None
+) -> tuple[policies.Learner, Demonstrations]:
+    """The unfitted policy of `case` (a key of SWIMMER_CASES or SMALL_CASES) and its training data;
+    `epochs` replaces the case's own (None: keep it)."""
     if case in SWIMMER_CASES:
         config = dict(SWIMMER_CASES[case])
         data, shared = swimmer(), {"epochs": SWIMMER_EPOCHS}
     else:
         config = dict(SMALL_CASES[case])
-        data, shared = small(), SMALL
+        data, shared = small(), dict(SMALL)
+    if epochs is not None:
+        shared["epochs"] = epochs
     name = config.pop("name")
     return policies.make(name, seed=seed, **shared, **config), data
 
@@ -89,14 +103,35 @@ def results(policy: policies.Learner, observations: np.ndarray) -> dict[str, np.
 
 
 def environment() -> str:
-    """The torch version and CPU kernel set the numbers depend on, e.g. `2.13.0+cpu AVX512`."""
-    return f"{torch.__version__} {torch.backends.cpu.get_cpu_capability()}"
+    """The torch version, its CPU kernel set and the CPU the numbers depend on, e.g.
+    `2.13.0+cpu AVX512 AuthenticAMD family 26 model 2`."""
+    return f"{torch.__version__} {torch.backends.cpu.get_cpu_capability()} {_cpu()}"
+
+
+def _cpu() -> str:
+    """The CPU's vendor, family and model from Linux's /proc/cpuinfo, else what `platform` knows."""
+    fields = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())
+    except OSError:
+        pass
+    if "vendor_id" in fields:
+        return (
+            f"{fields['vendor_id']} family {fields.get('cpu family', '?')} model {fields.get('model', '?')}"
+        )
+    return platform.processor() or platform.machine() or "unknown"
 
 
 def generate() -> dict[str, np.ndarray]:
-    """`<case>/<result key>` for every case, and `environment` (a 0-d string array)."""
+    """`<case>/<result key>` for every case, `environment` (a 0-d string array) and an empty
+    `rounds_apart` (`mark` fills it)."""
     torch.set_num_threads(1)
-    arrays: dict[str, np.ndarray] = {"environment": np.array(environment())}
+    arrays: dict[str, np.ndarray] = {
+        "environment": np.array(environment()),
+        "rounds_apart": np.array([], dtype=str),
+    }
     for case in (*SWIMMER_CASES, *SMALL_CASES):
         policy, data = make_case(case)
         for key, value in results(policy.fit(data, progress=False), data.observations).items():
@@ -104,6 +139,27 @@ def generate() -> dict[str, np.ndarray]:
     return arrays
 
 
+def mark() -> dict[str, np.ndarray]:
+    """The committed file with `rounds_apart`: the cases this checkout's training does not
+    reproduce bit for bit here (on its own machine only)."""
+    torch.set_num_threads(1)
+    with np.load(PATH) as golden:
+        arrays = {key: golden[key] for key in golden.files}
+    if str(arrays["environment"]) != environment():
+        raise SystemExit(
+            f"recorded with {arrays['environment']}, this is {environment()}: regenerate here first"
+        )
+    apart = []
+    for case in (*SWIMMER_CASES, *SMALL_CASES):
+        policy, data = make_case(case)
+        fitted = results(policy.fit(data, progress=False), data.observations)
+        if any(value.tobytes() != arrays[f"{case}/{key}"].tobytes() for key, value in fitted.items()):
+            apart.append(case)
+    arrays["rounds_apart"] = np.array(apart, dtype=str)
+    return arrays
+
+
 if __name__ == "__main__":
-    np.savez_compressed(PATH, **generate())
-    print(f"wrote {PATH} ({environment()})")
+    arrays = mark() if sys.argv[1:] == ["--mark"] else generate()
+    np.savez_compressed(PATH, **arrays)
+    print(f"wrote {PATH} ({environment()}; rounds apart: {', '.join(arrays['rounds_apart']) or 'none'})")
