@@ -24,25 +24,58 @@ def package_versions() -> dict[str, str]:
 def machine() -> dict[str, str]:
     """The CPU and the torch threads that computed a result: its floating point, and with it a
     chaotic episode, can differ on another CPU or thread count under the same package versions."""
-    import torch  # lazy: slow to import, and only collection records it
+    import torch  # lazy: slow to import, and only collection and scoring record it
 
     return {
         "architecture": platform.machine(),
         "processor": _cpu_model(),
+        "cpu": cpu_identity(),
         "torch_cpu_capability": str(torch.backends.cpu.get_cpu_capability()),
         "torch_threads": str(torch.get_num_threads()),
     }
 
 
+def machine_text() -> str:
+    """`machine()` on one line, as a leaderboard row records it, e.g. `x86_64; AMD EPYC;
+    AuthenticAMD family 26 model 2; AVX512; 1 torch thread`."""
+    info = machine()
+    threads = info["torch_threads"]
+    return (
+        f"{info['architecture']}; {info['processor']}; {info['cpu']}; {info['torch_cpu_capability']}; "
+        f"{threads} torch thread{'' if threads == '1' else 's'}"
+    )
+
+
+def cpu_identity() -> str:
+    """The CPU's vendor, family and model (Linux's /proc/cpuinfo), else what `platform` knows.
+
+    Two CPUs with one model name and one torch kernel set can still round apart (a virtual
+    machine may name every generation `AMD EPYC`); the family and model tell them apart.
+    """
+    fields = _cpuinfo()
+    if "vendor_id" in fields:
+        return (
+            f"{fields['vendor_id']} family {fields.get('cpu family', '?')} model {fields.get('model', '?')}"
+        )
+    return platform.processor() or platform.machine() or "unknown"
+
+
 def _cpu_model() -> str:
     """The CPU's model name (Linux's /proc/cpuinfo), else what `platform` knows, else `unknown`."""
+    return _cpuinfo().get("model name") or platform.processor() or "unknown"
+
+
+def _cpuinfo() -> dict[str, str]:
+    """The first processor's fields in /proc/cpuinfo (keys lower-case); {} where there is none."""
+    fields: dict[str, str] = {}
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        pass
-    return platform.processor() or "unknown"
+        return fields
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip().lower(), value.strip())
+    return fields
 
 
 # What decides a row's numbers. Results (`leaderboard/`) are left out: a sweep rewrites them

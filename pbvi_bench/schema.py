@@ -6,11 +6,11 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 """The leaderboard schema written by this version (1: before protocol identity; 2: before the
 paper bound's λ, the certificate's validity and the fresh-episode certificate; 3: before the
 certify split's checksum and the perturbed-network certificate; 4: before the per-step
-certificate's effective sample size)."""
+certificate's effective sample size; 5: before the machine)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -105,6 +105,9 @@ class ScoreResult:
     gymnasium_version: str = ""
     mujoco_version: str = ""
     torch_version: str = ""
+    # the CPU and torch threads that computed the row (`provenance.machine_text`): another CPU can
+    # round apart, and a chaotic episode amplifies the last bits
+    machine: str = ""
     dataset_sha256: str = ""
     wall_seconds: float = 0.0
 
@@ -127,12 +130,11 @@ _ADDED_IN_4 = {
     "perturbed_kl", "perturbed_prior_std", "perturbed_return_mean",
 }  # fmt: skip
 _ADDED_IN_5 = {"cert_effective_steps"}
+_ADDED_IN_6 = {"machine"}
+_ADDED = (_ADDED_IN_2, _ADDED_IN_3, _ADDED_IN_4, _ADDED_IN_5, _ADDED_IN_6)
 SCHEMAS: dict[int, tuple[str, ...]] = {
-    1: tuple(c for c in COLUMNS if c not in _ADDED_IN_2 | _ADDED_IN_3 | _ADDED_IN_4 | _ADDED_IN_5),
-    2: tuple(c for c in COLUMNS if c not in _ADDED_IN_3 | _ADDED_IN_4 | _ADDED_IN_5),
-    3: tuple(c for c in COLUMNS if c not in _ADDED_IN_4 | _ADDED_IN_5),
-    4: tuple(c for c in COLUMNS if c not in _ADDED_IN_5),
-    SCHEMA_VERSION: COLUMNS,
+    version: tuple(c for c in COLUMNS if not any(c in added for added in _ADDED[version - 1 :]))
+    for version in range(1, SCHEMA_VERSION + 1)
 }
 """The columns of every schema version this reader accepts."""
 
@@ -141,7 +143,7 @@ _TEXT_COLUMNS = {
     "run_id", "time", "task", "env", "env_role", "policy", "config", "overrides", "config_hash", "policy_hash",
     "protocol", "protocol_hash", "failure", "returns", "score_reference", "certify_sha256", "nll_gibbs_per_dim",
     "nll_predictive_per_dim", "cert_invalid_reason", "cert_assumption", "pbvi_bench_version", "git_commit", "gymnasium_version",
-    "mujoco_version", "torch_version", "dataset_sha256",
+    "mujoco_version", "torch_version", "machine", "dataset_sha256",
 }  # fmt: skip
 NUMERIC_COLUMNS: tuple[str, ...] = tuple(c for c in COLUMNS if c not in _TEXT_COLUMNS)
 """The schema's numeric columns, in file order: the metrics that can be aggregated."""

@@ -25,7 +25,7 @@ from pbvi_bench.harness import RunSpec, identify, protocol_of
 from pbvi_bench.harness import run as run_harness
 from pbvi_bench.leaderboard import read
 from pbvi_bench.protocol import Protocol, parse_overrides
-from pbvi_bench.provenance import git_commit, package_versions
+from pbvi_bench.provenance import git_commit, machine_text, package_versions
 
 __all__ = ["COMPARED", "Difference", "Verification", "spec_of", "verify_run"]
 
@@ -214,8 +214,20 @@ def _reasons(row: pd.Series, differences: list[Difference]) -> tuple[str, ...]:
     for package, column in _VERSIONS.items():
         if column in row and str(row[column]) != versions.get(package):
             reasons.append(f"{package} {row[column]} then, {versions.get(package)} now")
-    if len(reasons) == (1 if diagnosis else 0):
-        reasons.append("same commit and package versions: another machine (CPU, BLAS) is what is left")
+    recorded, here = row.get("machine"), machine_text()
+    if pd.isna(recorded) or not str(recorded):
+        if len(reasons) == (1 if diagnosis else 0):
+            reasons.append(
+                "same commit and package versions, and the row does not record its machine (schema < 6): "
+                "another machine (CPU, BLAS) is what is left"
+            )
+    elif str(recorded) != here:
+        reasons.append(f"made on {recorded}, re-run on {here}")
+    elif len(reasons) == (1 if diagnosis else 0):
+        reasons.append(
+            "same commit, package versions and machine: another order of the same operations "
+            "(e.g. a library picking its kernel by load) is what is left"
+        )
     return tuple(reasons)
 
 

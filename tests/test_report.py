@@ -888,3 +888,22 @@ def test_the_committed_report_is_the_one_its_rows_give(tmp_path):
         "leaderboard/REPORT.md is not the report of the committed rows: regenerate it with "
         "`pbvi-bench report --leaderboard leaderboard`"
     )
+
+
+def test_provenance_counts_runs_per_machine_and_those_that_do_not_record_one():
+    runs = pd.DataFrame(
+        {
+            "task": ["pbvi/Swimmer-v0"] * 5,
+            "run_id": ["a", "a", "b", "c", "d"],  # run a has two rows: counted once
+            "overrides": [""] * 5,
+            "pbvi_bench_version": ["0.1.0"] * 5,
+            "git_commit": ["abc"] * 5,
+            "machine": ["cpu B", "cpu B", "cpu A", np.nan, "cpu B"],
+        }
+    )
+    text = "\n".join(sentences.provenance(runs))
+    assert (
+        "Machines (the CPU and torch threads of each run; another CPU can round apart): 1 run on `cpu A`; "
+        "2 runs on `cpu B`; 1 run made before rows recorded their machine." in text
+    )
+    assert "Machines" not in "\n".join(sentences.provenance(runs.assign(machine=np.nan)))

@@ -52,6 +52,27 @@ def test_a_changed_value_is_named_with_its_size(tmp_path, board):
     )
 
 
+def test_a_row_records_its_machine_and_a_difference_names_both(tmp_path, board):
+    from pbvi_bench.provenance import machine_text
+
+    frame = pd.read_csv(csv_path(board, TASK))
+    assert set(frame["machine"]) == {machine_text()}
+    assert "torch thread" in machine_text() and "family" in machine_text()  # the CPU's family and model
+    frame.loc[1, "return_mean"] += 0.25
+    reasons = {}
+    for label, recorded in (("other", "x86_64; Some CPU; GenuineIntel family 6 model 143; AVX512; 1 torch thread"),
+                            ("unrecorded", float("nan"))):  # fmt: skip
+        copy = tmp_path / label
+        copy.mkdir()
+        frame.assign(machine=recorded).to_csv(csv_path(copy, TASK), index=False)
+        reasons[label] = verify_run(copy, TASK, _run_id(board), 1).reasons
+    assert (
+        f"made on x86_64; Some CPU; GenuineIntel family 6 model 143; AVX512; 1 torch thread, re-run on {machine_text()}"
+        in reasons["other"]
+    )
+    assert any("does not record its machine" in reason for reason in reasons["unrecorded"])
+
+
 def test_rows_that_cannot_be_rebuilt_are_refused_in_one_line(tmp_path, board):
     with pytest.raises(PbviError, match="no rows of run 'nope' seed 1"):
         verify_run(board, TASK, "nope", 1)

@@ -52,7 +52,7 @@ from pbvi_bench.policies.identity import (
 )
 from pbvi_bench.policies.pbb import split_episodes
 from pbvi_bench.protocol import Protocol
-from pbvi_bench.provenance import git_commit, package_versions
+from pbvi_bench.provenance import git_commit, machine_text, package_versions
 
 
 def _seed_everything(seed: int) -> None:
@@ -238,6 +238,7 @@ def _provenance(spec: RunSpec, identity: PolicyIdentity, protocol: Protocol, dat
         "gymnasium_version": versions["gymnasium"],
         "mujoco_version": versions["mujoco"],
         "torch_version": versions["torch"],
+        "machine": machine_text(),
         "dataset_sha256": data_sha256,
         "certify_sha256": protocol.certify_sha256 or None,
     }

@@ -74,6 +74,21 @@ def provenance(frame: pd.DataFrame, left_out: Sequence[LeftOut] = ()) -> list[st
             "",
             f"Rows written by pbvi-bench {', '.join(versions) or DASH} (commits {', '.join(commits) or DASH}).",
         ]
+    if "machine" in runs:
+        machines = runs["machine"].astype(object).where(runs["machine"].notna(), "").astype(str)
+        named = machines[machines != ""].value_counts().sort_index()
+        unrecorded = int((machines == "").sum())
+        if len(named):
+            lines += [
+                "",
+                "Machines (the CPU and torch threads of each run; another CPU can round apart): "
+                + "; ".join(f"{count(number, 'run')} on `{name}`" for name, number in named.items())
+                + (
+                    f"; {count(unrecorded, 'run')} made before rows recorded their machine."
+                    if unrecorded
+                    else "."
+                ),
+            ]
     return lines
 
 

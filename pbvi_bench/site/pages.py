@@ -37,7 +37,7 @@ LEADERBOARD_COLUMNS = (
 """The task table's columns, in order."""
 
 PROVENANCE_COLUMNS = (
-    "git_commit", "pbvi_bench_version", "gymnasium_version", "mujoco_version", "torch_version",
+    "git_commit", "pbvi_bench_version", "gymnasium_version", "mujoco_version", "torch_version", "machine",
     "dataset_sha256", "certify_sha256", "config_hash", "policy_hash", "protocol_hash", "run_id",
 )  # fmt: skip
 """The row columns a method page lists as its provenance."""
@@ -271,7 +271,9 @@ def _episode_returns(row: pd.Series) -> str:
 def _provenance(rows: pd.DataFrame) -> list[list[Cell]]:
     records = []
     for column in PROVENANCE_COLUMNS:
-        values = rows[column].fillna("").astype(str)
+        values = (
+            rows[column].astype(object).where(rows[column].notna(), "").astype(str)
+        )  # all-empty reads as float
         for value in sorted(set(values)):
             seeds = sorted({int(s) for s in rows.loc[values == value, "seed"]})
             records.append([text_cell(column), text_cell(value), text_cell(", ".join(str(s) for s in seeds))])

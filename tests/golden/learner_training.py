@@ -18,7 +18,6 @@ except the marked cases, which agree within float32 rounding.
 
 from __future__ import annotations
 
-import platform
 import sys
 from pathlib import Path
 from typing import Any
@@ -28,6 +27,7 @@ import torch
 
 from pbvi_bench import datasets, policies
 from pbvi_bench.datasets import Demonstrations
+from pbvi_bench.provenance import cpu_identity
 
 PATH = Path(__file__).with_name("learner_training.npz")
 SWIMMER = "pbvi/Swimmer-v0"
@@ -105,23 +105,7 @@ def results(policy: policies.Learner, observations: np.ndarray) -> dict[str, np.
 def environment() -> str:
     """The torch version, its CPU kernel set and the CPU the numbers depend on, e.g.
     `2.13.0+cpu AVX512 AuthenticAMD family 26 model 2`."""
-    return f"{torch.__version__} {torch.backends.cpu.get_cpu_capability()} {_cpu()}"
-
-
-def _cpu() -> str:
-    """The CPU's vendor, family and model from Linux's /proc/cpuinfo, else what `platform` knows."""
-    fields = {}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            fields.setdefault(key.strip(), value.strip())
-    except OSError:
-        pass
-    if "vendor_id" in fields:
-        return (
-            f"{fields['vendor_id']} family {fields.get('cpu family', '?')} model {fields.get('model', '?')}"
-        )
-    return platform.processor() or platform.machine() or "unknown"
+    return f"{torch.__version__} {torch.backends.cpu.get_cpu_capability()} {cpu_identity()}"
 
 
 def generate() -> dict[str, np.ndarray]:
