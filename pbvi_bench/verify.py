@@ -215,15 +215,19 @@ def _reasons(row: pd.Series, differences: list[Difference]) -> tuple[str, ...]:
         if column in row and str(row[column]) != versions.get(package):
             reasons.append(f"{package} {row[column]} then, {versions.get(package)} now")
     recorded, here = row.get("machine"), machine_text()
+    nothing_else = len(reasons) == (1 if diagnosis else 0)
     if pd.isna(recorded) or not str(recorded):
-        if len(reasons) == (1 if diagnosis else 0):
-            reasons.append(
-                "same commit and package versions, and the row does not record its machine (schema < 6): "
-                "another machine (CPU, BLAS) is what is left"
+        reasons.append(
+            "the row does not record its machine (schema < 6)"
+            + (
+                ": with the same commit and package versions, another machine (CPU, BLAS) is what is left"
+                if nothing_else
+                else ""
             )
+        )
     elif str(recorded) != here:
         reasons.append(f"made on {recorded}, re-run on {here}")
-    elif len(reasons) == (1 if diagnosis else 0):
+    elif nothing_else:
         reasons.append(
             "same commit, package versions and machine: another order of the same operations "
             "(e.g. a library picking its kernel by load) is what is left"
