@@ -221,8 +221,10 @@ def _parse(path: Path, text: str) -> pd.DataFrame:
     version, header, records = _records(path, text)
     frame = pd.DataFrame(records, columns=header, dtype=object).replace("", np.nan)
     for column in COLUMNS:
-        if column not in frame:
-            frame[column] = version if column == "schema_version" else np.nan
+        if column not in frame:  # a newer column, empty; a text one stays text (object), as when present
+            frame[column] = (
+                version if column == "schema_version" else pd.Series(np.nan, index=frame.index, dtype=object)
+            )
     frame = frame[list(COLUMNS)]
     for column in COLUMNS:
         if column in BOOLEAN_COLUMNS:

@@ -216,7 +216,7 @@ def _reasons(row: pd.Series, differences: list[Difference]) -> tuple[str, ...]:
             reasons.append(f"{package} {row[column]} then, {versions.get(package)} now")
     recorded, here = row.get("machine"), machine_text()
     nothing_else = len(reasons) == (1 if diagnosis else 0)
-    if pd.isna(recorded) or not str(recorded):
+    if pd.isna(recorded):  # `read` leaves an empty cell NaN
         reasons.append(
             "the row does not record its machine (schema < 6)"
             + (

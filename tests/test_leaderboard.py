@@ -342,6 +342,9 @@ def test_an_old_schema_is_read_with_the_new_columns_empty(tmp_path):
     assert list(frame.columns) == list(COLUMNS)
     assert frame["schema_version"].tolist() == [1] and frame["protocol_hash"].isna().all()
     assert frame["return_mean"].tolist() == [12.5]
+    # a text column the file lacks reads as text (object), as a present one does, and a numeric one as a number
+    assert frame["machine"].dtype == object and frame["protocol_hash"].dtype == object
+    assert frame["cert_effective_steps"].dtype == float
 
 
 def test_an_append_migrates_an_old_file_keeping_every_cell(tmp_path):

@@ -277,7 +277,7 @@ def one_thread():
     torch.set_num_threads(before)
 
 
-def _exact_here(case: str | None = None) -> bool:
+def _exact_here(case: str) -> bool:
     """Whether two code paths may be asked to round alike here: on the machine the golden training
     results were recorded on (`learner_training.environment`), and for a `case` the file does not
     mark as rounding apart there. Elsewhere another CPU's kernels (another SIMD width, FMA or not)
@@ -328,11 +328,10 @@ def test_training_equals_the_golden_results_recorded_before_the_lean_step(case, 
         if recorded != learner_training.environment():
             pytest.skip(f"recorded with {recorded}, this is {learner_training.environment()}")
         expected = {key.split("/", 1)[1]: golden[key] for key in golden.files if key.startswith(f"{case}/")}
+        exact = case not in set(golden["rounds_apart"].tolist())
     policy, data = learner_training.make_case(case)
     assert_same_results(
-        learner_training.results(policy.fit(data, progress=False), data.observations),
-        expected,
-        exact=_exact_here(case),
+        learner_training.results(policy.fit(data, progress=False), data.observations), expected, exact=exact
     )
 
 

@@ -906,4 +906,4 @@ def test_provenance_counts_runs_per_machine_and_those_that_do_not_record_one():
         "Machines (the CPU and torch threads of each run; another CPU can round apart): 1 run on `cpu A`; "
         "2 runs on `cpu B`; 1 run made before rows recorded their machine." in text
     )
-    assert "Machines" not in "\n".join(sentences.provenance(runs.assign(machine=np.nan)))
+    assert "Machines" not in "\n".join(sentences.provenance(runs.assign(machine=None)))

@@ -75,7 +75,7 @@ def provenance(frame: pd.DataFrame, left_out: Sequence[LeftOut] = ()) -> list[st
             f"Rows written by pbvi-bench {', '.join(versions) or DASH} (commits {', '.join(commits) or DASH}).",
         ]
     if "machine" in runs:
-        machines = runs["machine"].astype(object).where(runs["machine"].notna(), "").astype(str)
+        machines = runs["machine"].fillna("").astype(str)
         named = machines[machines != ""].value_counts().sort_index()
         unrecorded = int((machines == "").sum())
         if len(named):

@@ -271,9 +271,7 @@ def _episode_returns(row: pd.Series) -> str:
 def _provenance(rows: pd.DataFrame) -> list[list[Cell]]:
     records = []
     for column in PROVENANCE_COLUMNS:
-        values = (
-            rows[column].astype(object).where(rows[column].notna(), "").astype(str)
-        )  # all-empty reads as float
+        values = rows[column].fillna("").astype(str)
         for value in sorted(set(values)):
             seeds = sorted({int(s) for s in rows.loc[values == value, "seed"]})
             records.append([text_cell(column), text_cell(value), text_cell(", ".join(str(s) for s in seeds))])
