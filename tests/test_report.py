@@ -762,6 +762,15 @@ def test_the_demos_figure_plots_the_retained_fraction_per_number_of_demonstratio
     assert "![Retained fraction against the number of demonstrations per policy](demos.png)" in lines
     assert (tmp_path / "demos.png").exists()
     assert figures._demos_of(frame).tolist()[:3] == [10, 10, 10]  # the reference rows train on all 10
+    # the figure's points as a table: 50% kept on all 10 demonstrations, 10% on 1, none on 2 or 5
+    table = "\n".join(lines)
+    header = next(line for line in table.splitlines() if line.startswith("| modified env |"))
+    values = dict(
+        zip(cells(header), cells(table_row(table, "HalfCheetahLight-v0", "dnn default")), strict=True)
+    )
+    assert values["10 episodes (all)"] == "50% [50%, 50%] (3 × 100)"
+    assert values["1 episode"] == "10% [10%, 10%] (3 × 100)"
+    assert values["2 episodes"] == values["5 episodes"] == "–"
     only_reference = frame[frame["protocol_hash"] == "p0"]
     assert "figure omitted" in figures.demos_figure(only_reference, tmp_path / "none.png")[-1]
     # a 1-demonstration fit under an override is another protocol: it is no point of the figure

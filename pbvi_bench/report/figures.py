@@ -21,7 +21,7 @@ from pbvi_bench.errors import PbviError
 from pbvi_bench.report import paper
 from pbvi_bench.report.frames import reference_rows, select, shift_axis, shift_value, variant_columns
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, estimate
-from pbvi_bench.report.text import count, short
+from pbvi_bench.report.text import DASH, count, format_fraction, markdown, short
 from pbvi_bench.report.traces import MONITOR_COLUMN, read_traces, trace_r, with_monitor
 from pbvi_bench.stats import natural_key
 from pbvi_bench.tasks import get_task
@@ -30,6 +30,10 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
+
+    from pbvi_bench.paired import PairedEstimate
+
+    DemosPanel = tuple[paper.ShiftRow, str, dict[tuple[str, str], list[tuple[int, PairedEstimate]]]]
 
 __all__ = [
     "FIGURE_FILES",
@@ -366,6 +370,10 @@ DEMOS_SERIES = (("dnn", "default"), ("bvi", "C3"), ("ensemble", "default"))
 (its colour there)."""
 
 
+DEMOS_COLUMNS = (1, 2, 5, 10)
+"""The numbers of training episodes the demonstrations figure marks (10: every training episode)."""
+
+
 def _demos_of(rows: pd.DataFrame) -> pd.Series:
     """Each row's training episodes: its protocol's `demos=k`, else every episode of the split (10)."""
     demos = variant_columns(rows)["demos"]
@@ -381,10 +389,10 @@ def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
     heading = ["", "### Retained fraction against the number of demonstrations", ""]
     rows = reference_rows(everything, inertia="recomputed")
     rows = rows.assign(demos=_demos_of(rows))
-    panels = []
+    panels: list[DemosPanel] = []
     for row in paper.TABLE2:
         env = row.modified_envs[0].env
-        points = {}
+        points: dict[tuple[str, str], list[tuple[int, PairedEstimate]]] = {}
         for key in DEMOS_SERIES:
             for demos, group in select(rows, task=row.task, policy=key[0], config=key[1]).groupby("demos"):
                 value = claims.retained(group, row.task, env, *key)
@@ -412,7 +420,7 @@ def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
                 fraction, color="grey", linestyle="--" if marker == "*" else ":", linewidth=1, label=label
             )
         axis.set_xscale("log")
-        axis.set_xticks([1, 2, 5, 10], labels=["1", "2", "5", "10"])
+        axis.set_xticks(list(DEMOS_COLUMNS), labels=[str(k) for k in DEMOS_COLUMNS])
         axis.set_xlabel("training episodes (demonstrations)")
         axis.set_ylabel("retained: modified / nominal return")
         axis.set_title(f"{short(env)} / {short(row.task)}", fontsize=10)
@@ -424,8 +432,29 @@ def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
         "",
         "Each policy's modified / nominal return (seeds paired, two-level 95% interval) when trained on the first "
         "1, 2, 5 or all 10 training episodes (`--demos`), on the paper's modified task; the dashed and dotted "
-        "lines are the paper's retained fractions of ours and of the DNN.",
+        "lines are the paper's retained fractions of ours and of the DNN. The figure's points:",
+        "",
+        _demos_table(panels),
     ]
+
+
+def _demos_table(panels: list[DemosPanel]) -> str:
+    """The demonstrations figure's points as a table: a row per (modified env, policy), a column per
+    number of training episodes, each cell the retained fraction with its interval and seeds × episodes."""
+    labels = {k: count(k, "episode") + (" (all)" if k == max(DEMOS_COLUMNS) else "") for k in DEMOS_COLUMNS}
+    columns = ["modified env", "policy", *labels.values()]
+    records = []
+    for _, env, points in panels:
+        for key, found in points.items():
+            cells = {demos: value for demos, value in found}
+            record = {"modified env": short(env), "policy": f"{key[0]} {key[1]}"}
+            for k in DEMOS_COLUMNS:
+                value = cells.get(k)
+                record[labels[k]] = (
+                    DASH if value is None else f"{format_fraction(value)} ({value.seeds} × {value.episodes})"
+                )
+            records.append(record)
+    return markdown(records, columns)
 
 
 # ---------------------------------------------------------------------------------------------
