@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from pbvi_bench.bounded_loss import LOSSES
 from pbvi_bench.errors import PbviError
 
 DEFAULT_EPISODES = 100
@@ -164,13 +165,12 @@ class Protocol:
         parts = [f"train[{self.training}]" if self.training else "train[config]"]
         if self.quick:
             parts.append("quick")
-        sigma_min, sigma_max, z_max = self.loss
         parts += [
             f"episodes={self.episodes}",
             f"envs={len(self.envs)}",
             f"posterior_samples={self.posterior_samples}",
             f"delta={self.delta:g}",
-            f"loss=sigma[{sigma_min:g}:{sigma_max:g}]z{z_max:g}",
+            f"loss={loss_text(self.loss)}",
             f"trace_points={self.trace_points}",
             "actions=deterministic" if self.deterministic else "actions=stochastic",
             f"resets=paired:{self.eval_seed}+i",
@@ -273,6 +273,22 @@ _SHORT_SHA256 = re.compile(r"[0-9a-f]{12}")
 VARIANT_PARTS = re.compile(r";(?:demos=\d+|inertia=\w+)")
 """The parts of a protocol description (`describe()`) that make its rows a variant of the experiment:
 training on the first k demonstrations (`demos`), the shifted bodies' kept inertia (`inertia`)."""
+
+
+def loss_text(loss: tuple[float, float, float]) -> str:
+    """A bounded loss's (sigma_min, sigma_max, z_max) as a protocol description writes it: `sigma[0.05:2]z4`."""
+    sigma_min, sigma_max, z_max = loss
+    return f"sigma[{sigma_min:g}:{sigma_max:g}]z{z_max:g}"
+
+
+def loss_name(description: str) -> str:
+    """The name in `bounded_loss.LOSSES` of a protocol description's bounded loss (`default` where the
+    description names none, as a schema-1 row's); the loss's own text where no name has it."""
+    text = _parts(description).get("loss", "").removeprefix("loss=")
+    if not text:
+        return "default"
+    names = {loss_text((loss.sigma_min, loss.sigma_max, loss.z_max)): name for name, loss in LOSSES.items()}
+    return names.get(text, text)
 
 
 def is_variant(description: str) -> bool:

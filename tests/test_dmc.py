@@ -291,7 +291,17 @@ for task_id in ("pbvi/dmc-cheetah-run-v0", "pbvi/dmc-swimmer6-Heavy-v0"):
         gym.make(task_id)
     except PbviError as error:
         errors[task_id] = str(error)
-print(json.dumps({"registered": registered, "tasks": sorted(all_tasks()), "errors": errors}))
+from pbvi_bench import harness
+from pbvi_bench.harness import RunSpec, runner
+def reached(*args, **kwargs):
+    raise RuntimeError("the run went on to load its data")
+runner.datasets.splits_for = reached  # the step before training: a run must fail before it
+try:
+    harness.run(RunSpec("pbvi/dmc-cheetah-run-v0", "dnn", quick=True, episodes=1, out_dir="runs", progress=False))
+    run_error = "none"
+except (PbviError, RuntimeError) as error:
+    run_error = f"{type(error).__name__}: {error}"
+print(json.dumps({"registered": registered, "tasks": sorted(all_tasks()), "errors": errors, "run": run_error}))
 """
 
 
@@ -321,6 +331,7 @@ def test_without_the_dmc_extra_every_id_registers_and_a_dmc_task_names_the_extra
         "pbvi/dmc-cheetah-run-v0": MISSING_DMC,
         "pbvi/dmc-swimmer6-Heavy-v0": MISSING_DMC,
     }
+    assert report["run"] == f"PbviError: {MISSING_DMC}"  # a run fails before its data and training
     assert MISSING_DMC == (
         "the DeepMind Control Suite tasks need dm-control and Shimmy: pip install 'pbvi-bench[dmc]'"
     )

@@ -831,6 +831,12 @@ def test_the_first_screen_gives_the_headline_certificate_and_whether_it_meets_it
     assert line.endswith("the largest of 3 rows 1.1, met.")
     over = certificate_line(pd.DataFrame([*rows, row("mcdropout", 0, 0.1, 0.12)]))
     assert over.endswith("the largest of 4 rows 1.2, not met.")
+    # a row on another bounded loss is its own cell, named by its loss, never pooled with the default's
+    apart = row("dnn", 0, 0.2, 0.3) | {
+        "protocol": "train[config];loss=sigma[0.179:0.4375]z1;certify_episodes=1000;certify_step=bernstein"
+    }
+    other = certificate_line(pd.DataFrame([*rows, apart]))
+    assert "Swimmer-v0 dnn 1.075 (2 seeds), Swimmer-v0 dnn (calibrated-apart loss) 1.5 (1 seed)" in other
     assert certificate_line(pd.DataFrame(ignored)).endswith(": no rows yet.")
 
 

@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from tqdm import tqdm
@@ -371,7 +372,9 @@ def run(spec: RunSpec) -> list[ScoreResult]:
         The rows, one per (seed, evaluated env).
     """
     identity = identify(spec)  # fails on a bad policy, config or checkpoint before any training
-    spec.evaluated_envs()
+    for env in spec.evaluated_envs():
+        # an env this machine cannot build (a DMC task without the `dmc` extra) fails now, not after training
+        gym.make(env.id).close()
     splits = datasets.splits_for(spec.task_id)
     if not splits:
         raise PbviError(f"{spec.task_id!r} has no demonstrations (a ladder task): score on its nominal task")

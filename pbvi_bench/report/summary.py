@@ -13,6 +13,7 @@ import pandas as pd
 
 from pbvi_bench.errors import PbviError
 from pbvi_bench.paired import paired_difference
+from pbvi_bench.protocol import loss_name
 from pbvi_bench.report import claims
 from pbvi_bench.report.frames import paper_shifts, reference_rows, select, without_variant
 from pbvi_bench.report.stats import BOOTSTRAP_SEED, Estimate, estimate
@@ -344,8 +345,11 @@ def certificate_line(everything: pd.DataFrame) -> str:
         / pd.to_numeric(rows["certify_risk"], errors="coerce")
     )
     cells = []
-    for (task, policy, config), group in rows.groupby(["task", "policy", "config"], sort=True):
+    # one cell per protocol: rows of another loss (or any other protocol value) never pool
+    for (task, policy, config, description), group in rows.groupby(["task", "policy", "config", "protocol"]):
         name = policy if config == "default" else f"{policy} {config}"
+        loss = loss_name(str(description))
+        name += "" if loss == "default" else f" ({loss} loss)"
         seeds = group["seed"].nunique()
         cells.append(
             f"{short(task)} {name} {format_number(group['tightness'].mean())} ({seeds} seed{'s' if seeds > 1 else ''})"
