@@ -161,7 +161,7 @@ RECOLLECTED_GRIDS = ["certify.toml"]
 """The grids whose certify splits were collected again since their rows (another SHA-256 in the
 manifest): every run waits, its rows being under the earlier split's protocol."""
 COMMITTED_GRIDS = [
-    *FINISHED_GRIDS, *PREREGISTERED_GRIDS, *RECOLLECTED_GRIDS, "dmc.toml", "perturbed.toml", "power-dmc.toml",
+    *FINISHED_GRIDS, *PREREGISTERED_GRIDS, *RECOLLECTED_GRIDS, "dmc.toml", "perturbed.toml", "power-dmc.toml", "certify-apart.toml",
     "certify-episodes.toml",
 ]  # fmt: skip
 """Every committed grid: the finished ones, then those in progress."""
