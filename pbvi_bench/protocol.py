@@ -17,7 +17,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from pbvi_bench.bounded_loss import LOSSES
 from pbvi_bench.errors import PbviError
 
 DEFAULT_EPISODES = 100
@@ -284,6 +283,9 @@ def loss_text(loss: tuple[float, float, float]) -> str:
 def loss_name(description: str) -> str:
     """The name in `bounded_loss.LOSSES` of a protocol description's bounded loss (`default` where the
     description names none, as a schema-1 row's); the loss's own text where no name has it."""
+    # imported here: the modules that read protocols (stats among them) stay free of the metrics
+    from pbvi_bench.bounded_loss import LOSSES
+
     text = _parts(description).get("loss", "").removeprefix("loss=")
     if not text:
         return "default"
