@@ -280,17 +280,25 @@ def loss_text(loss: tuple[float, float, float]) -> str:
     return f"sigma[{sigma_min:g}:{sigma_max:g}]z{z_max:g}"
 
 
-def loss_name(description: str) -> str:
-    """The name in `bounded_loss.LOSSES` of a protocol description's bounded loss (`default` where the
-    description names none, as a schema-1 row's); the loss's own text where no name has it."""
+def named_loss(text: str) -> str | None:
+    """The name in `bounded_loss.LOSSES` of a bounded loss written as a protocol writes it (`loss_text`);
+    None for a loss no name has."""
     # imported here: the modules that read protocols (stats among them) stay free of the metrics
     from pbvi_bench.bounded_loss import LOSSES
 
+    for name, loss in LOSSES.items():
+        if loss_text((loss.sigma_min, loss.sigma_max, loss.z_max)) == text:
+            return name
+    return None
+
+
+def loss_name(description: str) -> str:
+    """The name in `bounded_loss.LOSSES` of a protocol description's bounded loss (`default` where the
+    description names none, as a schema-1 row's); the loss's own text where no name has it."""
     text = _parts(description).get("loss", "").removeprefix("loss=")
     if not text:
         return "default"
-    names = {loss_text((loss.sigma_min, loss.sigma_max, loss.z_max)): name for name, loss in LOSSES.items()}
-    return names.get(text, text)
+    return named_loss(text) or text
 
 
 def is_variant(description: str) -> bool:

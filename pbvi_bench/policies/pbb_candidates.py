@@ -37,6 +37,7 @@ from pbvi_bench import bounds
 from pbvi_bench.bounded_loss import LOSSES, BoundedNLL
 from pbvi_bench.checks import check_choice, check_integer
 from pbvi_bench.errors import PbviError, unknown_name
+from pbvi_bench.protocol import loss_text
 from pbvi_bench.tasks import get_task
 
 __all__ = ["CANDIDATES_DIR", "Candidate", "CandidateFile", "candidates_path", "loss_label", "read_candidates"]
@@ -52,7 +53,7 @@ def loss_label(loss: BoundedNLL) -> str:
     for name, named in LOSSES.items():
         if named == loss:
             return name
-    return f"sigma[{loss.sigma_min:g}:{loss.sigma_max:g}]z{loss.z_max:g}"
+    return loss_text((loss.sigma_min, loss.sigma_max, loss.z_max))
 
 
 def candidates_path(task_id: str) -> Path:

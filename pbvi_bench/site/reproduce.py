@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import shlex
 
-from pbvi_bench.bounded_loss import LOSSES
 from pbvi_bench.errors import PbviError
-from pbvi_bench.protocol import DEFAULT_EPISODES
+from pbvi_bench.protocol import DEFAULT_EPISODES, named_loss
 from pbvi_bench.site.methods import Method
 from pbvi_bench.tasks import shifts_of
 
@@ -20,14 +19,6 @@ def _protocol_fields(description: str) -> dict[str, str]:
         key, _, value = token.partition("=")
         fields[key] = value
     return fields
-
-
-def _loss_name(described: str) -> str | None:
-    """The `--loss` name of a protocol's `loss=` text (`Protocol.describe`'s form); None for an unnamed loss."""
-    for name, loss in LOSSES.items():
-        if described == f"sigma[{loss.sigma_min:g}:{loss.sigma_max:g}]z{loss.z_max:g}":
-            return name
-    return None
 
 
 def _shifts_option(task: str, envs: tuple[str, ...]) -> list[str]:
@@ -67,7 +58,7 @@ def reproduce_command(method: Method) -> str:
     if fields.get("episodes", str(DEFAULT_EPISODES)) != str(DEFAULT_EPISODES) and "quick" not in fields:
         words += ["--episodes", fields["episodes"]]
     words += _shifts_option(method.task, method.envs)
-    loss = _loss_name(fields.get("loss", ""))
+    loss = named_loss(fields.get("loss", ""))
     if loss not in (None, "default"):
         words += ["--loss", loss]
     if fields.get("monte_carlo", "kl") != "kl":
