@@ -33,7 +33,9 @@ if TYPE_CHECKING:
 
     from pbvi_bench.paired import PairedEstimate
 
-    DemosPanel = tuple[paper.ShiftRow, str, dict[tuple[str, str], list[tuple[int, PairedEstimate]]]]
+    DemosPoints = dict[tuple[str, str], list[tuple[int, PairedEstimate]]]
+    """Per (policy, config): (training episodes, retained fraction) of each point."""
+    DemosPanel = tuple[paper.ShiftRow, str, DemosPoints]
 
 __all__ = [
     "FIGURE_FILES",
@@ -392,7 +394,7 @@ def demos_figure(everything: pd.DataFrame, path: Path) -> list[str]:
     panels: list[DemosPanel] = []
     for row in paper.TABLE2:
         env = row.modified_envs[0].env
-        points: dict[tuple[str, str], list[tuple[int, PairedEstimate]]] = {}
+        points: DemosPoints = {}
         for key in DEMOS_SERIES:
             for demos, group in select(rows, task=row.task, policy=key[0], config=key[1]).groupby("demos"):
                 value = claims.retained(group, row.task, env, *key)
@@ -446,7 +448,7 @@ def _demos_table(panels: list[DemosPanel]) -> str:
     records = []
     for _, env, points in panels:
         for key, found in points.items():
-            cells = {demos: value for demos, value in found}
+            cells = dict(found)
             record = {"modified env": short(env), "policy": f"{key[0]} {key[1]}"}
             for k in DEMOS_COLUMNS:
                 value = cells.get(k)
