@@ -295,7 +295,7 @@ def named_loss(text: str) -> str | None:
 def loss_name(description: str) -> str:
     """The name in `bounded_loss.LOSSES` of a protocol description's bounded loss (`default` where the
     description names none, as a schema-1 row's); the loss's own text where no name has it."""
-    text = _parts(description).get("loss", "").removeprefix("loss=")
+    text = fields(description).get("loss", "")
     if not text:
         return "default"
     return named_loss(text) or text
@@ -370,6 +370,16 @@ def _parts(description: str) -> dict[str, str]:
     parts = {re.split(r"[=\[]", part, maxsplit=1)[0]: part for part in description.split(";") if part}
     parts.setdefault("resets", f"resets=paired:{EVAL_SEED}+i")
     return parts
+
+
+def fields(description: str) -> dict[str, str]:
+    """A protocol description's parts by name, each with its value: the text after the name's `=`.
+
+    Example: `train[epochs=2];quick;episodes=10;loss=sigma[0.05:2]z4` ->
+    `{"train": "[epochs=2]", "quick": "", "episodes": "10", "loss": "sigma[0.05:2]z4", "resets": ...}`.
+    A description written before the resets were stated gets the shared resets every row used.
+    """
+    return {name: part[len(name) :].removeprefix("=") for name, part in _parts(description).items()}
 
 
 def differences(description: str, other: str) -> list[tuple[str, str, str]]:

@@ -18,7 +18,7 @@ from pbvi_bench.errors import PbviError
 from pbvi_bench.harness import RunSpec, identify, protocol_of
 from pbvi_bench.harness.runner import _fit_keywords
 from pbvi_bench.leaderboard import read
-from pbvi_bench.protocol import Protocol, legacy_protocol
+from pbvi_bench.protocol import Protocol, fields, legacy_protocol
 
 REPO = Path(__file__).resolve().parent.parent
 PLUGINS = "tests/plugins/toy_policies.py"
@@ -117,6 +117,20 @@ def test_a_protocol_with_a_certify_split_parses_back_with_its_checksum():
         Protocol.parse(protocol.describe(), protocol.envs, certify_sha256="e" * 64)
     with pytest.raises(PbviError, match="names no certify split, got certify_sha256='eee"):
         Protocol.parse(Protocol(envs=("a",)).describe(), ("a",), certify_sha256="e" * 64)
+
+
+def test_a_protocol_descriptions_fields_are_its_parts_values():
+    protocol = Protocol(envs=("a",), training="epochs=2", quick=True, episodes=7, loss=(0.1, 3.0, 5.0),
+                        certify_episodes=1000, monte_carlo="bernstein")  # fmt: skip
+    parts = fields(protocol.describe())
+    assert parts["train"] == "[epochs=2]"
+    assert parts["quick"] == ""
+    assert parts["episodes"] == "7"
+    assert parts["loss"] == "sigma[0.1:3]z5"
+    assert parts["certify_episodes"] == "1000"
+    assert parts["monte_carlo"] == "bernstein"
+    assert "quick" not in fields(Protocol(envs=("a",)).describe())
+    assert fields("episodes=10")["resets"] == fields(Protocol(envs=("a",)).describe())["resets"]
 
 
 def test_every_committed_row_reproduces_its_protocol_hash_from_its_text():

@@ -5,20 +5,11 @@ from __future__ import annotations
 import shlex
 
 from pbvi_bench.errors import PbviError
-from pbvi_bench.protocol import DEFAULT_EPISODES, named_loss
+from pbvi_bench.protocol import DEFAULT_EPISODES, fields, named_loss
 from pbvi_bench.site.methods import Method
 from pbvi_bench.tasks import shifts_of
 
 __all__ = ["reproduce_command"]
-
-
-def _protocol_fields(description: str) -> dict[str, str]:
-    """`episodes=10;loss=sigma[0.05:2]z4;quick` -> {"episodes": "10", "loss": "sigma[0.05:2]z4", "quick": ""}."""
-    fields = {}
-    for token in description.split(";"):
-        key, _, value = token.partition("=")
-        fields[key] = value
-    return fields
 
 
 def _shifts_option(task: str, envs: tuple[str, ...]) -> list[str]:
@@ -44,29 +35,29 @@ def reproduce_command(method: Method) -> str:
     Returns:
         e.g. `pbvi-bench run --task pbvi/Swimmer-v0 --policy bvi --config C1 --set epochs=300 --seeds 0,1,2`.
     """
-    fields = _protocol_fields(method.protocol)
+    parts = fields(method.protocol)
     words = ["pbvi-bench", "run", "--task", method.task, "--policy", method.policy]
     if method.config != "default":
         words += ["--config", method.config]
-    if "quick" in fields:
+    if "quick" in parts:
         words.append("--quick")
     elif method.overrides:
         # a --quick run's overrides are what --quick sets; others are --set values
         for item in method.overrides.split(";"):
             words += ["--set", item]
     words += ["--seeds", ",".join(str(seed) for seed in method.seeds)]
-    if fields.get("episodes", str(DEFAULT_EPISODES)) != str(DEFAULT_EPISODES) and "quick" not in fields:
-        words += ["--episodes", fields["episodes"]]
+    if parts.get("episodes", str(DEFAULT_EPISODES)) != str(DEFAULT_EPISODES) and "quick" not in parts:
+        words += ["--episodes", parts["episodes"]]
     words += _shifts_option(method.task, method.envs)
-    loss = named_loss(fields.get("loss", ""))
+    loss = named_loss(parts.get("loss", ""))
     if loss not in (None, "default"):
         words += ["--loss", loss]
-    if fields.get("monte_carlo", "kl") != "kl":
-        words += ["--monte-carlo", fields["monte_carlo"]]
+    if parts.get("monte_carlo", "kl") != "kl":
+        words += ["--monte-carlo", parts["monte_carlo"]]
     for option in ("certify_episodes", "perturbed_certificate"):
-        if fields.get(option, "0") != "0":
-            words += [f"--{option.replace('_', '-')}", fields[option]]
+        if parts.get(option, "0") != "0":
+            words += [f"--{option.replace('_', '-')}", parts[option]]
     command = " ".join(shlex.quote(word) for word in words)
-    if loss is None and "loss" in fields:
-        command += f"  # the bounded loss {fields['loss']} has no --loss name"
+    if loss is None and "loss" in parts:
+        command += f"  # the bounded loss {parts['loss']} has no --loss name"
     return command
