@@ -813,10 +813,20 @@ def test_one_protocol_keeps_the_shifts_grid_over_a_nominal_only_grid():
 
 
 def test_the_first_screen_gives_the_headline_certificate_and_whether_it_meets_its_target():
-    from pbvi_bench.report.summary import certificate_line
+    from pbvi_bench.report.summary import certificate_line, certificate_table
 
-    def row(policy, seed, risk, bound, step=";certify_step=bernstein", env="pbvi/Swimmer-v0", overrides=""):
-        return {"task": "pbvi/Swimmer-v0", "env": env, "policy": policy, "config": "default", "seed": seed,
+    def row(
+        policy,
+        seed,
+        risk,
+        bound,
+        step=";certify_step=bernstein",
+        env="pbvi/Swimmer-v0",
+        overrides="",
+        task="pbvi/Swimmer-v0",
+        config="default",
+    ):
+        return {"task": task, "env": env, "policy": policy, "config": config, "seed": seed,
                 "overrides": overrides, "protocol": f"train[config];certify_episodes=1000{step}",
                 "certify_episodes": 1000, "certify_risk": risk, "certify_bound": bound}  # fmt: skip
 
@@ -827,17 +837,30 @@ def test_the_first_screen_gives_the_headline_certificate_and_whether_it_meets_it
         row("dnn", 4, 0.2, 0.4, overrides="epochs=10"),  # not the config's own training
     ]
     line = certificate_line(pd.DataFrame(rows + ignored))
-    assert "on 1000 episodes: Swimmer-v0 dnn 1.075 (2 seeds), Swimmer-v0 ensemble 1.1 (1 seed)" in line
-    assert line.endswith("the largest of 3 rows 1.1, met.")
+    assert line.endswith(
+        "on 1000 episodes: the largest of 3 rows 1.1, met; per task and policy in the table below."
+    )
     over = certificate_line(pd.DataFrame([*rows, row("mcdropout", 0, 0.1, 0.12)]))
-    assert over.endswith("the largest of 4 rows 1.2, not met.")
-    # a row on another bounded loss is its own cell, named by its loss, never pooled with the default's
+    assert "the largest of 4 rows 1.2, not met" in over
+    assert certificate_line(pd.DataFrame(ignored)).endswith(": no rows yet.")
+    assert certificate_table(pd.DataFrame(ignored)) == []
+
+    # per task and policy: the mean over seeds, the seeds, the largest; the config where not default
+    hopper = row("bvi", 0, 0.1, 0.105, task="pbvi/Hopper-v0", env="pbvi/Hopper-v0", config="C3")
+    table = certificate_table(pd.DataFrame([*rows, *ignored, hopper]))
+    assert table[-1].splitlines() == [
+        "| task | dnn | bvi | ensemble |",
+        "|---|---|---|---|",
+        "| Hopper-v0 | – | C3 1.05 (1 seed) | – |",
+        "| Swimmer-v0 | 1.075 (2 seeds, largest 1.1) | – | 1.1 (1 seed) |",
+    ]
+    # a row on another bounded loss is its own column, named by its loss, never pooled with the default's
     apart = row("dnn", 0, 0.2, 0.3) | {
         "protocol": "train[config];loss=sigma[0.179:0.4375]z1;certify_episodes=1000;certify_step=bernstein"
     }
-    other = certificate_line(pd.DataFrame([*rows, apart]))
-    assert "Swimmer-v0 dnn 1.075 (2 seeds), Swimmer-v0 dnn (calibrated-apart loss) 1.5 (1 seed)" in other
-    assert certificate_line(pd.DataFrame(ignored)).endswith(": no rows yet.")
+    other = certificate_table(pd.DataFrame([*rows, apart]))[-1].splitlines()
+    assert other[0] == "| task | dnn | ensemble | dnn (calibrated-apart loss) |"
+    assert other[2] == "| Swimmer-v0 | 1.075 (2 seeds, largest 1.1) | 1.1 (1 seed) | 1.5 (1 seed) |"
 
 
 def test_the_leaderboard_section_ranks_the_nominal_and_the_papers_modified_envs_only(built, board_rows):

@@ -132,6 +132,7 @@ def write_report(leaderboard_dir: str | Path, *, traces_dir: str | Path | None =
             summary.ladder_lines(frame, [row.task for row in paper.TABLE2]),
             variants.variants_line(judged_ways),
             summary.certificate_line(everything),
+            summary.certificate_table(everything),
         ),
         *summary.task_tables(frame),
         *variants.variants_section(judged_ways),

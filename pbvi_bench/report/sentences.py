@@ -197,6 +197,7 @@ def first_screen(
     ladders: Sequence[str] = (),
     ways: str = "",
     certificate: str = "",
+    certificate_table: Sequence[str] = (),
 ) -> list[str]:
     """The report's first screen: each claim, the paper's number, ours with its interval, the verdict, why.
 
@@ -204,7 +205,8 @@ def first_screen(
     on each modified env; the retained fractions follow, then the aggregates over each family's
     shift ladder (`ladders`, lines of `summary.ladder_lines`), the line saying which of the original
     code's ways bring Table 2 back (`ways`, `variants.variants_line`), Tables 1 and 3, the headline
-    certificate (`certificate`, `summary.certificate_line`), and last the other configs' Table 2
+    certificate (`certificate`, `summary.certificate_line`) and its table per task and policy
+    (`certificate_table`, `summary.certificate_table`), and last the other configs' Table 2
     verdicts, a table of their own.
     """
     records = []
@@ -259,6 +261,8 @@ def first_screen(
     ]
     if certificate:
         lines.append(certificate)
+    if certificate_table:
+        lines += ["", *certificate_table]
     beside = [
         {
             "where": short(str(verdict.scope.env)),

@@ -34,6 +34,7 @@ __all__ = [
     "Deviation",
     "Measure",
     "certificate_line",
+    "certificate_table",
     "deviations_section",
     "ladder_lines",
     "task_tables",
@@ -321,16 +322,30 @@ FRESH_CERTIFICATE_TARGET = 1.15
 """The headline certificate's target: fresh-episode bound ≤ this many times the held-out risk."""
 
 
-def certificate_line(everything: pd.DataFrame) -> str:
-    """The first screen's line on the headline certificate: per task and policy, the fresh-episode
-    bound of the Bernstein step over the certify episodes' own risk (mean over seeds, and the
-    seeds), from every row with one (nominal envs, the config's own training)."""
+CERTIFICATE_POLICY_ORDER = ("dnn", "bvi", "mcdropout", "ensemble", "pbb")
+"""The headline certificate table's columns, left to right; other policies follow by name."""
+
+
+def _headline_certificate_rows(everything: pd.DataFrame) -> pd.DataFrame:
+    """Rows with the headline certificate (the Bernstein step over fresh certify episodes) on the
+    task's nominal env under the config's own training, with their `tightness` (bound / risk)."""
     text = everything["protocol"].astype(str)
     rows = everything[
         text.str.contains(";certify_step=bernstein", regex=False)
         & (everything["env"] == everything["task"])
         & (everything["overrides"].astype(str) == "")
     ]
+    return rows.assign(
+        tightness=pd.to_numeric(rows["certify_bound"], errors="coerce")
+        / pd.to_numeric(rows["certify_risk"], errors="coerce")
+    )
+
+
+def certificate_line(everything: pd.DataFrame) -> str:
+    """The first screen's line on the headline certificate: the fresh-episode bound of the Bernstein
+    step over the certify episodes' own risk, its largest value over every row with one and whether
+    that meets `FRESH_CERTIFICATE_TARGET`; `certificate_table` gives it per task and policy."""
+    rows = _headline_certificate_rows(everything)
     head = (
         "- The headline certificate (fresh expert episodes of each task that no policy trained on, the "
         "empirical Bernstein bound over their losses; it assumes only i.i.d. episodes): bound / the certify "
@@ -339,23 +354,52 @@ def certificate_line(everything: pd.DataFrame) -> str:
     if rows.empty:
         return head + ": no rows yet."
     episodes = sorted({int(n) for n in pd.to_numeric(rows["certify_episodes"], errors="coerce").dropna()})
-    head += f", on {' or '.join(str(n) for n in episodes)} episodes"
-    rows = rows.assign(
-        tightness=pd.to_numeric(rows["certify_bound"], errors="coerce")
-        / pd.to_numeric(rows["certify_risk"], errors="coerce")
-    )
-    cells = []
-    # one cell per protocol: rows of another loss (or any other protocol value) never pool
-    for (task, policy, config, description), group in rows.groupby(["task", "policy", "config", "protocol"]):
-        name = policy if config == "default" else f"{policy} {config}"
-        loss = loss_name(str(description))
-        name += "" if loss == "default" else f" ({loss} loss)"
-        seeds = group["seed"].nunique()
-        cells.append(
-            f"{short(task)} {name} {format_number(group['tightness'].mean())} ({seeds} seed{'s' if seeds > 1 else ''})"
-        )
     worst = float(rows["tightness"].max())
     met = "met" if worst <= FRESH_CERTIFICATE_TARGET else "not met"
     return (
-        f"{head}: " + ", ".join(cells) + f"; the largest of {len(rows)} rows {format_number(worst)}, {met}."
+        f"{head}, on {' or '.join(str(n) for n in episodes)} episodes: the largest of {len(rows)} rows "
+        f"{format_number(worst)}, {met}; per task and policy in the table below."
     )
+
+
+def _certificate_column_order(column: str) -> tuple[bool, int, str]:
+    """Default-loss columns first, in `CERTIFICATE_POLICY_ORDER`, then by name."""
+    policy, _, loss = column.partition(" (")
+    known = CERTIFICATE_POLICY_ORDER
+    return (bool(loss), known.index(policy) if policy in known else len(known), column)
+
+
+def certificate_table(everything: pd.DataFrame) -> list[str]:
+    """The headline certificate per task (rows) and policy (columns, one per bounded loss).
+
+    Each cell gives the config (unless `default`), the mean of bound / risk over seeds, the seeds
+    and, over several seeds, the largest. One cell per protocol: rows of another loss, or of any
+    other protocol value, never pool. Empty without rows.
+    """
+    rows = _headline_certificate_rows(everything)
+    cells: dict[tuple[str, str], list[str]] = {}
+    for (task, policy, config, description), group in rows.groupby(["task", "policy", "config", "protocol"]):
+        loss = loss_name(str(description))
+        column = policy if loss == "default" else f"{policy} ({loss} loss)"
+        seeds = group["seed"].nunique()
+        text = format_number(group["tightness"].mean())
+        if config != "default":
+            text = f"{config} {text}"
+        if seeds > 1:
+            text += f" ({seeds} seeds, largest {format_number(group['tightness'].max())})"
+        else:
+            text += " (1 seed)"
+        cells.setdefault((short(task), column), []).append(text)
+    if not cells:
+        return []
+    columns = sorted({column for _, column in cells}, key=_certificate_column_order)
+    records = [
+        {"task": task, **{column: "; ".join(cells.get((task, column), [DASH])) for column in columns}}
+        for task in sorted({task for task, _ in cells}, key=natural_key)
+    ]
+    return [
+        "The headline certificate per task and policy: bound / the certify episodes' own risk, the mean over "
+        f"seeds; the target ≤ {FRESH_CERTIFICATE_TARGET:g} is for every row.",
+        "",
+        markdown(records, ["task", *columns]),
+    ]
