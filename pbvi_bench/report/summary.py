@@ -362,11 +362,12 @@ def certificate_line(everything: pd.DataFrame) -> str:
     )
 
 
-def _certificate_column_order(column: str) -> tuple[bool, int, str]:
-    """Default-loss columns first, in `CERTIFICATE_POLICY_ORDER`, then by name."""
-    policy, _, loss = column.partition(" (")
+def _certificate_column_order(column: tuple[str, str]) -> tuple[bool, int, str, str]:
+    """A (policy, loss name) column's place: default-loss columns first, in `CERTIFICATE_POLICY_ORDER`,
+    then by name."""
+    policy, loss = column
     known = CERTIFICATE_POLICY_ORDER
-    return (bool(loss), known.index(policy) if policy in known else len(known), column)
+    return (loss != "default", known.index(policy) if policy in known else len(known), policy, loss)
 
 
 def certificate_table(everything: pd.DataFrame) -> list[str]:
@@ -377,10 +378,8 @@ def certificate_table(everything: pd.DataFrame) -> list[str]:
     other protocol value, never pool. Empty without rows.
     """
     rows = _headline_certificate_rows(everything)
-    cells: dict[tuple[str, str], list[str]] = {}
+    cells: dict[tuple[str, tuple[str, str]], list[str]] = {}
     for (task, policy, config, description), group in rows.groupby(["task", "policy", "config", "protocol"]):
-        loss = loss_name(str(description))
-        column = policy if loss == "default" else f"{policy} ({loss} loss)"
         seeds = group["seed"].nunique()
         text = format_number(group["tightness"].mean())
         if config != "default":
@@ -389,17 +388,21 @@ def certificate_table(everything: pd.DataFrame) -> list[str]:
             text += f" ({seeds} seeds, largest {format_number(group['tightness'].max())})"
         else:
             text += " (1 seed)"
-        cells.setdefault((short(task), column), []).append(text)
+        cells.setdefault((short(task), (policy, loss_name(str(description)))), []).append(text)
     if not cells:
         return []
     columns = sorted({column for _, column in cells}, key=_certificate_column_order)
+    labels = {
+        column: column[0] if column[1] == "default" else f"{column[0]} ({column[1]} loss)"
+        for column in columns
+    }
     records = [
-        {"task": task, **{column: "; ".join(cells.get((task, column), [DASH])) for column in columns}}
+        {"task": task, **{labels[column]: "; ".join(cells.get((task, column), [DASH])) for column in columns}}
         for task in sorted({task for task, _ in cells}, key=natural_key)
     ]
     return [
         "The headline certificate per task and policy: bound / the certify episodes' own risk, the mean over "
         f"seeds; the target ≤ {FRESH_CERTIFICATE_TARGET:g} is for every row.",
         "",
-        markdown(records, ["task", *columns]),
+        markdown(records, ["task", *labels.values()]),
     ]
