@@ -151,7 +151,7 @@ BASELINES = Path(__file__).resolve().parents[1] / "baselines"
 FINISHED_GRIDS = [
     "paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml", "variants-kept.toml",
     "variants.toml", "power-swimmer.toml", "power-halfcheetah.toml", "certify-apart.toml",
-    "dmc.toml",
+    "dmc.toml", "certify-episodes.toml",
 ]  # fmt: skip
 """The committed grids whose every run has its row in the committed leaderboard."""
 PREREGISTERED_GRIDS = ["pbb.toml"]
@@ -163,7 +163,6 @@ RECOLLECTED_GRIDS = ["certify.toml"]
 manifest): every run waits, its rows being under the earlier split's protocol."""
 COMMITTED_GRIDS = [
     *FINISHED_GRIDS, *PREREGISTERED_GRIDS, *RECOLLECTED_GRIDS, "perturbed.toml", "power-dmc.toml",
-    "certify-episodes.toml",
 ]  # fmt: skip
 """Every committed grid: the finished ones, then those in progress."""
 
