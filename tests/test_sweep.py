@@ -151,7 +151,7 @@ BASELINES = Path(__file__).resolve().parents[1] / "baselines"
 FINISHED_GRIDS = [
     "paper.toml", "paper-other-tasks.toml", "reduced.toml", "reduced-other-tasks.toml", "variants-kept.toml",
     "variants.toml", "power-swimmer.toml", "power-halfcheetah.toml", "certify-apart.toml",
-    "dmc.toml", "certify-episodes.toml", "power-dmc.toml",
+    "dmc.toml", "certify-episodes.toml", "power-dmc.toml", "perturbed.toml",
 ]  # fmt: skip
 """The committed grids whose every run has its row in the committed leaderboard."""
 PREREGISTERED_GRIDS = ["pbb.toml"]
@@ -162,7 +162,7 @@ RECOLLECTED_GRIDS = ["certify.toml"]
 """The grids whose certify splits were collected again since their rows (another SHA-256 in the
 manifest): every run waits, its rows being under the earlier split's protocol."""
 COMMITTED_GRIDS = [
-    *FINISHED_GRIDS, *PREREGISTERED_GRIDS, *RECOLLECTED_GRIDS, "perturbed.toml",
+    *FINISHED_GRIDS, *PREREGISTERED_GRIDS, *RECOLLECTED_GRIDS,
 ]  # fmt: skip
 """Every committed grid: the finished ones, then those in progress."""
 
